@@ -1,0 +1,23 @@
+"""Environment families of the benchmark, registered in gymnasium on import."""
+
+from erpo_torchrl.envs import frozenlake  # noqa: F401  (registers the FrozenLake family)
+from erpo_torchrl.envs.layouts import LayoutError, read_layout
+from erpo_torchrl.envs.registry import (
+    LevelSpec,
+    base_policy,
+    get_level,
+    level_ids,
+    register_level,
+    tabular_model,
+)
+
+__all__ = [
+    "LayoutError",
+    "LevelSpec",
+    "base_policy",
+    "get_level",
+    "level_ids",
+    "read_layout",
+    "register_level",
+    "tabular_model",
+]

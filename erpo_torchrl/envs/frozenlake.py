@@ -1,0 +1,86 @@
+"""The FrozenLake family: a 10x10 lake, a base level and three levels with more holes.
+
+Each level closes the path that the base policy (optimal on level 0) walks, so that policy falls
+into a hole there. Deterministic by default, as in the paper; the slippery variants (gymnasium's
+1/3 slip to either side) have ids of their own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
+
+from erpo_torchrl.envs.layouts import LayoutError, find_cells, layout_path, reachable, read_layout
+from erpo_torchrl.envs.registry import LevelSpec, register_level
+
+__all__ = ["FROZENLAKE_GAMMA", "FROZENLAKE_MAX_STEPS", "make_frozenlake", "read_frozenlake_layout"]
+
+FROZENLAKE_GAMMA = 0.99
+# a 10x10 lake: the shortest path is 18 steps; 200 leaves room for the slippery variants
+FROZENLAKE_MAX_STEPS = 200
+LEVELS = 4
+
+
+def read_frozenlake_layout(path: str | Path) -> list[str]:
+    """Reads and checks a FrozenLake layout (characters ``S F H G``).
+
+    Raises:
+        LayoutError: unknown character, non-rectangular grid, not exactly one start, no goal, or
+            no goal reachable from the start without crossing a hole, naming line and column.
+    """
+    rows = read_layout(path, allowed="SFHG")
+    starts, goals = find_cells(rows, "S"), find_cells(rows, "G")
+    if len(starts) != 1:
+        where = ", ".join(f"row {r + 1} column {c + 1}" for r, c in starts) or "none found"
+        raise LayoutError(f"{path}: a FrozenLake layout needs exactly one start 'S' ({where}).")
+    if not goals:
+        raise LayoutError(f"{path}: a FrozenLake layout needs at least one goal 'G'.")
+    if not set(goals) & reachable(rows, starts[0], passable="SFG"):
+        r, c = starts[0]
+        raise LayoutError(
+            f"{path}: no goal 'G' can be reached from the start at row {r + 1} column {c + 1} "
+            "without crossing a hole 'H'."
+        )
+    return rows
+
+
+def make_frozenlake(
+    *, level: int | None = None, layout: str | Path | None = None, slippery: bool = False, **kwargs
+) -> FrozenLakeEnv:
+    """Builds a FrozenLake env from a shipped level or a layout file of the same format.
+
+    Examples:
+        >>> from erpo_torchrl.envs.frozenlake import make_frozenlake
+        >>> env = make_frozenlake(level=1)
+        >>> env.observation_space.n, env.action_space.n
+        (100, 4)
+    """
+    if (level is None) == (layout is None):
+        raise ValueError("give exactly one of level (0..3) or layout (a layout file).")
+    if layout is None:
+        if level not in range(LEVELS):
+            raise ValueError(f"level must be one of 0..{LEVELS - 1}, got {level!r}.")
+        layout = layout_path("frozenlake", f"L{level}.txt")
+    return FrozenLakeEnv(desc=read_frozenlake_layout(layout), is_slippery=slippery, **kwargs)
+
+
+def _register() -> None:
+    for family, slippery in (("FrozenLake", False), ("FrozenLakeSlippery", True)):
+        for level in range(LEVELS):
+            register_level(
+                LevelSpec(
+                    env_id=f"erpo/{family}-L{level}-v0",
+                    family=family,
+                    level=level,
+                    gamma=FROZENLAKE_GAMMA,
+                    max_steps=FROZENLAKE_MAX_STEPS,
+                    base_id=f"erpo/{family}-L0-v0",
+                    entry_point=make_frozenlake,
+                    kwargs={"level": level, "slippery": slippery},
+                )
+            )
+
+
+_register()
+__all__ += ["LayoutError"]

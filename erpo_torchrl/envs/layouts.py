@@ -1,0 +1,90 @@
+"""Grid layouts as plain text files: reading, validation with line/column errors, location."""
+
+from __future__ import annotations
+
+from collections import deque
+from importlib import resources
+from pathlib import Path
+
+__all__ = ["LayoutError", "layout_path", "read_layout", "reachable"]
+
+
+class LayoutError(ValueError):
+    """A malformed layout file; the message names the file, line and column."""
+
+
+def layout_path(family_dir: str, name: str) -> Path:
+    """Path of a shipped layout, e.g. ``layout_path("frozenlake", "L1.txt")``.
+
+    The layouts live in the repository's ``envs/`` folder and are installed as the package data
+    ``erpo_torchrl.layouts``.
+    """
+    path = Path(str(resources.files("erpo_torchrl.layouts"))) / family_dir / name
+    if not path.is_file():
+        raise FileNotFoundError(f"no shipped layout {family_dir}/{name} (looked at {path}).")
+    return path
+
+
+def read_layout(source: str | Path, *, allowed: str, text: str | None = None) -> list[str]:
+    """Reads a rectangular grid of characters.
+
+    Lines starting with ``#`` are comments; blank lines are ignored. Every other line is one row
+    of the grid.
+
+    Args:
+        source: the file to read (also named in errors).
+        allowed: the characters a cell may hold.
+        text: the content, if already read (``source`` then only names it).
+
+    Raises:
+        LayoutError: for an unknown character or a row of another width, naming line and column.
+    """
+    if text is None:
+        text = Path(source).read_text()
+    rows: list[str] = []
+    width = None
+    first_line = None
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        row = line.rstrip()
+        if not row or row.lstrip().startswith("#"):
+            continue
+        for col, char in enumerate(row, start=1):
+            if char not in allowed:
+                raise LayoutError(
+                    f"{source}:{line_no}:{col}: unknown character {char!r}; "
+                    f"allowed characters are {' '.join(repr(c) for c in allowed)}."
+                )
+        if width is None:
+            width, first_line = len(row), line_no
+        elif len(row) != width:
+            raise LayoutError(
+                f"{source}:{line_no}:{min(len(row), width) + 1}: the layout is not rectangular; "
+                f"this row has {len(row)} cells, the row on line {first_line} has {width}."
+            )
+        rows.append(row)
+    if not rows:
+        raise LayoutError(f"{source}: the layout has no rows.")
+    return rows
+
+
+def find_cells(rows: list[str], char: str) -> list[tuple[int, int]]:
+    """``(row, col)`` of every cell holding ``char``."""
+    return [(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch == char]
+
+
+def reachable(rows: list[str], start: tuple[int, int], passable: str) -> set[tuple[int, int]]:
+    """Cells reachable from ``start`` by moves between 4-neighbours whose character is passable."""
+    seen = {start}
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+            if (
+                0 <= nr < len(rows)
+                and 0 <= nc < len(rows[0])
+                and (nr, nc) not in seen
+                and rows[nr][nc] in passable
+            ):
+                seen.add((nr, nc))
+                queue.append((nr, nc))
+    return seen

@@ -1,0 +1,95 @@
+"""The registry of environment families and levels: gymnasium ids, exact models, base policies."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+
+import gymnasium as gym
+import torch
+
+from erpo_torchrl.tabular import TabularModel, value_iteration
+
+__all__ = ["LevelSpec", "base_policy", "get_level", "level_ids", "register_level", "tabular_model"]
+
+
+@dataclass(frozen=True)
+class LevelSpec:
+    """One level of an environment family.
+
+    Attributes:
+        env_id: the gymnasium id, e.g. ``"erpo/FrozenLake-L1-v0"``.
+        family: the family name, e.g. ``"FrozenLake"`` or ``"FrozenLakeSlippery"``.
+        level: 0 for the base environment, 1..3 for the changed ones.
+        gamma: the family's discount factor (returns, fitness, value iteration).
+        max_steps: the episode cap.
+        base_id: id of level 0 of the same family, where the base policy is optimal.
+        entry_point: builds the gymnasium env (before the ``TimeLimit`` that ``gym.make`` adds).
+        kwargs: keyword arguments of ``entry_point`` for this level.
+    """
+
+    env_id: str
+    family: str
+    level: int
+    gamma: float
+    max_steps: int
+    base_id: str
+    entry_point: Callable[..., gym.Env]
+    kwargs: dict
+
+    def make(self, **overrides) -> gym.Env:
+        """``gym.make`` of this level (with its ``TimeLimit``)."""
+        return gym.make(self.env_id, **overrides)
+
+
+_LEVELS: dict[str, LevelSpec] = {}
+
+
+def register_level(spec: LevelSpec) -> None:
+    """Adds a level to the registry and to gymnasium's (idempotent)."""
+    _LEVELS[spec.env_id] = spec
+    if spec.env_id not in gym.registry:
+        gym.register(
+            id=spec.env_id,
+            entry_point=spec.entry_point,
+            kwargs=dict(spec.kwargs),
+            max_episode_steps=spec.max_steps,
+        )
+
+
+def level_ids() -> list[str]:
+    """Every registered level id, in registration order."""
+    return list(_LEVELS)
+
+
+def get_level(env_id: str) -> LevelSpec:
+    """The spec of a registered level.
+
+    Raises:
+        KeyError: naming the unknown id and listing the known ones.
+    """
+    try:
+        return _LEVELS[env_id]
+    except KeyError:
+        raise KeyError(
+            f"unknown environment id {env_id!r}; known ids: {', '.join(_LEVELS)}."
+        ) from None
+
+
+@lru_cache(maxsize=None)
+def tabular_model(env_id: str) -> TabularModel:
+    """The exact tabular model of a registered level (cached)."""
+    spec = get_level(env_id)
+    return TabularModel.from_toy_text(spec.make(), gamma=spec.gamma, max_steps=spec.max_steps)
+
+
+def base_policy(env_id: str) -> torch.Tensor:
+    """The base policy ``pi_star`` of a level: the optimal policy of its family's level 0,
+    computed exactly by value iteration (one-hot rows). Returns a new tensor each call."""
+    return _base_policy(get_level(env_id).base_id).clone()
+
+
+@lru_cache(maxsize=None)
+def _base_policy(base_id: str) -> torch.Tensor:
+    return value_iteration(tabular_model(base_id)).policy.float()

@@ -1,0 +1,191 @@
+"""A tabular policy for TorchRL: action probabilities per discrete state, kept in a TensorDict."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.data import Categorical, OneHot
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+__all__ = ["Encoding", "TabularPolicy", "discrete_encoding"]
+
+Encoding = Literal["one_hot", "categorical"]
+_ENCODINGS = ("one_hot", "categorical")
+
+
+def discrete_encoding(spec, what: str) -> tuple[int, Encoding]:
+    """Size and encoding of a discrete TorchRL spec (``OneHot`` or ``Categorical``).
+
+    Raises:
+        TypeError: when the spec is not a discrete one-dimensional space, naming it.
+    """
+    if isinstance(spec, OneHot):
+        return spec.space.n, "one_hot"
+    if isinstance(spec, Categorical) and spec.shape.numel() == 1:
+        return spec.space.n, "categorical"
+    raise TypeError(
+        f"the {what} space must be discrete (a OneHot or a scalar Categorical spec); "
+        f"got {type(spec).__name__} with shape {tuple(spec.shape)}. "
+        "ERPO keeps one row of action probabilities per state, so it needs finitely many states "
+        "and actions."
+    )
+
+
+class TabularPolicy(TensorDictModuleBase):
+    """The training policy of ERPO over a finite state and action space.
+
+    The module holds three buffers: ``pi_star`` (the base policy, optimal before the change),
+    ``pi_new`` (the policy being adapted) and the mixing weight ``w``. It acts with the training
+    policy of Algorithm 1, ``pi_train = w * pi_star + (1 - w) * pi_new``. All three are buffers, so
+    ``TensorDict.from_module(policy)`` carries them, TorchRL's weight sync ships them to collector
+    workers, and ``state_dict`` checkpoints them.
+
+    Under ``ExplorationType.RANDOM`` (TorchRL's default) the action is sampled from ``pi_train``;
+    under ``DETERMINISTIC`` or ``MODE`` the most probable action is taken (lowest index on ties).
+
+    Args:
+        n_states (int): number of states.
+        n_actions (int): number of actions.
+
+    Keyword Args:
+        pi_star (Tensor, optional): ``[n_states, n_actions]`` base policy. Defaults to uniform.
+        pi_new (Tensor, optional): initial adapted policy. Defaults to uniform (Algorithm 1).
+        w (float): weight of ``pi_star`` in the training policy, in ``[0, 1]``. Default: 0.
+        observation_encoding ("one_hot" or "categorical"): how the observation encodes the state.
+            ``GymEnv`` gives one-hot for a ``Discrete`` space, or a categorical index when built
+            with ``categorical_action_encoding=True``. Default: ``"one_hot"``.
+        action_encoding ("one_hot" or "categorical"): how the action is written. Default ``"one_hot"``.
+        observation_key (NestedKey): Default ``"observation"``.
+        action_key (NestedKey): Default ``"action"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from erpo_torchrl.modules import TabularPolicy
+        >>> policy = TabularPolicy(3, 2, pi_star=torch.tensor([[1., 0.], [0., 1.], [1., 0.]]), w=1.0,
+        ...                        observation_encoding="categorical", action_encoding="categorical")
+        >>> policy(TensorDict({"observation": torch.tensor([0, 1, 2])}, [3]))["action"]
+        tensor([0, 1, 0])
+    """
+
+    def __init__(
+        self,
+        n_states: int,
+        n_actions: int,
+        *,
+        pi_star: torch.Tensor | None = None,
+        pi_new: torch.Tensor | None = None,
+        w: float = 0.0,
+        observation_encoding: Encoding = "one_hot",
+        action_encoding: Encoding = "one_hot",
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+    ) -> None:
+        super().__init__()
+        for name, value in (("n_states", n_states), ("n_actions", n_actions)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        for name, value in (
+            ("observation_encoding", observation_encoding),
+            ("action_encoding", action_encoding),
+        ):
+            if value not in _ENCODINGS:
+                raise ValueError(f"{name} must be one of {_ENCODINGS}, got {value!r}.")
+        self.n_states, self.n_actions = n_states, n_actions
+        self.observation_encoding = observation_encoding
+        self.action_encoding = action_encoding
+        self.observation_key, self.action_key = observation_key, action_key
+        self.in_keys = [observation_key]
+        self.out_keys = [action_key]
+        uniform = torch.full((n_states, n_actions), 1.0 / n_actions)
+        self.register_buffer("pi_star", self._checked_table("pi_star", pi_star, uniform))
+        self.register_buffer("pi_new", self._checked_table("pi_new", pi_new, uniform))
+        self.register_buffer("w", torch.tensor(self._checked_weight(w)))
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> TabularPolicy:
+        """Builds a policy whose encodings match a TorchRL env's observation and action specs.
+
+        Raises:
+            TypeError: if the observation or the action space is not discrete.
+
+        Examples:
+            >>> from torchrl.envs import GymEnv
+            >>> from erpo_torchrl.modules import TabularPolicy
+            >>> policy = TabularPolicy.from_env(GymEnv("FrozenLake-v1"))
+            >>> policy.n_states, policy.n_actions, policy.observation_encoding
+            (16, 4, 'one_hot')
+        """
+        obs_key = kwargs.get("observation_key", "observation")
+        n_states, obs_enc = discrete_encoding(env.observation_spec[obs_key], "observation")
+        n_actions, act_enc = discrete_encoding(env.action_spec, "action")
+        kwargs.setdefault("action_key", env.action_key)
+        return cls(
+            n_states,
+            n_actions,
+            observation_encoding=obs_enc,
+            action_encoding=act_enc,
+            **kwargs,
+        )
+
+    def _checked_table(self, name: str, table, default: torch.Tensor) -> torch.Tensor:
+        if table is None:
+            return default
+        table = torch.as_tensor(table, dtype=torch.float32).clone()
+        if table.shape != default.shape:
+            raise ValueError(
+                f"{name} must have shape [{self.n_states}, {self.n_actions}], got {tuple(table.shape)}."
+            )
+        if not torch.isfinite(table).all() or (table < 0).any():
+            raise ValueError(f"{name} must hold finite non-negative probabilities.")
+        sums = table.sum(-1)
+        if not torch.allclose(sums, torch.ones_like(sums), atol=1e-4):
+            bad = int((sums - 1).abs().argmax())
+            raise ValueError(f"every row of {name} must sum to 1; row {bad} sums to {sums[bad]:.6f}.")
+        return table / sums.unsqueeze(-1)
+
+    @staticmethod
+    def _checked_weight(w) -> float:
+        w = float(w)
+        if not 0.0 <= w <= 1.0:
+            raise ValueError(f"w must be in [0, 1], got {w}.")
+        return w
+
+    def set_weight(self, w: float) -> None:
+        """Sets the weight of ``pi_star`` in the training policy, in place."""
+        self.w.fill_(self._checked_weight(w))
+
+    def training_policy(self) -> torch.Tensor:
+        """``[S, A]`` probabilities ``w * pi_star + (1 - w) * pi_new`` that the policy acts with."""
+        return self.w * self.pi_star + (1 - self.w) * self.pi_new
+
+    def state_index(self, observation: torch.Tensor) -> torch.Tensor:
+        """State indices of a batch of observations in this policy's observation encoding."""
+        if self.observation_encoding == "one_hot":
+            return observation.argmax(-1)
+        return observation.long()
+
+    def action_index(self, action: torch.Tensor) -> torch.Tensor:
+        """Action indices of a batch of actions in this policy's action encoding."""
+        if self.action_encoding == "one_hot":
+            return action.argmax(-1)
+        return action.long()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        states = self.state_index(tensordict.get(self.observation_key))
+        probs = self.training_policy()[states]
+        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
+            actions = probs.argmax(-1)
+        else:
+            # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
+            cdf = probs.cumsum(-1)
+            u = torch.rand(states.shape + (1,), device=probs.device) * cdf[..., -1:]
+            actions = (cdf < u).sum(-1).clamp_max(self.n_actions - 1)
+        if self.action_encoding == "one_hot":
+            actions = torch.nn.functional.one_hot(actions, self.n_actions)
+        tensordict.set(self.action_key, actions)
+        return tensordict

@@ -1,0 +1,491 @@
+"""ERPO: the loss-free objective of Evolutionary Robust Policy Optimization.
+
+Per batch of completed episodes, Algorithm 1 of the paper multiplies the adapted policy by a
+replicator factor and renormalises::
+
+    pi_new(s, a) <- pi_new(s, a) * alpha * E[f(tau_{s,a})] / E[f(tau_s)]
+
+where ``f`` is the (transformed) discounted return of an episode, ``tau_{s,a}`` the batch's
+episodes that contain the pair ``(s, a)`` and ``tau_s`` those that contain ``s``. No gradient is
+involved: :class:`ERPOLoss` applies the update in place under ``torch.no_grad`` and returns
+metrics only. ``docs/algorithm.md`` states every option and why its default is what it is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.objectives import LossModule
+
+from erpo_torchrl.modules.tabular_policy import TabularPolicy
+
+__all__ = ["ERPOLoss", "episode_returns", "replicator_update"]
+
+Counting = Literal["unique", "occurrence"]
+FitnessTransform = Literal["shift", "none"]
+AlphaScope = Literal["informative", "visited"]
+StoppingRule = Literal["patience", "paper", "never"]
+
+
+def episode_returns(
+    episode: torch.Tensor, reward: torch.Tensor, n_episodes: int, gamma: float
+) -> torch.Tensor:
+    """Discounted return of each episode from its steps.
+
+    Args:
+        episode: ``[M]`` episode index in ``[0, n_episodes)`` of each step, steps of one episode
+            in time order (not necessarily contiguous).
+        reward: ``[M]`` reward of each step.
+        n_episodes: number of episodes.
+        gamma: discount factor.
+
+    Returns:
+        ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
+    """
+    order = torch.argsort(episode, stable=True)
+    ep_sorted = episode[order]
+    lengths = torch.bincount(ep_sorted, minlength=n_episodes)
+    first = torch.cumsum(lengths, 0) - lengths
+    t = torch.arange(ep_sorted.numel(), device=episode.device) - first[ep_sorted]
+    discounted = reward[order].double() * torch.pow(
+        torch.tensor(gamma, dtype=torch.float64, device=episode.device), t.double()
+    )
+    return torch.zeros(n_episodes, dtype=torch.float64, device=episode.device).index_add_(
+        0, ep_sorted, discounted
+    )
+
+
+def _presence(episode, index, n_index, fitness):
+    """Sum of fitness and count of episodes containing each index (each episode counted once)."""
+    pairs = torch.unique(episode * n_index + index)
+    idx = pairs % n_index
+    f = fitness[pairs // n_index]
+    total = torch.zeros(n_index, dtype=torch.float64, device=fitness.device).index_add_(0, idx, f)
+    count = torch.bincount(idx, minlength=n_index)
+    return total, count
+
+
+@torch.no_grad()
+def replicator_update(
+    pi: torch.Tensor,
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    episodes: torch.Tensor,
+    fitness: torch.Tensor,
+    *,
+    alpha: float,
+    counting: Counting = "unique",
+    alpha_scope: AlphaScope = "informative",
+    min_prob: float = 0.0,
+) -> tuple[torch.Tensor, int]:
+    """Line 11 of Algorithm 1 on a table, for one batch of episodes (a pure function).
+
+    Args:
+        pi: ``[S, A]`` the policy to update (rows are distributions).
+        states, actions, episodes: ``[M]`` state, action and episode index of every step.
+        fitness: ``[E]`` non-negative fitness of every episode.
+        alpha: the replicator gain, > 0.
+        counting: ``"unique"`` multiplies each visited pair once per batch; ``"occurrence"``
+            multiplies it once per occurrence in the batch (the pseudo-code's loop), i.e. by the
+            factor to the power of its number of occurrences.
+        alpha_scope: ``"informative"`` updates only pairs at states whose episodes have
+            positive mean fitness; ``"visited"`` also multiplies by ``alpha`` the pairs at states
+            where ``E[f(tau_s)] = 0`` (ratio 0/0 read as 1), as a literal reading of the paper does.
+        min_prob: probability floor of every entry of the updated rows (then renormalised), so
+            no action loses all support.
+
+    Returns:
+        The updated ``[S, A]`` table (a new tensor) and the number of ``(s, a)`` pairs updated.
+    """
+    n_states, n_actions = pi.shape
+    pair = states * n_actions + actions
+    sum_sa, n_sa = _presence(episodes, pair, n_states * n_actions, fitness)
+    sum_s, n_s = _presence(episodes, states, n_states, fitness)
+    mean_sa = (sum_sa / n_sa.clamp_min(1)).view(n_states, n_actions)
+    mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
+    visited = (n_sa > 0).view(n_states, n_actions)
+    informative = visited & (mean_s > 0)
+
+    # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)], -inf where the ratio is 0
+    log_factor = torch.zeros_like(mean_sa)
+    ratio = torch.where(informative, mean_sa / mean_s.clamp_min(1e-300), torch.ones_like(mean_sa))
+    log_factor = torch.where(informative, math.log(alpha) + torch.log(ratio), log_factor)
+    updated = informative
+    if alpha_scope == "visited":
+        log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
+        updated = visited
+    if counting == "occurrence":
+        occurrences = torch.bincount(pair, minlength=n_states * n_actions).view_as(pi)
+        log_factor = log_factor * occurrences.to(log_factor.dtype)
+
+    rows = updated.any(-1)
+    log_pi = torch.log(pi.double()).masked_fill(pi == 0, -math.inf) + torch.where(
+        updated, log_factor, torch.zeros_like(log_factor)
+    )
+    # normalise in log space: factors ** occurrences overflow a float64 otherwise
+    log_norm = torch.logsumexp(log_pi, -1, keepdim=True)
+    new_rows = torch.exp(log_pi - log_norm)
+    if min_prob > 0:
+        new_rows = new_rows.clamp_min(min_prob)
+        new_rows = new_rows / new_rows.sum(-1, keepdim=True)
+    # a row whose mass would vanish (every entry 0) keeps its old values
+    keep = ~rows | ~torch.isfinite(log_norm.squeeze(-1))
+    out = torch.where(keep.unsqueeze(-1), pi.double(), new_rows).to(pi.dtype)
+    return out, int(updated[~keep].sum())
+
+
+class ERPOLoss(LossModule):
+    """Evolutionary Robust Policy Optimization as a loss-free TorchRL objective.
+
+    Each call consumes one collector batch: steps of episodes that end in it (``("next", done)``)
+    are grouped into episodes (with the steps of the same episodes carried over from earlier
+    batches), their fitness computed, and ``actor_network.pi_new`` updated in place with the
+    replicator rule of Algorithm 1. Steps of episodes not finished yet are kept in a TorchRL
+    :class:`~torchrl.data.ReplayBuffer` (tensor storage), keyed by the collector's trajectory ids,
+    and used once their episode ends: an episode cut at a batch boundary is never dropped and never
+    used half. After each update ``w`` decreases by ``nu`` (not below 0), and :attr:`should_stop`
+    says whether the stopping rule is met.
+
+    There are no parameters and nothing to differentiate: the returned TensorDict holds metrics
+    only (no ``loss_*`` entry).
+
+    Args:
+        actor_network (TabularPolicy): the policy to adapt; it holds ``pi_star``, ``pi_new``, ``w``.
+
+    Keyword Args:
+        alpha (float): replicator gain, > 0. Default: 3 (the paper's FrozenLake value).
+        nu (float): decrease of ``w`` after each update, in ``(0, 1)``. Default: 0.05.
+        epsilon (float): ``w`` threshold of the stopping rule, in ``(0, 1)``. Default: 0.01.
+        delta (float): improvement threshold of the stopping rule, >= 0. Default: 1e-3.
+        gamma (float): discount of the fitness (discounted return), in ``(0, 1]``. Default: 0.99.
+        counting ("unique" or "occurrence"): one update per visited pair per batch, or one per
+            occurrence. Default: ``"unique"``.
+        fitness_transform ("shift" or "none"): ``"shift"`` subtracts the batch's lowest return
+            from every return (needed for negative rewards, and a baseline as in the replicator
+            equation); ``"none"`` uses returns as they are and refuses negative ones.
+            Default: ``"shift"``.
+        alpha_scope ("informative" or "visited"): where ``alpha`` applies, see
+            :func:`replicator_update`. Default: ``"informative"``.
+        min_prob (float): probability floor of updated rows, in ``[0, 1 / n_actions)``.
+            Default: 1e-3.
+        stopping ("patience", "paper" or "never"): the stopping rule. ``"paper"`` stops once
+            ``w <= epsilon`` and the batch mean return improved by at most ``delta`` over the
+            previous batch. ``"patience"`` stops once ``w <= epsilon`` and the mean return over the
+            last ``window`` batches has not beaten its best by more than ``delta`` for
+            ``patience`` updates. Default: ``"patience"``.
+        window (int): batches averaged by the patience rule. Default: 10.
+        patience (int): updates without improvement before the patience rule stops. Default: 30.
+        min_episodes (int): completed episodes needed for an update; fewer are carried over to the
+            next batch. Default: 1.
+        max_pending_steps (int): capacity of the carry-over buffer. Default: 1,000,000.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from erpo_torchrl.modules import TabularPolicy
+        >>> from erpo_torchrl.objectives import ERPOLoss
+        >>> policy = TabularPolicy(2, 2, observation_encoding="categorical",
+        ...                        action_encoding="categorical")
+        >>> loss = ERPOLoss(policy, alpha=1.0, fitness_transform="none", min_prob=0.0)
+        >>> batch = TensorDict({  # two one-step episodes from state 0: action 1 pays, action 0 not
+        ...     "observation": torch.tensor([0, 0]), "action": torch.tensor([0, 1]),
+        ...     ("collector", "traj_ids"): torch.tensor([0, 1]),
+        ...     "next": {"reward": torch.tensor([[0.], [1.]]), "done": torch.tensor([[True], [True]]),
+        ...              "terminated": torch.tensor([[True], [True]]),
+        ...              "truncated": torch.tensor([[False], [False]])}}, [2])
+        >>> metrics = loss(batch)
+        >>> policy.pi_new[0]
+        tensor([0., 1.])
+        >>> int(metrics["episodes"]), int(metrics["pairs_updated"])
+        (2, 2)
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (set with ``set_keys``).
+
+        Attributes:
+            observation (NestedKey): the observation. Default ``"observation"``.
+            action (NestedKey): the action. Default ``"action"``.
+            reward (NestedKey): the reward, read under ``"next"``. Default ``"reward"``.
+            done (NestedKey): end of episode, read under ``"next"``. Default ``"done"``.
+            terminated (NestedKey): read under ``"next"``. Default ``"terminated"``.
+            truncated (NestedKey): read under ``"next"``. Default ``"truncated"``.
+            traj_ids (NestedKey): the collector's trajectory ids.
+                Default ``("collector", "traj_ids")``.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        truncated: NestedKey = "truncated"
+        traj_ids: NestedKey = ("collector", "traj_ids")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        actor_network: TabularPolicy,
+        *,
+        alpha: float = 3.0,
+        nu: float = 0.05,
+        epsilon: float = 0.01,
+        delta: float = 1e-3,
+        gamma: float = 0.99,
+        counting: Counting = "unique",
+        fitness_transform: FitnessTransform = "shift",
+        alpha_scope: AlphaScope = "informative",
+        min_prob: float = 1e-3,
+        stopping: StoppingRule = "patience",
+        window: int = 10,
+        patience: int = 30,
+        min_episodes: int = 1,
+        max_pending_steps: int = 1_000_000,
+    ) -> None:
+        if not isinstance(actor_network, TabularPolicy):
+            raise TypeError(
+                f"actor_network must be a TabularPolicy, got {type(actor_network).__name__}."
+            )
+        _check_range("alpha", alpha, low=0.0, low_open=True)
+        _check_range("nu", nu, low=0.0, high=1.0, low_open=True, high_open=True)
+        _check_range("epsilon", epsilon, low=0.0, high=1.0, low_open=True, high_open=True)
+        _check_range("delta", delta, low=0.0)
+        _check_range("gamma", gamma, low=0.0, high=1.0, low_open=True)
+        _check_choice("counting", counting, ("unique", "occurrence"))
+        _check_choice("fitness_transform", fitness_transform, ("shift", "none"))
+        _check_choice("alpha_scope", alpha_scope, ("informative", "visited"))
+        _check_choice("stopping", stopping, ("patience", "paper", "never"))
+        _check_range(
+            "min_prob", min_prob, low=0.0, high=1.0 / actor_network.n_actions, high_open=True
+        )
+        for name, value in (
+            ("window", window),
+            ("patience", patience),
+            ("min_episodes", min_episodes),
+            ("max_pending_steps", max_pending_steps),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        super().__init__()
+        self.actor_network = actor_network
+        self.alpha, self.nu, self.epsilon, self.delta = float(alpha), float(nu), epsilon, delta
+        self.gamma = float(gamma)
+        self.counting, self.fitness_transform = counting, fitness_transform
+        self.alpha_scope, self.min_prob = alpha_scope, float(min_prob)
+        self.stopping, self.window, self.patience = stopping, window, patience
+        self.min_episodes, self.max_pending_steps = min_episodes, max_pending_steps
+        # steps of episodes not finished yet, in time order per episode
+        self.pending = ReplayBuffer(storage=LazyTensorStorage(max_pending_steps), batch_size=1)
+        # stopping-rule state, as buffers so that checkpoints carry it
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+        self.register_buffer("recent_returns", torch.zeros(window, dtype=torch.float64))
+        self.register_buffer("best_average", torch.tensor(-math.inf, dtype=torch.float64))
+        self.register_buffer("stale_updates", torch.zeros((), dtype=torch.long))
+        self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
+        # next episode id per row, used only when the data carries no trajectory ids
+        self._row_episode_ids: torch.Tensor | None = None
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """ERPO has no value estimator: nothing to forward."""
+
+    @property
+    def should_stop(self) -> bool:
+        """Whether the stopping rule is met (``w <= epsilon`` and no more improvement)."""
+        return bool(self.stop_flag)
+
+    @property
+    def pending_steps(self) -> int:
+        """Number of steps carried over, waiting for their episode to end."""
+        return len(self.pending)
+
+    # ---- episode assembly -------------------------------------------------------------------
+    def _steps(self, batch: TensorDictBase) -> TensorDict:
+        """The compact per-step view ERPO needs, flattened with each row's steps in time order."""
+        keys = self.tensor_keys
+        policy = self.actor_network
+        if batch.batch_dims == 0:
+            raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
+        lead = batch.batch_size
+        done = batch.get(("next", keys.done)).reshape(*lead, -1).any(-1)
+        if keys.traj_ids in batch.keys(True):
+            traj = batch.get(keys.traj_ids).reshape(lead).long()
+        else:
+            traj = self._episode_ids_from_done(done)
+        steps = TensorDict(
+            {
+                "state": policy.state_index(batch.get(keys.observation)).reshape(lead),
+                "action": policy.action_index(batch.get(keys.action)).reshape(lead),
+                "reward": batch.get(("next", keys.reward)).reshape(*lead, -1).sum(-1).double(),
+                "done": done,
+                "traj": traj,
+            },
+            lead,
+        )
+        return steps.reshape(-1)
+
+    def _episode_ids_from_done(self, done: torch.Tensor) -> torch.Tensor:
+        """Episode ids for data without trajectory ids: each row of the last dim is a stream of
+        consecutive steps, a new episode starting after every done; a row's unfinished episode
+        continues in the same row of the next batch."""
+        rows = done.reshape(-1, done.shape[-1]) if done.ndim > 1 else done.reshape(1, -1)
+        n_rows, length = rows.shape
+        if self._row_episode_ids is None or self._row_episode_ids.numel() != n_rows:
+            self._row_episode_ids = torch.arange(n_rows) * (1 << 40)
+        started = torch.cumsum(rows.long(), -1) - rows.long()
+        ids = self._row_episode_ids.unsqueeze(-1) + started
+        self._row_episode_ids = self._row_episode_ids + rows.long().sum(-1)
+        return ids.reshape(done.shape)
+
+    def _complete_episodes(self, steps: TensorDict) -> TensorDict | None:
+        """Joins carried-over steps with new ones; returns the steps of finished episodes and
+        stores the rest for later."""
+        if len(self.pending):
+            steps = torch.cat([self.pending[:], steps])
+        finished_ids = torch.unique(steps["traj"][steps["done"]])
+        finished = torch.isin(steps["traj"], finished_ids)
+        n_complete = finished_ids.numel()
+        waiting = steps[~finished]
+        if n_complete < self.min_episodes:
+            waiting, finished = steps, torch.zeros_like(finished)
+        if waiting.numel() > self.max_pending_steps:
+            raise RuntimeError(
+                f"{waiting.numel()} steps of unfinished episodes exceed max_pending_steps="
+                f"{self.max_pending_steps}: episodes this long need a step cap (TimeLimit) or a "
+                "larger max_pending_steps."
+            )
+        self.pending.empty()
+        if waiting.numel():
+            self.pending.extend(waiting)
+        if not finished.any():
+            return None
+        return steps[finished]
+
+    # ---- the update -------------------------------------------------------------------------
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Runs one ERPO update on a collector batch and returns its metrics."""
+        with torch.no_grad():
+            episodes = self._complete_episodes(self._steps(tensordict))
+            return self._update(episodes)
+
+    def update_from_episodes(self, episodes: TensorDictBase) -> TensorDictBase:
+        """Runs one ERPO update on stored, complete episodes (a logged dataset, a replay buffer's
+        content). Every episode must end with a done step; nothing is carried over.
+
+        Examples:
+            >>> # buffer = ReplayBuffer(storage=LazyTensorStorage(...)) filled by a collector
+            >>> # metrics = loss.update_from_episodes(buffer[:])
+        """
+        with torch.no_grad():
+            steps = self._steps(episodes)
+            ended = torch.unique(steps["traj"][steps["done"]])
+            unfinished = ~torch.isin(steps["traj"], ended)
+            if unfinished.any():
+                raise ValueError(
+                    f"update_from_episodes needs complete episodes; {int(unfinished.sum())} steps "
+                    f"belong to episodes with no done step (trajectory ids "
+                    f"{torch.unique(steps['traj'][unfinished])[:5].tolist()}...)."
+                )
+            return self._update(steps)
+
+    def _update(self, steps: TensorDict | None) -> TensorDict:
+        policy = self.actor_network
+        w = float(policy.w)
+        if steps is None:
+            return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
+        _, episode = torch.unique(steps["traj"], return_inverse=True)
+        n_episodes = int(episode.max()) + 1
+        returns = episode_returns(episode, steps["reward"], n_episodes, self.gamma)
+        fitness = self._fitness(returns)
+        new_pi, n_pairs = replicator_update(
+            policy.pi_new,
+            steps["state"],
+            steps["action"],
+            episode,
+            fitness,
+            alpha=self.alpha,
+            counting=self.counting,
+            alpha_scope=self.alpha_scope,
+            min_prob=self.min_prob,
+        )
+        change = (new_pi - policy.pi_new).abs().sum(-1).max().item()
+        policy.pi_new.copy_(new_pi)
+        policy.set_weight(max(w - self.nu, 0.0))
+        self.updates += 1
+        self._step_stopping_rule(returns.mean().item())
+        return self._metrics(returns, n_episodes, change, w, updated=True, n_pairs=n_pairs)
+
+    def _fitness(self, returns: torch.Tensor) -> torch.Tensor:
+        if self.fitness_transform == "shift":
+            return returns - returns.min()
+        if (returns < 0).any():
+            raise ValueError(
+                f"fitness_transform='none' needs non-negative returns, got {returns.min().item():.4g}; "
+                "use fitness_transform='shift' for environments with negative rewards."
+            )
+        return returns
+
+    def _step_stopping_rule(self, mean_return: float) -> None:
+        previous = self.recent_returns[(self.updates - 2) % self.window].item()
+        self.recent_returns[(self.updates - 1) % self.window] = mean_return
+        w_done = float(self.actor_network.w) <= self.epsilon
+        if self.stopping == "paper":
+            improved = self.updates.item() < 2 or mean_return - previous > self.delta
+            self.stop_flag.fill_(w_done and not improved)
+        elif self.stopping == "patience":
+            n = min(int(self.updates), self.window)
+            average = self.recent_returns[:n].mean()
+            if average > self.best_average + self.delta:
+                self.best_average.copy_(average)
+                self.stale_updates.zero_()
+            else:
+                self.stale_updates += 1
+            self.stop_flag.fill_(
+                w_done and int(self.updates) >= self.window and int(self.stale_updates) >= self.patience
+            )
+
+    def _metrics(self, returns, n_episodes, change, w, *, updated, n_pairs=0) -> TensorDict:
+        pi = self.actor_network.pi_new
+        entropy = -(pi * torch.log(pi.clamp_min(1e-12))).sum(-1).mean()
+        empty = returns.numel() == 0
+        return TensorDict(
+            {
+                "fitness_mean": returns.mean() if not empty else torch.tensor(math.nan),
+                "fitness_min": returns.min() if not empty else torch.tensor(math.nan),
+                "fitness_max": returns.max() if not empty else torch.tensor(math.nan),
+                "episodes": torch.tensor(n_episodes),
+                "pairs_updated": torch.tensor(n_pairs),
+                "w": torch.tensor(w),
+                "entropy": entropy,
+                "change": torch.tensor(change),
+                "updated": torch.tensor(updated),
+                "pending_steps": torch.tensor(len(self.pending)),
+            },
+            [],
+        )
+
+
+def _check_range(name, value, *, low=None, high=None, low_open=False, high_open=False) -> None:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {value!r}.") from None
+    lo_ok = low is None or (value > low if low_open else value >= low)
+    hi_ok = high is None or (value < high if high_open else value <= high)
+    if not (lo_ok and hi_ok and math.isfinite(value)):
+        lo = "" if low is None else ("(" if low_open else "[") + f"{low:g}"
+        hi = "inf)" if high is None else f"{high:g}" + (")" if high_open else "]")
+        raise ValueError(f"{name} must be in {lo or '(-inf'}, {hi}, got {value}.")
+
+
+def _check_choice(name, value, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}.")
