@@ -181,8 +181,8 @@ class ERPOLoss(LossModule):
             ``patience`` updates. Default: ``"patience"``.
         window (int): batches averaged by the patience rule. Default: 10.
         patience (int): updates without improvement before the patience rule stops. Default: 30.
-        min_episodes (int): completed episodes needed for an update; fewer are carried over to the
-            next batch. Default: 1.
+        episodes_per_batch (int): an update waits until at least this many episodes have finished
+            (the paper's episodes per batch); until then they are carried over. Default: 1.
         max_pending_steps (int): capacity of the carry-over buffer. Default: 1,000,000.
 
     Examples:
@@ -248,7 +248,7 @@ class ERPOLoss(LossModule):
         stopping: StoppingRule = "patience",
         window: int = 10,
         patience: int = 30,
-        min_episodes: int = 1,
+        episodes_per_batch: int = 1,
         max_pending_steps: int = 1_000_000,
     ) -> None:
         if not isinstance(actor_network, TabularPolicy):
@@ -270,7 +270,7 @@ class ERPOLoss(LossModule):
         for name, value in (
             ("window", window),
             ("patience", patience),
-            ("min_episodes", min_episodes),
+            ("episodes_per_batch", episodes_per_batch),
             ("max_pending_steps", max_pending_steps),
         ):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -282,7 +282,7 @@ class ERPOLoss(LossModule):
         self.counting, self.fitness_transform = counting, fitness_transform
         self.alpha_scope, self.min_prob = alpha_scope, float(min_prob)
         self.stopping, self.window, self.patience = stopping, window, patience
-        self.min_episodes, self.max_pending_steps = min_episodes, max_pending_steps
+        self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
         # steps of episodes not finished yet, in time order per episode
         self.pending = ReplayBuffer(storage=LazyTensorStorage(max_pending_steps), batch_size=1)
         # stopping-rule state, as buffers so that checkpoints carry it
@@ -354,16 +354,16 @@ class ERPOLoss(LossModule):
         finished = torch.isin(steps["traj"], finished_ids)
         n_complete = finished_ids.numel()
         waiting = steps[~finished]
-        if n_complete < self.min_episodes:
+        if n_complete < self.episodes_per_batch:
             waiting, finished = steps, torch.zeros_like(finished)
-        if waiting.numel() > self.max_pending_steps:
+        if waiting.shape[0] > self.max_pending_steps:
             raise RuntimeError(
-                f"{waiting.numel()} steps of unfinished episodes exceed max_pending_steps="
+                f"{waiting.shape[0]} steps of unfinished episodes exceed max_pending_steps="
                 f"{self.max_pending_steps}: episodes this long need a step cap (TimeLimit) or a "
                 "larger max_pending_steps."
             )
         self.pending.empty()
-        if waiting.numel():
+        if waiting.shape[0]:
             self.pending.extend(waiting)
         if not finished.any():
             return None

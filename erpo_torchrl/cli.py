@@ -1,0 +1,109 @@
+"""The ``erpo`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["main"]
+
+
+def _train(args: argparse.Namespace) -> int:
+    from erpo_torchrl.configs import default_config
+    from erpo_torchrl.envs import get_level
+    from erpo_torchrl.run import adapt, make_logger
+
+    try:
+        spec = get_level(args.env_id)
+    except KeyError as err:
+        print(f"erpo train: {err.args[0]}", file=sys.stderr)
+        return 2
+    config = default_config(spec.family).replace(
+        total_frames=args.total_frames,
+        frames_per_batch=args.frames_per_batch,
+        episodes_per_batch=args.episodes_per_batch,
+        w=args.w,
+        alpha=args.alpha,
+        nu=args.nu,
+        epsilon=args.epsilon,
+        counting=args.counting,
+        fitness_transform=args.fitness_transform,
+        alpha_scope=args.alpha_scope,
+        min_prob=args.min_prob,
+        stopping=args.stopping,
+    )
+    name = f"erpo_{spec.family}_L{spec.level}_seed{args.seed}"
+    try:
+        logger = make_logger(args.logger, args.log_dir, name)
+        result = adapt(
+            args.env_id,
+            seed=args.seed,
+            config=config,
+            logger=logger,
+            num_workers=args.num_workers,
+            checkpoint_path=args.checkpoint,
+            progress_bar=args.progress,
+        )
+    except (ValueError, TypeError) as err:
+        print(f"erpo train: {err}", file=sys.stderr)
+        return 2
+    result.pop("policy")
+    if args.json:
+        print(json.dumps(result))
+    else:
+        ftc = result["frames_to_converge"]
+        print(
+            f"{result['env']}  seed {result['seed']}: "
+            f"{'converged' if result['converged'] else 'NOT converged'} "
+            f"(greedy return {result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, "
+            f"base policy {result['base_return']:.4f}, training policy {result['final_return']:.4f})\n"
+            f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}, "
+            f"{result['updates']} updates, stopped by the {result['stopped_by']}, "
+            f"{result['wall_s']:.1f} s"
+        )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="erpo", description="Evolutionary Robust Policy Optimization on TorchRL."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser(
+        "train",
+        help="adapt the family's base policy to ENV_ID with ERPO",
+        description="Adapts the base policy of ENV_ID's family (value iteration on level 0) to "
+        "ENV_ID with ERPO; every return printed is exact, computed on the level's tabular model.",
+    )
+    train.add_argument("env_id", help="e.g. erpo/FrozenLake-L2-v0")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--total-frames", type=int, help="frame budget (default 250000)")
+    train.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    train.add_argument("--frames-per-batch", type=int)
+    train.add_argument("--episodes-per-batch", type=int)
+    train.add_argument("--w", type=float, help="initial weight of the base policy")
+    train.add_argument("--alpha", type=float)
+    train.add_argument("--nu", type=float, help="decrease of w per update")
+    train.add_argument("--epsilon", type=float)
+    train.add_argument("--counting", choices=("unique", "occurrence"))
+    train.add_argument("--fitness-transform", choices=("shift", "none"))
+    train.add_argument("--alpha-scope", choices=("informative", "visited"))
+    train.add_argument("--min-prob", type=float)
+    train.add_argument("--stopping", choices=("patience", "paper", "never"))
+    train.add_argument("--num-workers", type=int, default=1, help="collector processes")
+    train.add_argument("--logger", choices=("csv", "tensorboard", "none"), default="none")
+    train.add_argument("--log-dir", default="runs")
+    train.add_argument("--checkpoint", help="save a torchrl checkpoint to this directory")
+    train.add_argument("--progress", action="store_true", help="show a progress bar")
+    train.set_defaults(func=_train)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Hyperparameters of ERPO runs, with per-family defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+__all__ = ["ERPOConfig", "default_config"]
+
+
+@dataclass
+class ERPOConfig:
+    """Everything an ERPO run needs besides the environment id and the seed.
+
+    The objective's options are documented in :class:`~erpo_torchrl.objectives.ERPOLoss` and
+    ``docs/algorithm.md``.
+    """
+
+    total_frames: int = 250_000
+    frames_per_batch: int = 100
+    episodes_per_batch: int = 30
+    w: float = 0.2
+    alpha: float = 3.0
+    nu: float = 0.05
+    epsilon: float = 0.01
+    delta: float = 1e-3
+    counting: str = "unique"
+    fitness_transform: str = "shift"
+    alpha_scope: str = "informative"
+    min_prob: float = 1e-3
+    stopping: str = "patience"
+    window: int = 10
+    patience: int = 30
+
+    def loss_kwargs(self) -> dict:
+        """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss` (all but the
+        discount, which is the environment's)."""
+        names = (
+            "alpha",
+            "nu",
+            "epsilon",
+            "delta",
+            "counting",
+            "fitness_transform",
+            "alpha_scope",
+            "min_prob",
+            "stopping",
+            "window",
+            "patience",
+            "episodes_per_batch",
+        )
+        return {name: getattr(self, name) for name in names}
+
+    def replace(self, **changes) -> ERPOConfig:
+        """A copy with some fields changed (``None`` values are ignored)."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+# The paper's appendix values (episodes per batch, w, epsilon, alpha, nu) per family.
+_FAMILY_DEFAULTS: dict[str, dict] = {
+    "FrozenLake": dict(episodes_per_batch=30, w=0.2, epsilon=0.01, alpha=3.0, nu=0.05),
+    "FrozenLakeSlippery": dict(episodes_per_batch=30, w=0.2, epsilon=0.01, alpha=3.0, nu=0.05),
+}
+
+
+def default_config(family: str) -> ERPOConfig:
+    """The default configuration of a family (the paper's values where it gives them)."""
+    return ERPOConfig(**_FAMILY_DEFAULTS.get(family, {}))

@@ -1,0 +1,125 @@
+"""The main job: adapt the base policy of a family to one of its levels with ERPO."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import GymEnv
+from torchrl.record.loggers import Logger
+
+from erpo_torchrl.configs import ERPOConfig, default_config
+from erpo_torchrl.envs import base_policy, get_level, tabular_model
+from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.tabular import evaluate_policy
+from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
+
+__all__ = ["adapt", "make_logger"]
+
+
+def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
+    """A TorchRL logger: ``"csv"``, ``"tensorboard"`` or ``None`` (no logging)."""
+    if kind is None or kind == "none":
+        return None
+    if kind == "csv":
+        from torchrl.record.loggers.csv import CSVLogger
+
+        return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+    if kind == "tensorboard":
+        from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+        return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+    raise ValueError(f"logger must be one of 'csv', 'tensorboard', 'none', got {kind!r}.")
+
+
+def adapt(
+    env_id: str,
+    *,
+    seed: int = 0,
+    config: ERPOConfig | None = None,
+    logger: Logger | None = None,
+    num_workers: int = 1,
+    checkpoint_path: str | Path | None = None,
+    progress_bar: bool = False,
+) -> dict:
+    """Adapts the base policy of ``env_id``'s family (value iteration on level 0) to ``env_id``.
+
+    Collection runs through TorchRL's ``Collector`` over ``GymEnv`` (``MultiSyncCollector`` with
+    ``num_workers > 1``); every number of the result is computed exactly on the level's tabular
+    model.
+
+    Returns:
+        A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
+        ``final_return`` (the training policy), ``greedy_return`` (its greedy policy),
+        ``optimal_return`` (V*), ``base_return`` (the base policy), ``converged``, ``updates``,
+        ``stopped_by``, ``config`` and ``policy`` (the adapted TabularPolicy).
+
+    Examples:
+        >>> from erpo_torchrl.configs import ERPOConfig
+        >>> from erpo_torchrl.run import adapt
+        >>> result = adapt("erpo/FrozenLake-L1-v0", config=ERPOConfig(total_frames=1_000))
+        >>> result["frames"] >= 1_000, result["optimal_return"] > result["base_return"]
+        (True, True)
+    """
+    spec = get_level(env_id)
+    config = config if config is not None else default_config(spec.family)
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
+    model = tabular_model(env_id)
+    pi_star = base_policy(env_id)
+    torch.manual_seed(seed)
+
+    def make_env():
+        return GymEnv(env_id)
+
+    policy = TabularPolicy.from_env(make_env(), pi_star=pi_star, w=config.w)
+    loss = ERPOLoss(policy, gamma=spec.gamma, **config.loss_kwargs())
+    if num_workers == 1:
+        collector = Collector(
+            make_env, policy, frames_per_batch=config.frames_per_batch, total_frames=-1
+        )
+    else:
+        collector = MultiSyncCollector(
+            [make_env] * num_workers,
+            policy,
+            frames_per_batch=config.frames_per_batch,
+            total_frames=-1,
+        )
+    evaluation = ExactEvaluation(model, policy.training_policy)
+    trainer = ERPOTrainer(
+        collector=collector,
+        total_frames=config.total_frames,
+        loss_module=loss,
+        logger=logger,
+        progress_bar=progress_bar,
+        seed=seed,
+        save_trainer_file=checkpoint_path,
+        hooks=[evaluation],
+    )
+    start = time.perf_counter()
+    trainer.train()
+    wall_s = time.perf_counter() - start
+
+    final = evaluation.evaluate(trainer.collected_frames)
+    return {
+        "env": env_id,
+        "algo": "erpo",
+        "seed": seed,
+        "frames": int(trainer.collected_frames),
+        "frames_to_converge": evaluation.frames_to_converge,
+        "wall_s": round(wall_s, 3),
+        "final_return": final["return"],
+        "greedy_return": final["greedy_return"],
+        "optimal_return": evaluation.optimal_return,
+        "base_return": evaluate_policy(model, pi_star),
+        "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
+        "updates": int(loss.updates),
+        "stopped_by": "stopping rule" if loss.should_stop else "frame budget",
+        "gamma": spec.gamma,
+        "max_steps": spec.max_steps,
+        "config": vars(config),
+        "policy": policy,
+    }

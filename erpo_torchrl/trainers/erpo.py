@@ -1,0 +1,154 @@
+"""ERPOTrainer: TorchRL's Trainer loop driving the loss-free ERPO objective."""
+
+from __future__ import annotations
+
+import pathlib
+from functools import partial
+from typing import Any
+
+from tensordict import TensorDict, TensorDictBase
+from torchrl.checkpoint import Checkpoint
+from torchrl.collectors import BaseCollector
+from torchrl.record.loggers import Logger
+from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
+
+from erpo_torchrl.objectives.erpo import ERPOLoss
+
+__all__ = ["ERPOOptimizationStepper", "ERPOTrainer"]
+
+
+class ERPOOptimizationStepper(OptimizationStepper):
+    """One ERPO update per collected batch: no optimizer, no backward pass.
+
+    The objective updates its table in place and returns metrics; when its stopping rule is met
+    the stepper asks the trainer to stop at the end of the current batch.
+    """
+
+    def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        metrics = trainer.compute_loss(sub_batch)
+        if trainer.loss_module.should_stop:
+            trainer.request_stop("ERPO stopping rule met")
+        return metrics
+
+
+class ERPOTrainer(Trainer):
+    """The ERPO trainer, beside TorchRL's PPOTrainer, DQNTrainer and A2CTrainer.
+
+    Each collected batch goes to :class:`~erpo_torchrl.objectives.ERPOLoss` once (through
+    :class:`ERPOOptimizationStepper`), then the policy's table (``pi_star``, ``pi_new``, ``w``)
+    is pushed to the collector with TorchRL's :class:`~torchrl.trainers.UpdateWeights` (also
+    once before the first batch, so that workers in other processes start from the trainer's
+    table). Training ends on the objective's stopping rule or when ``total_frames`` are
+    collected.
+
+    Keyword Args:
+        collector (BaseCollector): a TorchRL collector running the objective's ``actor_network``
+            (or a copy of it) on the new environment.
+        total_frames (int): frame budget.
+        loss_module (ERPOLoss): the objective.
+        logger (Logger, optional): a TorchRL logger (``CSVLogger``, ``TensorboardLogger``, ...).
+        progress_bar (bool): show a tqdm progress bar. Default: True.
+        seed (int, optional): seeds torch, numpy and the collector.
+        log_interval (int): frames between two writes of a metric to the logger. Default: 0
+            (every batch).
+        checkpoint (Checkpoint, optional): a ``torchrl.checkpoint.Checkpoint``; with
+            ``save_trainer_file`` the trainer saves there every ``save_trainer_interval`` frames
+            and at the end.
+        save_trainer_file (str or Path, optional): where to save the checkpoint.
+        save_trainer_interval (int): frames between two saves. Default: 10,000.
+        weight_update_map (dict, optional): for collectors configured with weight sync schemes,
+            the map from scheme destinations to trainer paths, as in TorchRL's on-policy trainers.
+            Default ``{"policy": "loss_module.actor_network"}`` when the collector has schemes.
+        hooks (list, optional): more trainer hooks, each with a ``register(trainer)`` method
+            (e.g. :class:`~erpo_torchrl.trainers.ExactEvaluation`).
+
+    Examples:
+        >>> import erpo_torchrl  # registers erpo/FrozenLake-L<k>-v0
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl.envs import GymEnv
+        >>> from erpo_torchrl.envs import base_policy
+        >>> from erpo_torchrl.modules import TabularPolicy
+        >>> from erpo_torchrl.objectives import ERPOLoss
+        >>> from erpo_torchrl.trainers import ERPOTrainer
+        >>> env_id = "erpo/FrozenLake-L1-v0"
+        >>> policy = TabularPolicy.from_env(GymEnv(env_id), pi_star=base_policy(env_id), w=0.2)
+        >>> collector = Collector(lambda: GymEnv(env_id), policy, frames_per_batch=200,
+        ...                       total_frames=2_000)
+        >>> trainer = ERPOTrainer(collector=collector, total_frames=2_000,
+        ...                       loss_module=ERPOLoss(policy), progress_bar=False, seed=0)
+        >>> trainer.train()
+        >>> int(trainer.loss_module.updates) > 0
+        True
+    """
+
+    def __init__(
+        self,
+        *,
+        collector: BaseCollector,
+        total_frames: int,
+        loss_module: ERPOLoss,
+        logger: Logger | None = None,
+        progress_bar: bool = True,
+        seed: int | None = None,
+        log_interval: int = 0,
+        checkpoint: Checkpoint | None = None,
+        save_trainer_file: str | pathlib.Path | None = None,
+        save_trainer_interval: int = 10_000,
+        weight_update_map: dict[str, str] | None = None,
+        hooks: list[Any] | None = None,
+    ) -> None:
+        if not isinstance(loss_module, ERPOLoss):
+            raise TypeError(f"loss_module must be an ERPOLoss, got {type(loss_module).__name__}.")
+        if isinstance(total_frames, bool) or not isinstance(total_frames, int) or total_frames < 1:
+            raise ValueError(f"total_frames must be a positive integer, got {total_frames!r}.")
+        if save_trainer_file is not None and checkpoint is None:
+            checkpoint = Checkpoint()
+        super().__init__(
+            collector=collector,
+            total_frames=total_frames,
+            frame_skip=1,
+            optim_steps_per_batch=1,
+            loss_module=loss_module,
+            optimizer=None,
+            optimization_stepper=ERPOOptimizationStepper(),
+            logger=logger,
+            progress_bar=progress_bar,
+            seed=seed,
+            log_interval=log_interval,
+            checkpoint=checkpoint,
+            save_trainer_file=save_trainer_file,
+            save_trainer_interval=save_trainer_interval,
+        )
+        schemes = getattr(collector, "_weight_sync_schemes", None)
+        if schemes:
+            update_weights = UpdateWeights(
+                collector,
+                1,
+                weight_update_map=weight_update_map or {"policy": "loss_module.actor_network"},
+                trainer=self,
+            )
+        else:
+            update_weights = UpdateWeights(
+                collector,
+                1,
+                policy_weights_getter=partial(TensorDict.from_module, loss_module.actor_network),
+            )
+        self.register_op("post_steps", update_weights)
+        # workers in other processes hold a copy of the policy: start them from our table
+        self.register_op("setup", update_weights)
+        self.register_op("pre_steps_log", self._log_batch_reward)
+        for hook in hooks or ():
+            hook.register(self)
+
+    @staticmethod
+    def _log_batch_reward(batch: TensorDictBase) -> dict[str, float]:
+        done = batch.get(("next", "done"))
+        return {
+            "reward": batch.get(("next", "reward")).float().mean().item(),
+            "episodes_done": int(done.sum()),
+        }
+
+    @property
+    def policy(self):
+        """The trained :class:`~erpo_torchrl.modules.TabularPolicy`."""
+        return self.loss_module.actor_network

@@ -1,0 +1,208 @@
+"""ERPOLoss: episode assembly across batches, fitness transforms, schedule, stopping, validation."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.objectives import ERPOLoss, replicator_update
+
+from helpers import batch
+
+
+def make_policy(n_states=3, n_actions=2, **kwargs):
+    return TabularPolicy(
+        n_states, n_actions, observation_encoding="categorical", action_encoding="categorical",
+        **kwargs,
+    )
+
+
+def test_loss_has_no_trainable_parameters_and_returns_metrics_only():
+    loss = ERPOLoss(make_policy())
+    assert list(loss.parameters()) == []
+    out = loss(batch([0, 1], [0, 1], [0.0, 1.0], [False, True], traj_ids=[0, 0]))
+    assert not any(key.startswith("loss") for key in out.keys())
+    for key in ("fitness_mean", "fitness_min", "fitness_max", "episodes", "pairs_updated", "w",
+                "entropy", "change"):
+        assert key in out.keys()
+    assert not out["fitness_mean"].requires_grad
+
+
+def test_cut_episode_is_carried_over_and_counted_once():
+    policy = make_policy()
+    loss = ERPOLoss(policy, alpha=1.0, fitness_transform="none", min_prob=0.0, gamma=0.5)
+    # batch 1: episode 7 ends (state 0, action 0, reward 0), episode 8 is cut after one step
+    first = loss(batch([0, 1], [0, 1], [0.0, 0.0], [True, False], traj_ids=[7, 8]))
+    assert int(first["episodes"]) == 1
+    assert loss.pending_steps == 1
+    # batch 2: episode 8 ends with reward 1 at its second step -> return 0.5 * 1
+    second = loss(batch([2, 0], [1, 0], [1.0, 0.0], [True, False], traj_ids=[8, 9]))
+    assert int(second["episodes"]) == 1  # only episode 8: episode 7 was used already
+    assert float(second["fitness_max"]) == pytest.approx(0.5)  # both halves, discounted once
+    assert loss.pending_steps == 1  # episode 9 waits
+    # the update saw the whole of episode 8: states 1 and 2 got ratio 1 (their only episode)
+    assert int(second["pairs_updated"]) == 2
+
+
+def test_batch_in_n_by_t_layout_equals_its_flat_version():
+    states = torch.tensor([[0, 1, 2], [0, 0, 1]])
+    actions = torch.tensor([[1, 1, 0], [0, 1, 1]])
+    rewards = torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.5]])
+    dones = torch.tensor([[False, False, True], [False, True, True]])
+    traj = torch.tensor([[0, 0, 0], [1, 1, 2]])
+    td = TensorDict({
+        "observation": states, "action": actions, ("collector", "traj_ids"): traj,
+        "next": {"reward": rewards.unsqueeze(-1), "done": dones.unsqueeze(-1),
+                 "terminated": dones.unsqueeze(-1), "truncated": torch.zeros_like(dones).unsqueeze(-1)},
+    }, [2, 3])
+    a, b = make_policy(), make_policy()
+    ERPOLoss(a, alpha=2.0)(td)
+    ERPOLoss(b, alpha=2.0)(td.reshape(-1))
+    torch.testing.assert_close(a.pi_new, b.pi_new)
+    assert not torch.equal(a.pi_new, make_policy().pi_new)
+
+
+def test_without_trajectory_ids_rows_continue_across_batches():
+    td1 = TensorDict({
+        "observation": torch.tensor([[0, 1], [1, 2]]), "action": torch.tensor([[0, 0], [1, 1]]),
+        "next": {"reward": torch.tensor([[[0.0], [0.0]], [[0.0], [1.0]]]),
+                 "done": torch.tensor([[[False], [False]], [[False], [True]]])},
+    }, [2, 2])
+    td2 = TensorDict({
+        "observation": torch.tensor([[2], [0]]), "action": torch.tensor([[1], [0]]),
+        "next": {"reward": torch.tensor([[[1.0]], [[0.0]]]),
+                 "done": torch.tensor([[[True]], [[False]]])},
+    }, [2, 1])
+    loss = ERPOLoss(make_policy(), fitness_transform="none", gamma=1.0)
+    assert int(loss(td1)["episodes"]) == 1  # row 1 ended; row 0 continues
+    out = loss(td2)
+    assert int(out["episodes"]) == 1 and float(out["fitness_max"]) == 1.0
+    assert loss.pending_steps == 1
+
+
+def test_update_waits_for_episodes_per_batch():
+    loss = ERPOLoss(make_policy(), episodes_per_batch=2)
+    out = loss(batch([0], [0], [1.0], [True], traj_ids=[0]))
+    assert int(out["episodes"]) == 0 and not bool(out["updated"])
+    assert loss.pending_steps == 1 and float(loss.actor_network.w) == 0.0
+    out = loss(batch([1], [1], [0.0], [True], traj_ids=[1]))
+    assert int(out["episodes"]) == 2 and bool(out["updated"]) and loss.pending_steps == 0
+
+
+def test_update_equals_the_functional_rule_on_the_training_batch():
+    policy = make_policy()
+    loss = ERPOLoss(policy, alpha=2.0, fitness_transform="none", min_prob=0.0, gamma=1.0)
+    loss(batch([0, 1, 0, 2], [0, 1, 1, 0], [0.0, 3.0, 1.0, 0.0], [False, True, True, True],
+               traj_ids=[0, 0, 1, 2]))
+    expected, _ = replicator_update(
+        torch.full((3, 2), 0.5), torch.tensor([0, 1, 0, 2]), torch.tensor([0, 1, 1, 0]),
+        torch.tensor([0, 0, 1, 2]), torch.tensor([3.0, 1.0, 0.0], dtype=torch.float64), alpha=2.0,
+    )
+    torch.testing.assert_close(policy.pi_new, expected)
+
+
+def test_negative_rewards_are_shifted_and_refused_untransformed():
+    data = batch([0, 0], [0, 1], [-1.0, -3.0], [True, True], traj_ids=[0, 1])
+    policy = make_policy()
+    out = ERPOLoss(policy, alpha=1.0, min_prob=0.0)(data)  # shift: fitness [2, 0]
+    assert float(out["fitness_min"]) == -3.0
+    torch.testing.assert_close(policy.pi_new[0], torch.tensor([1.0, 0.0]))
+    with pytest.raises(ValueError, match=r"non-negative returns.*-3"):
+        ERPOLoss(make_policy(), fitness_transform="none")(data)
+
+
+@pytest.mark.parametrize("rewards", [[0.0, 0.0, 0.0], [-2.0, -2.0, -2.0], [-5.0, 0.0, -100.0]])
+def test_rows_stay_distributions_under_zero_and_negative_fitness(rewards):
+    policy = make_policy()
+    loss = ERPOLoss(policy, alpha=3.0)
+    for _ in range(3):
+        loss(batch([0, 1, 2], [0, 1, 1], rewards, [True, True, True], traj_ids=[0, 1, 2]))
+        loss.pending.empty()
+    assert torch.isfinite(policy.pi_new).all()
+    torch.testing.assert_close(policy.pi_new.sum(-1), torch.ones(3))
+
+
+def test_w_decreases_by_nu_and_stops_at_zero():
+    policy = make_policy(w=0.12)
+    loss = ERPOLoss(policy, nu=0.05)
+    seen = []
+    for i in range(4):
+        loss(batch([0], [0], [1.0], [True], traj_ids=[i]))
+        seen.append(round(float(policy.w), 6))
+    assert seen == [0.07, 0.02, 0.0, 0.0]
+
+
+def test_paper_stopping_rule_stops_when_w_is_low_and_returns_stall():
+    loss = ERPOLoss(make_policy(w=0.1), nu=0.05, epsilon=0.01, stopping="paper", delta=0.0)
+    stops = []
+    for i, r in enumerate([0.0, 1.0, 1.0, 1.0]):
+        loss(batch([0], [0], [r], [True], traj_ids=[i]))
+        stops.append(loss.should_stop)
+    # w: 0.05, 0.0, 0.0, 0.0; returns 0 -> 1 improves, then 1 -> 1 does not
+    assert stops == [False, False, True, True]
+
+
+def test_patience_rule_waits_for_a_stale_moving_average():
+    loss = ERPOLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
+    stops = []
+    for i in range(6):
+        loss(batch([0], [0], [1.0], [True], traj_ids=[i]))
+        stops.append(loss.should_stop)
+    assert stops == [False, False, False, True, True, True]
+    never = ERPOLoss(make_policy(w=0.0), stopping="never")
+    for i in range(6):
+        never(batch([0], [0], [1.0], [True], traj_ids=[i]))
+    assert not never.should_stop
+
+
+def test_update_from_stored_episodes():
+    policy = make_policy()
+    loss = ERPOLoss(policy, alpha=1.0, min_prob=0.0)
+    out = loss.update_from_episodes(
+        batch([0, 0], [0, 1], [1.0, 0.0], [True, True], traj_ids=[3, 4])
+    )
+    assert int(out["episodes"]) == 2
+    torch.testing.assert_close(policy.pi_new[0], torch.tensor([1.0, 0.0]))
+    with pytest.raises(ValueError, match="complete episodes"):
+        loss.update_from_episodes(batch([0, 1], [0, 0], [0.0, 0.0], [True, False], traj_ids=[5, 6]))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(alpha=0.0), r"alpha must be in \(0, inf\), got 0.0"),
+        (dict(alpha=-1.0), r"alpha must be in \(0, inf\), got -1.0"),
+        (dict(nu=0.0), r"nu must be in \(0, 1\), got 0.0"),
+        (dict(nu=1.5), r"nu must be in \(0, 1\), got 1.5"),
+        (dict(epsilon=0.0), r"epsilon must be in \(0, 1\), got 0.0"),
+        (dict(epsilon=1.0), r"epsilon must be in \(0, 1\), got 1.0"),
+        (dict(gamma=0.0), r"gamma must be in \(0, 1\], got 0.0"),
+        (dict(min_prob=0.5), r"min_prob must be in \[0, 0.5\), got 0.5"),
+        (dict(counting="twice"), r"counting must be one of \('unique', 'occurrence'\), got 'twice'"),
+        (dict(fitness_transform="rank"), r"fitness_transform must be one of"),
+        (dict(stopping="soon"), r"stopping must be one of"),
+        (dict(episodes_per_batch=0), r"episodes_per_batch must be a positive integer, got 0"),
+    ],
+)
+def test_bad_hyperparameters_are_refused_with_the_value_and_the_range(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ERPOLoss(make_policy(), **kwargs)
+
+
+@pytest.mark.parametrize("w", [-0.1, 1.5])
+def test_w_outside_the_unit_interval_is_refused(w):
+    with pytest.raises(ValueError, match=rf"w must be in \[0, 1\], got {w}"):
+        make_policy(w=w)
+
+
+def test_keys_are_configurable():
+    policy = TabularPolicy(2, 2, observation_encoding="categorical", action_encoding="categorical",
+                           observation_key="obs", action_key="act")
+    loss = ERPOLoss(policy, alpha=1.0, min_prob=0.0)
+    loss.set_keys(observation="obs", action="act", traj_ids="episode")
+    td = batch([0, 0], [0, 1], [1.0, 0.0], [True, True])
+    td.rename_key_("observation", "obs")
+    td.rename_key_("action", "act")
+    td["episode"] = torch.tensor([0, 1])
+    assert int(loss(td)["episodes"]) == 2
+    torch.testing.assert_close(policy.pi_new[0], torch.tensor([1.0, 0.0]))
