@@ -79,7 +79,11 @@ def adapt(
     loss = ERPOLoss(policy, gamma=spec.gamma, **config.loss_kwargs())
     if num_workers == 1:
         collector = Collector(
-            make_env, policy, frames_per_batch=config.frames_per_batch, total_frames=-1
+            make_env,
+            policy,
+            frames_per_batch=config.frames_per_batch,
+            total_frames=-1,
+            auto_register_policy_transforms=False,  # a tabular policy needs no env transform
         )
     else:
         collector = MultiSyncCollector(
@@ -87,6 +91,7 @@ def adapt(
             policy,
             frames_per_batch=config.frames_per_batch,
             total_frames=-1,
+            auto_register_policy_transforms=False,
         )
     evaluation = ExactEvaluation(model, policy.training_policy)
     trainer = ERPOTrainer(

@@ -1,0 +1,353 @@
+"""A batched TorchRL environment that simulates a finite MDP from its exact tabular model.
+
+:class:`TabularEnv` runs ``num_envs`` independent copies of a :class:`~erpo_torchrl.tabular.TabularModel`
+as one TorchRL env with ``batch_size=[num_envs]``. Its specs are those that
+:class:`torchrl.envs.GymEnv` gives for the gymnasium toy-text env the model was read from, so a policy
+written for one runs unchanged on the other, but a step costs a few vectorised tensor operations for
+all copies together instead of one Python call per copy.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, OneHot, Unbounded
+from torchrl.envs import EnvBase
+
+from erpo_torchrl.envs.registry import tabular_model
+from erpo_torchrl.tabular import TabularModel
+
+__all__ = ["TabularEnv", "make_tabular_env"]
+
+
+def _outcome_table(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The nonzero outcomes of each row of ``probs`` [R, S], most probable first, padded to K.
+
+    Returns ``(index [R, K], thresholds [R, K - 1])``. Outcome ``k`` of a row is drawn for a
+    uniform ``u`` when exactly ``k`` thresholds are ``<= u``. The thresholds are the cumulative
+    probabilities of the first ``K - 1`` outcomes; the last real outcome of a row takes whatever
+    rounding leaves over, and the thresholds past it are ``inf`` so that padding is never drawn.
+    """
+    nonzero = probs > 0
+    k = max(int(nonzero.sum(-1).max()), 1)
+    top, index = probs.topk(k, dim=-1, sorted=True)
+    counts = (top > 0).sum(-1, keepdim=True)
+    cumulative = top.cumsum(-1)[:, :-1]
+    position = torch.arange(k - 1).expand_as(cumulative)
+    thresholds = torch.where(position < counts - 1, cumulative, torch.inf)
+    return index, thresholds
+
+
+class TabularEnv(EnvBase):
+    """``num_envs`` independent copies of a finite MDP, stepped together.
+
+    Each copy holds a state index and a step count. A step draws the next state of every copy at
+    once: the outcomes of every ``(s, a)`` with nonzero probability are precomputed into a padded
+    table of width ``K`` (the most next states any ``(s, a)`` can lead to), so a draw is one
+    uniform per copy compared against ``K - 1`` cumulative probabilities, whatever the number of
+    states. The reward and the terminated flag of the drawn ``(s, a, s')`` come from the same
+    table. A copy that reaches ``model.max_steps`` steps without terminating is truncated. Each
+    step writes fresh output tensors: TorchRL collectors keep references to the tensordicts of
+    every step, so nothing handed out is ever written to again.
+
+    Specs are those of :class:`torchrl.envs.GymEnv` for a gymnasium ``Discrete`` observation and
+    action space, with a leading batch dimension ``num_envs``: ``"observation"`` is
+    ``OneHot(n=S)`` (``int64``) and ``"action"`` ``OneHot(n=A)``, or both are scalar
+    ``Categorical`` when ``categorical_encoding=True`` (``GymEnv(...,
+    categorical_action_encoding=True)``); ``"reward"`` is ``float32`` of shape ``[1]``;
+    ``"done"``, ``"terminated"`` and ``"truncated"`` are ``bool`` of shape ``[1]``.
+
+    Resets honor TorchRL's partial ``"_reset"`` mask, so collectors restart only the copies that
+    are done (``step_and_maybe_reset``). Start states are drawn from ``model.start``. All draws use
+    a private :class:`torch.Generator` on the env's device, seeded by ``seed`` or
+    :meth:`set_seed`: two envs with the same seed fed the same actions produce the same
+    trajectories.
+
+    .. note:: gymnasium's ``TimeLimit`` flags ``truncated`` on the last allowed step even when
+        that step also terminates; here ``truncated`` is only set on copies that did not
+        terminate, so ``terminated`` and ``truncated`` never hold together.
+
+    Args:
+        model (TabularModel): the MDP to simulate.
+
+    Keyword Args:
+        num_envs (int): number of independent copies (the batch size). Default: 1.
+        device (torch.device or str): where the tables, the state and all outputs live.
+            Default: ``"cpu"``.
+        categorical_encoding (bool): encode observations and actions as scalar indices instead
+            of one-hot vectors. Default: ``False``.
+        seed (int, optional): seed of the env's generator. Default: ``None`` (a nondeterministic
+            seed from the global torch generator).
+
+    Examples:
+        >>> import torch
+        >>> import erpo_torchrl
+        >>> from erpo_torchrl.envs.tabular_env import make_tabular_env
+        >>> env = make_tabular_env("erpo/FrozenLake-L1-v0", num_envs=4, seed=0,
+        ...                        categorical_encoding=True)
+        >>> td = env.reset()
+        >>> td["observation"]
+        tensor([0, 0, 0, 0])
+        >>> td["action"] = torch.tensor([1, 2, 1, 2])  # down, right
+        >>> env.step(td)["next", "observation"]
+        tensor([10,  1, 10,  1])
+    """
+
+    def __init__(
+        self,
+        model: TabularModel,
+        *,
+        num_envs: int = 1,
+        device: torch.device | str = "cpu",
+        categorical_encoding: bool = False,
+        seed: int | None = None,
+    ) -> None:
+        if not isinstance(model, TabularModel):
+            raise TypeError(f"model must be a TabularModel, got {type(model).__name__}.")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}.")
+        if not isinstance(categorical_encoding, bool):
+            raise ValueError(
+                f"categorical_encoding must be True or False, got {categorical_encoding!r}."
+            )
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise ValueError(f"seed must be an integer or None, got {seed!r}.")
+        try:
+            device = torch.device(device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(
+                f"device must be a torch.device or a device string such as 'cpu' or 'cuda', "
+                f"got {device!r}."
+            ) from err
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        device = self.device
+        self.model = model
+        self.num_envs = num_envs
+        self.categorical_encoding = categorical_encoding
+        self.n_states, self.n_actions = model.n_states, model.n_actions
+        self.max_steps = model.max_steps
+        self._make_tables(model, device)
+        self._make_specs()
+        self._generator = torch.Generator(device=device)
+        self._set_seed(seed)
+        # Per-copy state; replaced (never written in place) at every step and reset.
+        self._state = torch.zeros(num_envs, dtype=torch.int64, device=device)
+        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=device)
+
+    def _make_tables(self, model: TabularModel, device: torch.device) -> None:
+        S, A = self.n_states, self.n_actions
+        P = model.transitions.detach().to("cpu", torch.float64).reshape(S * A, S)
+        index, thresholds = _outcome_table(P)
+        rows = torch.arange(S * A).unsqueeze(-1)
+        rewards = model.rewards.detach().to("cpu", torch.float64).reshape(S * A, S)[rows, index]
+        terminated = model.terminated.detach().to("cpu").reshape(S * A, S)[rows, index]
+        self.n_outcomes = index.shape[-1]
+        # Flat [S * A * K] tables: one gather at (s * A + a) * K + k reads an outcome.
+        self._next_state = index.reshape(-1).to(device)
+        self._reward = rewards.reshape(-1).to(device, torch.float32)
+        self._terminated = terminated.reshape(-1).to(device, torch.bool)
+        self._thresholds = thresholds.to(device, torch.float32)
+        start_index, start_thresholds = _outcome_table(
+            model.start.detach().to("cpu", torch.float64).unsqueeze(0)
+        )
+        self._start_state = start_index.reshape(-1).to(device)
+        self._start_thresholds = start_thresholds.to(device, torch.float32)
+        # Row s of the identity is the one-hot observation of state s.
+        self._one_hot = torch.eye(S, dtype=torch.int64, device=device)
+
+    def _make_specs(self) -> None:
+        N, S, A, device = self.num_envs, self.n_states, self.n_actions, self.device
+        if self.categorical_encoding:
+            observation = Categorical(S, shape=(N,), dtype=torch.int64, device=device)
+            action = Categorical(A, shape=(N,), dtype=torch.int64, device=device)
+        else:
+            observation = OneHot(S, shape=(N, S), dtype=torch.int64, device=device)
+            action = OneHot(A, shape=(N, A), dtype=torch.int64, device=device)
+        self.observation_spec = Composite(observation=observation, shape=(N,), device=device)
+        self.action_spec = action
+        self.reward_spec = Unbounded(shape=(N, 1), dtype=torch.float32, device=device)
+        flag = Categorical(2, shape=(N, 1), dtype=torch.bool, device=device)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(N,), device=device
+        )
+
+    def _observation(self, states: torch.Tensor) -> torch.Tensor:
+        if self.categorical_encoding:
+            return states.clone()
+        return self._one_hot.index_select(0, states)
+
+    def _draw(self, thresholds: torch.Tensor) -> torch.Tensor:
+        """Outcome ranks ``[N]`` for ``[N, K - 1]`` (or broadcastable) thresholds."""
+        u = torch.rand(self.num_envs, 1, device=self.device, generator=self._generator)
+        return (u >= thresholds).sum(-1)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        if not self.categorical_encoding:
+            action = action.argmax(-1)
+        row = self._state * self.n_actions + action
+        cell = row * self.n_outcomes
+        if self.n_outcomes > 1:
+            cell = cell + self._draw(self._thresholds[row])
+        state = self._next_state[cell]
+        reward = self._reward[cell]
+        terminated = self._terminated[cell]
+        steps = self._steps + 1
+        partial = tensordict.get("_step", None)
+        if partial is not None:
+            # TorchRL's partial steps: copies outside the mask stay where they are.
+            partial = partial.reshape(self.num_envs)
+            state = torch.where(partial, state, self._state)
+            steps = torch.where(partial, steps, self._steps)
+            reward = reward * partial
+            terminated = terminated & partial
+        if self.max_steps is None:
+            truncated = torch.zeros_like(terminated)
+        else:
+            truncated = (steps >= self.max_steps) & ~terminated
+            if partial is not None:
+                truncated &= partial
+        self._state, self._steps = state, steps
+        return TensorDict(
+            {
+                "observation": self._observation(state),
+                "reward": reward.unsqueeze(-1),
+                "done": (terminated | truncated).unsqueeze(-1),
+                "terminated": terminated.unsqueeze(-1),
+                "truncated": truncated.unsqueeze(-1),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _start_states(self) -> torch.Tensor:
+        """``[N]`` fresh start states, one draw per copy (a view when the start is fixed)."""
+        start = self._start_state
+        if start.numel() > 1:
+            return start[self._draw(self._start_thresholds)]
+        return start.expand(self.num_envs)
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        start = self._start_states()
+        if reset is None:
+            state = start.clone()
+            steps = torch.zeros_like(self._steps)
+        else:
+            reset = reset.reshape(self.num_envs)
+            state = torch.where(reset, start, self._state)
+            steps = torch.where(reset, 0, self._steps)
+        return self._reset_output(state, steps)
+
+    def _step_and_maybe_reset(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        # Same contract as EnvBase's version (step, step_mdp, then reset the done copies), with
+        # the reset done here directly: EnvBase's partial reset goes through reset(),
+        # _reset_proc_data and a masked TensorDict.where over every key, which costs more than
+        # the whole step of all copies. Hooks and native auto-reset take the generic path.
+        if self._post_step_mdp_hooks is not None or self.__dict__.get(
+            "_torchrl_native_autoreset", False
+        ):
+            return super()._step_and_maybe_reset(tensordict)
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        tensordict = self.step(tensordict)
+        tensordict_ = self._step_mdp(tensordict)
+        done = tensordict_.get("done").reshape(self.num_envs)
+        if done.any():
+            state = torch.where(done, self._start_states(), self._state)
+            steps = torch.where(done, 0, self._steps)
+            self._state, self._steps = state, steps
+            # set() replaces the entries: the tensors of the step just taken stay untouched.
+            tensordict_.set("observation", self._observation(state))
+            flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+            tensordict_.set("done", flag)
+            tensordict_.set("terminated", flag.clone())
+            tensordict_.set("truncated", flag.clone())
+        return tensordict, tensordict_
+
+    def _reset_output(self, state: torch.Tensor, steps: torch.Tensor) -> TensorDictBase:
+        self._state, self._steps = state, steps
+        flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        return TensorDict(
+            {
+                "observation": self._observation(state),
+                "done": flag,
+                "terminated": flag.clone(),
+                "truncated": flag.clone(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def reset_to(self, states: torch.Tensor | int) -> TensorDictBase:
+        """Puts every copy in a chosen state with a fresh step count, as a reset would.
+
+        Useful to sample the transitions of given states: ``reset_to(s)``, then :meth:`step`
+        with action ``a`` draws ``num_envs`` independent outcomes of ``(s, a)``.
+
+        Args:
+            states: a state index for all copies, or ``[num_envs]`` indices.
+
+        Returns:
+            the reset tensordict (observation and cleared done flags) of the new states.
+
+        Raises:
+            ValueError: if a state index is out of range or the shape is not ``[]`` or
+                ``[num_envs]``.
+        """
+        states = torch.as_tensor(states, dtype=torch.int64, device=self.device)
+        if states.shape not in ((), (self.num_envs,)):
+            raise ValueError(
+                f"states must be a scalar or have shape [{self.num_envs}], "
+                f"got {tuple(states.shape)}."
+            )
+        if ((states < 0) | (states >= self.n_states)).any():
+            raise ValueError(f"state indices must be in [0, {self.n_states}), got {states}.")
+        states = states.expand(self.num_envs).clone()
+        return self._reset_output(states, torch.zeros_like(self._steps))
+
+    @property
+    def states(self) -> torch.Tensor:
+        """``[num_envs]`` current state index of every copy (a copy)."""
+        return self._state.clone()
+
+    @property
+    def step_counts(self) -> torch.Tensor:
+        """``[num_envs]`` steps taken by every copy since its last reset (a copy)."""
+        return self._steps.clone()
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self._generator.manual_seed(seed)
+
+
+def make_tabular_env(
+    env_id: str,
+    *,
+    num_envs: int = 1,
+    device: torch.device | str = "cpu",
+    categorical_encoding: bool = False,
+    seed: int | None = None,
+) -> TabularEnv:
+    """A :class:`TabularEnv` of a registered level, built from its exact model.
+
+    Raises:
+        KeyError: if ``env_id`` is not a registered level, listing the known ids.
+
+    Examples:
+        >>> import erpo_torchrl
+        >>> from erpo_torchrl.envs.tabular_env import make_tabular_env
+        >>> env = make_tabular_env("erpo/FrozenLake-L1-v0", num_envs=8)
+        >>> env.batch_size, env.observation_spec["observation"].shape
+        (torch.Size([8]), torch.Size([8, 100]))
+    """
+    return TabularEnv(
+        tabular_model(env_id),
+        num_envs=num_envs,
+        device=device,
+        categorical_encoding=categorical_encoding,
+        seed=seed,
+    )

@@ -1,0 +1,90 @@
+"""ERPOTrainer end to end on TorchRL collectors: reaching V*, logging, checkpoints, stopping."""
+
+import gymnasium as gym
+import pytest
+import torch
+from torchrl.checkpoint import Checkpoint
+from torchrl.collectors import Collector
+from torchrl.envs import GymWrapper
+from torchrl.record.loggers.csv import CSVLogger
+
+import erpo_torchrl  # noqa: F401
+from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.tabular import TabularModel, evaluate_policy, value_iteration
+from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation
+
+BASE = ["SFFF", "FHFH", "FFFH", "HFFG"]  # gymnasium's 4x4 lake
+CHANGED = ["SFFF", "FHFH", "HFFH", "HFFG"]  # a hole where the base policy walks down
+
+
+def lake(desc):
+    return gym.make("FrozenLake-v1", desc=desc, is_slippery=False, max_episode_steps=50)
+
+
+def small_problem(w=0.2, **loss_kwargs):
+    base_model = TabularModel.from_toy_text(lake(BASE), gamma=0.99)
+    model = TabularModel.from_toy_text(lake(CHANGED), gamma=0.99)
+    pi_star = value_iteration(base_model).policy
+    assert evaluate_policy(model, pi_star) < 0.5 * value_iteration(model).optimal_return
+
+    def make_env():
+        return GymWrapper(lake(CHANGED))
+
+    policy = TabularPolicy.from_env(make_env(), pi_star=pi_star, w=w)
+    loss = ERPOLoss(policy, gamma=0.99, episodes_per_batch=10, **loss_kwargs)
+    return model, make_env, policy, loss
+
+
+def test_erpo_adapts_the_base_policy_to_the_optimum_of_a_small_changed_lake():
+    torch.manual_seed(0)
+    model, make_env, policy, loss = small_problem(stopping="never")
+    collector = Collector(make_env, policy, frames_per_batch=50, total_frames=-1)
+    evaluation = ExactEvaluation(model, policy.training_policy)
+    trainer = ERPOTrainer(collector=collector, total_frames=15_000, loss_module=loss,
+                          progress_bar=False, seed=0, hooks=[evaluation])
+    trainer.train()
+    final = evaluation.evaluate(trainer.collected_frames)
+    assert final["greedy_return"] == pytest.approx(evaluation.optimal_return, rel=1e-9)
+    assert evaluation.frames_to_converge is not None
+    assert float(policy.w) == 0.0
+    # the collector's copy of the policy received the trainer's table (UpdateWeights)
+    collector_policy = collector.policy
+    torch.testing.assert_close(collector_policy.pi_new, policy.pi_new)
+
+
+def test_logs_and_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model, make_env, policy, loss = small_problem()
+    logger = CSVLogger(exp_name="erpo", log_dir=str(tmp_path / "logs"))
+    collector = Collector(make_env, policy, frames_per_batch=50, total_frames=-1)
+    trainer = ERPOTrainer(
+        collector=collector, total_frames=2_000, loss_module=loss, logger=logger,
+        progress_bar=False, seed=0, save_trainer_file=tmp_path / "ckpt",
+        hooks=[ExactEvaluation(model, policy.training_policy)],
+    )
+    trainer.train()
+    logged = {str(p.relative_to(tmp_path / "logs" / "erpo" / "scalars")) for p in
+              (tmp_path / "logs").rglob("*.csv")}
+    assert {"fitness_mean.csv", "w.csv", "entropy.csv", "eval/greedy_return.csv"} <= logged
+    assert Checkpoint.is_checkpoint(tmp_path / "ckpt")
+    fresh = TabularPolicy.from_env(make_env())
+    Checkpoint(policy=fresh).load(tmp_path / "ckpt", components=["policy"])
+    torch.testing.assert_close(fresh.pi_new, policy.pi_new)
+    torch.testing.assert_close(fresh.w, policy.w)
+
+
+def test_stopping_rule_ends_training_before_the_frame_budget():
+    torch.manual_seed(0)
+    _, make_env, policy, loss = small_problem(w=0.0, stopping="paper", delta=10.0)
+    collector = Collector(make_env, policy, frames_per_batch=50, total_frames=-1)
+    trainer = ERPOTrainer(collector=collector, total_frames=100_000, loss_module=loss,
+                          progress_bar=False, seed=0)
+    trainer.train()
+    assert loss.should_stop
+    assert trainer.collected_frames < 2_000
+
+
+def test_trainer_refuses_a_loss_that_is_not_erpo():
+    with pytest.raises(TypeError, match="loss_module must be an ERPOLoss"):
+        ERPOTrainer(collector=None, total_frames=10, loss_module=torch.nn.Identity())
