@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
+from functools import partial
 
 __all__ = ["main"]
 
@@ -65,6 +67,54 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _variant_name(variant: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in variant.items()) or "defaults"
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from erpo_torchrl.envs import get_level
+    from erpo_torchrl.run import adapt
+    from erpo_torchrl.sweep import parse_seeds, parse_variant, summarise, sweep
+
+    try:
+        seeds = parse_seeds(args.seeds)
+        variants = [parse_variant(v) for v in (args.variant or [""])]
+        base = parse_variant(args.set or "")
+        for env_id in args.env_ids:
+            get_level(env_id)
+    except (KeyError, ValueError) as err:
+        print(f"erpo sweep: {err.args[0]}", file=sys.stderr)
+        return 2
+
+    def show(result: dict) -> None:
+        if args.json:
+            return
+        ftc = result["frames_to_converge"]
+        print(
+            f"{result['env']} seed {result['seed']} [{_variant_name(result['variant'])}]: "
+            f"{'converged' if result['converged'] else 'not converged'} at "
+            f"{ftc if ftc is not None else '-'} frames, greedy {result['greedy_return']:.4f} "
+            f"/ V* {result['optimal_return']:.4f}, {result['wall_s']:.1f} s",
+            flush=True,
+        )
+
+    results = sweep(
+        args.env_ids, seeds, variants, run=partial(adapt, num_workers=1), base=base, on_result=show
+    )
+    rows = summarise(results)
+    if args.json:
+        print(json.dumps({"runs": results, "summary": rows}))
+    else:
+        print("\nvariant | converged/runs | median frames to converge | max | median wall s")
+        for row in rows:
+            print(
+                f"{row['variant']} | {row['converged']}/{row['runs']} | "
+                f"{row['median_frames_to_converge']} | {row['max_frames_to_converge']} | "
+                f"{row['median_wall_s']}"
+            )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="erpo", description="Evolutionary Robust Policy Optimization on TorchRL."
@@ -97,11 +147,29 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--checkpoint", help="save a torchrl checkpoint to this directory")
     train.add_argument("--progress", action="store_true", help="show a progress bar")
     train.set_defaults(func=_train)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="run ERPO over levels, seeds and option variants; summarise against V*",
+    )
+    sweep.add_argument("env_ids", nargs="+")
+    sweep.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3,7 (default 0-4)")
+    sweep.add_argument(
+        "--variant",
+        action="append",
+        help="config overrides compared side by side, e.g. 'counting=occurrence'; repeatable; "
+        "'' is the defaults",
+    )
+    sweep.add_argument("--set", help="overrides applied to every variant, e.g. 'total_frames=1e5'")
+    sweep.add_argument("--json", action="store_true")
+    sweep.set_defaults(func=_sweep)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # TorchRL logs every storage allocation at INFO; keep the command's output to its results
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     return args.func(args)
 
 

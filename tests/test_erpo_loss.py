@@ -206,3 +206,14 @@ def test_keys_are_configurable():
     td["episode"] = torch.tensor([0, 1])
     assert int(loss(td)["episodes"]) == 2
     torch.testing.assert_close(policy.pi_new[0], torch.tensor([1.0, 0.0]))
+
+
+def test_carry_over_buffer_grows_and_refuses_beyond_its_limit():
+    loss = ERPOLoss(make_policy(), max_pending_steps=200_000)
+    n = 120_000  # more unfinished steps than the initial capacity
+    steps = batch([0] * n, [0] * n, [0.0] * n, [False] * n, traj_ids=list(range(n)))
+    loss(steps)
+    assert loss.pending_steps == n
+    with pytest.raises(RuntimeError, match="240000 steps of unfinished episodes exceed max_pending_steps=200000"):
+        loss(steps)
+    assert loss.pending_steps == n  # the refused batch left the carried-over steps intact

@@ -183,7 +183,8 @@ class ERPOLoss(LossModule):
         patience (int): updates without improvement before the patience rule stops. Default: 30.
         episodes_per_batch (int): an update waits until at least this many episodes have finished
             (the paper's episodes per batch); until then they are carried over. Default: 1.
-        max_pending_steps (int): capacity of the carry-over buffer. Default: 1,000,000.
+        max_pending_steps (int): most steps of unfinished episodes the carry-over buffer may hold
+            (it grows up to this as needed). Default: 10,000,000.
 
     Examples:
         >>> import torch
@@ -249,7 +250,7 @@ class ERPOLoss(LossModule):
         window: int = 10,
         patience: int = 30,
         episodes_per_batch: int = 1,
-        max_pending_steps: int = 1_000_000,
+        max_pending_steps: int = 10_000_000,
     ) -> None:
         if not isinstance(actor_network, TabularPolicy):
             raise TypeError(
@@ -284,7 +285,7 @@ class ERPOLoss(LossModule):
         self.stopping, self.window, self.patience = stopping, window, patience
         self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
         # steps of episodes not finished yet, in time order per episode
-        self.pending = ReplayBuffer(storage=LazyTensorStorage(max_pending_steps), batch_size=1)
+        self.pending = self._pending_buffer(min(max_pending_steps, 1 << 16))
         # stopping-rule state, as buffers so that checkpoints carry it
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("recent_returns", torch.zeros(window, dtype=torch.float64))
@@ -293,6 +294,10 @@ class ERPOLoss(LossModule):
         self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
         # next episode id per row, used only when the data carries no trajectory ids
         self._row_episode_ids: torch.Tensor | None = None
+
+    @staticmethod
+    def _pending_buffer(capacity: int) -> ReplayBuffer:
+        return ReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=1)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """ERPO has no value estimator: nothing to forward."""
@@ -363,6 +368,9 @@ class ERPOLoss(LossModule):
                 "larger max_pending_steps."
             )
         self.pending.empty()
+        if waiting.shape[0] > self.pending.storage.max_size:
+            grown = 1 << (waiting.shape[0] - 1).bit_length()
+            self.pending = self._pending_buffer(min(grown, self.max_pending_steps))
         if waiting.shape[0]:
             self.pending.extend(waiting)
         if not finished.any():
