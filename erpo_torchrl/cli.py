@@ -23,6 +23,7 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     config = default_config(spec.family).replace(
         total_frames=args.total_frames,
+        num_envs=args.num_envs,
         frames_per_batch=args.frames_per_batch,
         episodes_per_batch=args.episodes_per_batch,
         w=args.w,
@@ -43,6 +44,7 @@ def _train(args: argparse.Namespace) -> int:
             seed=args.seed,
             config=config,
             logger=logger,
+            backend=args.backend,
             num_workers=args.num_workers,
             checkpoint_path=args.checkpoint,
             progress_bar=args.progress,
@@ -99,7 +101,7 @@ def _sweep(args: argparse.Namespace) -> int:
         )
 
     results = sweep(
-        args.env_ids, seeds, variants, run=partial(adapt, num_workers=1), base=base, on_result=show
+        args.env_ids, seeds, variants, run=partial(adapt, backend=args.backend), base=base, on_result=show
     )
     rows = summarise(results)
     if args.json:
@@ -130,7 +132,14 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--total-frames", type=int, help="frame budget (default 250000)")
     train.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    train.add_argument("--frames-per-batch", type=int)
+    train.add_argument(
+        "--backend",
+        choices=("tabular", "gym"),
+        default="tabular",
+        help="tabular: the batched env over the exact model (default); gym: GymEnv",
+    )
+    train.add_argument("--num-envs", type=int, help="env copies stepped together (default 30)")
+    train.add_argument("--frames-per-batch", type=int, help="frames per collector batch")
     train.add_argument("--episodes-per-batch", type=int)
     train.add_argument("--w", type=float, help="initial weight of the base policy")
     train.add_argument("--alpha", type=float)
@@ -161,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
         "'' is the defaults",
     )
     sweep.add_argument("--set", help="overrides applied to every variant, e.g. 'total_frames=1e5'")
+    sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=_sweep)
     return parser

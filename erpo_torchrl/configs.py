@@ -17,7 +17,8 @@ class ERPOConfig:
     """
 
     total_frames: int = 250_000
-    frames_per_batch: int = 100
+    num_envs: int = 30
+    frames_per_batch: int = 300
     episodes_per_batch: int = 30
     w: float = 0.2
     alpha: float = 3.0
@@ -29,8 +30,8 @@ class ERPOConfig:
     alpha_scope: str = "informative"
     min_prob: float = 1e-3
     stopping: str = "patience"
-    window: int = 10
-    patience: int = 30
+    window: int = 20
+    patience: int = 100
 
     def loss_kwargs(self) -> dict:
         """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss` (all but the

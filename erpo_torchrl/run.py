@@ -3,21 +3,40 @@
 from __future__ import annotations
 
 import time
+from functools import partial
 from pathlib import Path
 
 import torch
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import GymEnv
+from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy, get_level, tabular_model
+from erpo_torchrl.envs.tabular_env import TabularEnv
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import evaluate_policy
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
 
-__all__ = ["adapt", "make_logger"]
+__all__ = ["BACKENDS", "adapt", "make_env_for", "make_logger"]
+
+BACKENDS = ("tabular", "gym")
+
+
+def make_env_for(env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvBase:
+    """A TorchRL env of ``num_envs`` copies of a registered level, on either backend.
+
+    Both give the same specs (one-hot observations and actions, as ``GymEnv`` does for
+    ``Discrete`` spaces), so policies and objectives run on either unchanged.
+    """
+    if backend == "tabular":
+        return TabularEnv(tabular_model(env_id), num_envs=num_envs)
+    if backend == "gym":
+        if num_envs == 1:
+            return GymEnv(env_id)
+        return SerialEnv(num_envs, partial(GymEnv, env_id))
+    raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
 
 
 def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
@@ -41,15 +60,18 @@ def adapt(
     seed: int = 0,
     config: ERPOConfig | None = None,
     logger: Logger | None = None,
+    backend: str = "tabular",
     num_workers: int = 1,
     checkpoint_path: str | Path | None = None,
     progress_bar: bool = False,
 ) -> dict:
     """Adapts the base policy of ``env_id``'s family (value iteration on level 0) to ``env_id``.
 
-    Collection runs through TorchRL's ``Collector`` over ``GymEnv`` (``MultiSyncCollector`` with
-    ``num_workers > 1``); every number of the result is computed exactly on the level's tabular
-    model.
+    Collection runs through TorchRL's ``Collector`` (``MultiSyncCollector`` with
+    ``num_workers > 1``) over ``config.num_envs`` copies of the level: the batched
+    :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
+    (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
+    ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
 
     Returns:
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
@@ -68,12 +90,12 @@ def adapt(
     config = config if config is not None else default_config(spec.family)
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
     model = tabular_model(env_id)
     pi_star = base_policy(env_id)
     torch.manual_seed(seed)
-
-    def make_env():
-        return GymEnv(env_id)
+    make_env = partial(make_env_for, env_id, backend=backend, num_envs=config.num_envs)
 
     policy = TabularPolicy.from_env(make_env(), pi_star=pi_star, w=config.w)
     loss = ERPOLoss(policy, gamma=spec.gamma, **config.loss_kwargs())
@@ -125,6 +147,7 @@ def adapt(
         "stopped_by": "stopping rule" if loss.should_stop else "frame budget",
         "gamma": spec.gamma,
         "max_steps": spec.max_steps,
+        "backend": backend,
         "config": vars(config),
         "policy": policy,
     }

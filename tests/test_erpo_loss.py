@@ -143,16 +143,26 @@ def test_paper_stopping_rule_stops_when_w_is_low_and_returns_stall():
 
 
 def test_patience_rule_waits_for_a_stale_moving_average():
+    def informative(i):  # one success and one failure: the update changes the table
+        return batch([0, 0], [0, 1], [1.0, 0.0], [True, True], traj_ids=[2 * i, 2 * i + 1])
+
     loss = ERPOLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
     stops = []
     for i in range(6):
-        loss(batch([0], [0], [1.0], [True], traj_ids=[i]))
+        loss(informative(i))
         stops.append(loss.should_stop)
     assert stops == [False, False, False, True, True, True]
     never = ERPOLoss(make_policy(w=0.0), stopping="never")
     for i in range(6):
-        never(batch([0], [0], [1.0], [True], traj_ids=[i]))
+        never(informative(i))
     assert not never.should_stop
+
+
+def test_patience_rule_keeps_searching_while_batches_teach_nothing():
+    loss = ERPOLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
+    for i in range(20):  # no episode is fitter than another: nothing to learn, nothing stalls
+        loss(batch([0, 0], [0, 1], [0.0, 0.0], [True, True], traj_ids=[2 * i, 2 * i + 1]))
+    assert not loss.should_stop and int(loss.stale_updates) == 0
 
 
 def test_update_from_stored_episodes():

@@ -178,9 +178,11 @@ class ERPOLoss(LossModule):
             ``w <= epsilon`` and the batch mean return improved by at most ``delta`` over the
             previous batch. ``"patience"`` stops once ``w <= epsilon`` and the mean return over the
             last ``window`` batches has not beaten its best by more than ``delta`` for
-            ``patience`` updates. Default: ``"patience"``.
-        window (int): batches averaged by the patience rule. Default: 10.
-        patience (int): updates without improvement before the patience rule stops. Default: 30.
+            ``patience`` informative updates (updates that changed some pair). Default:
+            ``"patience"``.
+        window (int): batches averaged by the patience rule. Default: 20.
+        patience (int): informative updates without improvement before the patience rule stops.
+            Default: 100.
         episodes_per_batch (int): an update waits until at least this many episodes have finished
             (the paper's episodes per batch); until then they are carried over. Default: 1.
         max_pending_steps (int): most steps of unfinished episodes the carry-over buffer may hold
@@ -247,8 +249,8 @@ class ERPOLoss(LossModule):
         alpha_scope: AlphaScope = "informative",
         min_prob: float = 1e-3,
         stopping: StoppingRule = "patience",
-        window: int = 10,
-        patience: int = 30,
+        window: int = 20,
+        patience: int = 100,
         episodes_per_batch: int = 1,
         max_pending_steps: int = 10_000_000,
     ) -> None:
@@ -428,7 +430,7 @@ class ERPOLoss(LossModule):
         policy.pi_new.copy_(new_pi)
         policy.set_weight(max(w - self.nu, 0.0))
         self.updates += 1
-        self._step_stopping_rule(returns.mean().item())
+        self._step_stopping_rule(returns.mean().item(), informative=n_pairs > 0)
         return self._metrics(returns, n_episodes, change, w, updated=True, n_pairs=n_pairs)
 
     def _fitness(self, returns: torch.Tensor) -> torch.Tensor:
@@ -441,7 +443,7 @@ class ERPOLoss(LossModule):
             )
         return returns
 
-    def _step_stopping_rule(self, mean_return: float) -> None:
+    def _step_stopping_rule(self, mean_return: float, informative: bool) -> None:
         previous = self.recent_returns[(self.updates - 2) % self.window].item()
         self.recent_returns[(self.updates - 1) % self.window] = mean_return
         w_done = float(self.actor_network.w) <= self.epsilon
@@ -454,7 +456,9 @@ class ERPOLoss(LossModule):
             if average > self.best_average + self.delta:
                 self.best_average.copy_(average)
                 self.stale_updates.zero_()
-            else:
+            elif informative:
+                # a batch that taught nothing (no episode fitter than the worst) is no evidence
+                # that learning has stalled: ERPO is still searching
                 self.stale_updates += 1
             self.stop_flag.fill_(
                 w_done and int(self.updates) >= self.window and int(self.stale_updates) >= self.patience
