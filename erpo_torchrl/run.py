@@ -13,7 +13,7 @@ from torchrl.record.loggers import Logger
 
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy, get_level, tabular_model
-from erpo_torchrl.envs.tabular_env import TabularEnv
+from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import evaluate_policy
@@ -31,7 +31,7 @@ def make_env_for(env_id: str, *, backend: str = "tabular", num_envs: int = 1) ->
     ``Discrete`` spaces), so policies and objectives run on either unchanged.
     """
     if backend == "tabular":
-        return TabularEnv(tabular_model(env_id), num_envs=num_envs)
+        return make_tabular_env(env_id, num_envs=num_envs)
     if backend == "gym":
         if num_envs == 1:
             return GymEnv(env_id)

@@ -114,3 +114,14 @@ def test_weights_reach_collector_workers_in_other_processes():
         assert batch["collector", "traj_ids"].unique().numel() >= 2  # both workers stepped
     finally:
         collector.shutdown()
+
+
+@pytest.mark.parametrize("categorical", [False, True])
+def test_from_a_batched_env_of_several_copies(categorical):
+    from erpo_torchrl.envs.tabular_env import make_tabular_env
+
+    env = make_tabular_env(ENV_ID, num_envs=8, categorical_encoding=categorical, seed=0)
+    policy = TabularPolicy.from_env(env)
+    assert (policy.n_states, policy.n_actions) == (100, 4)
+    assert policy.action_encoding == ("categorical" if categorical else "one_hot")
+    assert env.rollout(5, policy).batch_size[0] == 8

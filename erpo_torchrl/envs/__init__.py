@@ -10,13 +10,16 @@ from erpo_torchrl.envs.registry import (
     register_level,
     tabular_model,
 )
+from erpo_torchrl.envs.tabular_env import TabularEnv, make_tabular_env
 
 __all__ = [
     "LayoutError",
     "LevelSpec",
+    "TabularEnv",
     "base_policy",
     "get_level",
     "level_ids",
+    "make_tabular_env",
     "read_layout",
     "register_level",
     "tabular_model",

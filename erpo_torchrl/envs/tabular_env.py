@@ -1,13 +1,15 @@
 """A batched TorchRL environment that simulates a finite MDP from its exact tabular model.
 
-:class:`TabularEnv` runs ``num_envs`` independent copies of a :class:`~erpo_torchrl.tabular.TabularModel`
-as one TorchRL env with ``batch_size=[num_envs]``. Its specs are those that
-:class:`torchrl.envs.GymEnv` gives for the gymnasium toy-text env the model was read from, so a policy
-written for one runs unchanged on the other, but a step costs a few vectorised tensor operations for
-all copies together instead of one Python call per copy.
+:class:`TabularEnv` runs ``num_envs`` independent copies of a
+:class:`~erpo_torchrl.tabular.TabularModel` as one TorchRL env with ``batch_size=[num_envs]``.
+Its specs are those that :class:`torchrl.envs.GymEnv` gives for the gymnasium toy-text env the
+model was read from, so a policy written for one runs unchanged on the other, but a step costs a
+few vectorised tensor operations for all copies together instead of one Python call per copy.
 """
 
 from __future__ import annotations
+
+import operator
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -38,6 +40,16 @@ def _outcome_table(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return index, thresholds
 
 
+def _integer(value) -> int | None:
+    """``value`` as an int if it is an integer (Python or NumPy, not a bool), else ``None``."""
+    if isinstance(value, bool):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
 class TabularEnv(EnvBase):
     """``num_envs`` independent copies of a finite MDP, stepped together.
 
@@ -57,11 +69,15 @@ class TabularEnv(EnvBase):
     categorical_action_encoding=True)``); ``"reward"`` is ``float32`` of shape ``[1]``;
     ``"done"``, ``"terminated"`` and ``"truncated"`` are ``bool`` of shape ``[1]``.
 
-    Resets honor TorchRL's partial ``"_reset"`` mask, so collectors restart only the copies that
-    are done (``step_and_maybe_reset``). Start states are drawn from ``model.start``. All draws use
-    a private :class:`torch.Generator` on the env's device, seeded by ``seed`` or
+    Resets honor TorchRL's partial ``"_reset"`` mask and draw start states from ``model.start``.
+    ``step_and_maybe_reset``, which collectors call every step, restarts the done copies itself
+    instead of going through :meth:`reset`: same data as EnvBase's generic path, at a fraction of
+    its cost (wrappers such as ``TransformedEnv`` still take the generic path). :meth:`reset_to`
+    puts the copies in chosen states; :attr:`states` and :attr:`step_counts` read them.
+
+    All draws use a private :class:`torch.Generator` on the env's device, seeded by ``seed`` or
     :meth:`set_seed`: two envs with the same seed fed the same actions produce the same
-    trajectories.
+    trajectories, and stepping never touches the global torch generator.
 
     .. note:: gymnasium's ``TimeLimit`` flags ``truncated`` on the last allowed step even when
         that step also terminates; here ``truncated`` is only set on copies that did not
@@ -104,13 +120,15 @@ class TabularEnv(EnvBase):
     ) -> None:
         if not isinstance(model, TabularModel):
             raise TypeError(f"model must be a TabularModel, got {type(model).__name__}.")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        count = _integer(num_envs)
+        if count is None or count < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}.")
+        num_envs = count
         if not isinstance(categorical_encoding, bool):
             raise ValueError(
                 f"categorical_encoding must be True or False, got {categorical_encoding!r}."
             )
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        if seed is not None and _integer(seed) is None:
             raise ValueError(f"seed must be an integer or None, got {seed!r}.")
         try:
             device = torch.device(device)
@@ -119,6 +137,15 @@ class TabularEnv(EnvBase):
                 f"device must be a torch.device or a device string such as 'cpu' or 'cuda', "
                 f"got {device!r}."
             ) from err
+        try:
+            # The env needs tensors and a generator there; ask for both now for a clear error.
+            torch.empty(0, device=device)
+            torch.Generator(device=device)
+        except (RuntimeError, AssertionError) as err:
+            reason = str(err).strip().split(". ")[0].rstrip(".") or type(err).__name__
+            raise ValueError(f"device {str(device)!r} is not usable here: {reason}.") from err
+        if device.type == "cpu":
+            device = torch.device("cpu")  # "cpu:0" and "cpu" are the same memory
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         device = self.device
         self.model = model
@@ -132,7 +159,7 @@ class TabularEnv(EnvBase):
         self._set_seed(seed)
         # Per-copy state; replaced (never written in place) at every step and reset.
         self._state = torch.zeros(num_envs, dtype=torch.int64, device=device)
-        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=device)
+        self._steps = torch.zeros(num_envs, 1, dtype=torch.int64, device=device)
 
     def _make_tables(self, model: TabularModel, device: torch.device) -> None:
         S, A = self.n_states, self.n_actions
@@ -143,17 +170,28 @@ class TabularEnv(EnvBase):
         terminated = model.terminated.detach().to("cpu").reshape(S * A, S)[rows, index]
         self.n_outcomes = index.shape[-1]
         # Flat [S * A * K] tables: one gather at (s * A + a) * K + k reads an outcome.
-        self._next_state = index.reshape(-1).to(device)
-        self._reward = rewards.reshape(-1).to(device, torch.float32)
-        self._terminated = terminated.reshape(-1).to(device, torch.bool)
-        self._thresholds = thresholds.to(device, torch.float32)
+        self._next_state = index.reshape(-1)
+        self._reward = rewards.reshape(-1).to(torch.float32)
+        self._terminated = terminated.reshape(-1)
+        # float32 thresholds against float32 uniforms bias a draw by at most ~1e-7.
+        self._thresholds = thresholds.to(torch.float32)
         start_index, start_thresholds = _outcome_table(
             model.start.detach().to("cpu", torch.float64).unsqueeze(0)
         )
-        self._start_state = start_index.reshape(-1).to(device)
-        self._start_thresholds = start_thresholds.to(device, torch.float32)
-        # Row s of the identity is the one-hot observation of state s.
-        self._one_hot = torch.eye(S, dtype=torch.int64, device=device)
+        self._start_state = start_index.reshape(-1)
+        self._start_thresholds = start_thresholds.to(torch.float32)
+        self._move_tensors(device)
+
+    # Every tensor attribute of the env, moved together by to().
+    _TENSORS = (
+        "_next_state", "_reward", "_terminated", "_thresholds", "_start_state",
+        "_start_thresholds", "_state", "_steps",
+    )
+
+    def _move_tensors(self, device: torch.device) -> None:
+        for name in self._TENSORS:
+            if name in self.__dict__:
+                setattr(self, name, getattr(self, name).to(device))
 
     def _make_specs(self) -> None:
         N, S, A, device = self.num_envs, self.n_states, self.n_actions, self.device
@@ -172,9 +210,12 @@ class TabularEnv(EnvBase):
         )
 
     def _observation(self, states: torch.Tensor) -> torch.Tensor:
+        # Always a new tensor: the internal state must not alias what is handed out.
         if self.categorical_encoding:
             return states.clone()
-        return self._one_hot.index_select(0, states)
+        # zeros + scatter_ beats indexing an identity and, unlike one_hot, never syncs on CUDA.
+        out = torch.zeros(self.num_envs, self.n_states, dtype=torch.int64, device=states.device)
+        return out.scatter_(1, states.unsqueeze(-1), 1)
 
     def _draw(self, thresholds: torch.Tensor) -> torch.Tensor:
         """Outcome ranks ``[N]`` for ``[N, K - 1]`` (or broadcastable) thresholds."""
@@ -185,40 +226,52 @@ class TabularEnv(EnvBase):
         action = tensordict.get(self.action_key)
         if not self.categorical_encoding:
             action = action.argmax(-1)
-        row = self._state * self.n_actions + action
-        cell = row * self.n_outcomes
+        # Every op here runs on all copies at once; at a few microseconds each, their number is
+        # what a step costs, so the index arithmetic is fused where torch allows.
+        row = torch.add(action, self._state, alpha=self.n_actions)
         if self.n_outcomes > 1:
-            cell = cell + self._draw(self._thresholds[row])
-        state = self._next_state[cell]
-        reward = self._reward[cell]
-        terminated = self._terminated[cell]
+            rank = self._draw(self._thresholds.index_select(0, row))
+            cell = torch.add(rank, row, alpha=self.n_outcomes)
+        else:
+            cell = row
+        state = self._next_state.index_select(0, cell)
+        reward = self._reward.index_select(0, cell).unsqueeze(-1)
+        terminated = self._terminated.index_select(0, cell).unsqueeze(-1)
         steps = self._steps + 1
         partial = tensordict.get("_step", None)
         if partial is not None:
             # TorchRL's partial steps: copies outside the mask stay where they are.
-            partial = partial.reshape(self.num_envs)
-            state = torch.where(partial, state, self._state)
+            partial = partial.reshape(self.num_envs, 1)
+            state = torch.where(partial.squeeze(-1), state, self._state)
             steps = torch.where(partial, steps, self._steps)
             reward = reward * partial
             terminated = terminated & partial
         if self.max_steps is None:
             truncated = torch.zeros_like(terminated)
         else:
-            truncated = (steps >= self.max_steps) & ~terminated
+            # For bools, a > b is a & ~b: at the cap and not terminating.
+            truncated = (steps >= self.max_steps) > terminated
             if partial is not None:
                 truncated &= partial
         self._state, self._steps = state, steps
         return TensorDict(
             {
                 "observation": self._observation(state),
-                "reward": reward.unsqueeze(-1),
-                "done": (terminated | truncated).unsqueeze(-1),
-                "terminated": terminated.unsqueeze(-1),
-                "truncated": truncated.unsqueeze(-1),
+                "reward": reward,
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
             },
             batch_size=self.batch_size,
             device=self.device,
         )
+
+    def _step_proc_data(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # EnvBase reshapes the reward and fills missing done keys here; _step already returns
+        # every done key and a reward of the spec's shape, so that pass would only cost time.
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict)
+        return next_tensordict
 
     def _start_states(self) -> torch.Tensor:
         """``[N]`` fresh start states, one draw per copy (a view when the start is fixed)."""
@@ -234,8 +287,8 @@ class TabularEnv(EnvBase):
             state = start.clone()
             steps = torch.zeros_like(self._steps)
         else:
-            reset = reset.reshape(self.num_envs)
-            state = torch.where(reset, start, self._state)
+            reset = reset.reshape(self.num_envs, 1)
+            state = torch.where(reset.squeeze(-1), start, self._state)
             steps = torch.where(reset, 0, self._steps)
         return self._reset_output(state, steps)
 
@@ -254,9 +307,9 @@ class TabularEnv(EnvBase):
             tensordict = tensordict.to(self.device)
         tensordict = self.step(tensordict)
         tensordict_ = self._step_mdp(tensordict)
-        done = tensordict_.get("done").reshape(self.num_envs)
+        done = tensordict_.get("done")
         if done.any():
-            state = torch.where(done, self._start_states(), self._state)
+            state = torch.where(done.squeeze(-1), self._start_states(), self._state)
             steps = torch.where(done, 0, self._steps)
             self._state, self._steps = state, steps
             # set() replaces the entries: the tensors of the step just taken stay untouched.
@@ -316,12 +369,24 @@ class TabularEnv(EnvBase):
     @property
     def step_counts(self) -> torch.Tensor:
         """``[num_envs]`` steps taken by every copy since its last reset (a copy)."""
-        return self._steps.clone()
+        return self._steps.reshape(self.num_envs).clone()
+
+    def to(self, device: torch.device | str) -> TabularEnv:
+        super().to(device)
+        if self._next_state.device != self.device:
+            self._move_tensors(self.device)
+            # A generator cannot move: the new one is seeded from the old stream, so a seeded
+            # env stays reproducible across the move.
+            seed = int(torch.randint(2**62, (), generator=self._generator,
+                                     device=self._generator.device))
+            self._generator = torch.Generator(device=self.device)
+            self._generator.manual_seed(seed)
+        return self
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        self._generator.manual_seed(seed)
+        self._generator.manual_seed(operator.index(seed))
 
 
 def make_tabular_env(

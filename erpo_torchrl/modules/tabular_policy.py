@@ -121,8 +121,10 @@ class TabularPolicy(TensorDictModuleBase):
             (16, 4, 'one_hot')
         """
         obs_key = kwargs.get("observation_key", "observation")
-        n_states, obs_enc = discrete_encoding(env.observation_spec[obs_key], "observation")
-        n_actions, act_enc = discrete_encoding(env.action_spec, "action")
+        # unbatched specs: a batched env of N copies has specs of shape [N, ...]
+        obs_spec = env.observation_spec_unbatched[obs_key]
+        n_states, obs_enc = discrete_encoding(obs_spec, "observation")
+        n_actions, act_enc = discrete_encoding(env.action_spec_unbatched, "action")
         kwargs.setdefault("action_key", env.action_key)
         return cls(
             n_states,
