@@ -117,6 +117,12 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from erpo_torchrl import bench
+
+    return bench.main(args.rest, prog="erpo bench throughput")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="erpo", description="Evolutionary Robust Policy Optimization on TorchRL."
@@ -173,6 +179,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=_sweep)
+
+    bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput [--json] ...'")
+    bench.add_argument("which", choices=("throughput",))
+    bench.add_argument("rest", nargs=argparse.REMAINDER, help="see erpo bench throughput --help")
+    bench.set_defaults(func=_bench)
     return parser
 
 

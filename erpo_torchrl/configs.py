@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-__all__ = ["ERPOConfig", "default_config"]
+__all__ = ["PAPER_VALUES", "ERPOConfig", "default_config"]
 
 
 @dataclass
@@ -20,16 +20,16 @@ class ERPOConfig:
     num_envs: int = 30
     frames_per_batch: int = 300
     episodes_per_batch: int = 30
-    w: float = 0.2
+    w: float = 0.3
     alpha: float = 3.0
-    nu: float = 0.05
+    nu: float = 0.01
     epsilon: float = 0.01
     delta: float = 1e-3
     counting: str = "unique"
     fitness_transform: str = "shift"
     alpha_scope: str = "informative"
     min_prob: float = 1e-3
-    stopping: str = "patience"
+    stopping: str = "never"
     window: int = 20
     patience: int = 100
 
@@ -57,10 +57,16 @@ class ERPOConfig:
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
 
 
-# The paper's appendix values (episodes per batch, w, epsilon, alpha, nu) per family.
-_FAMILY_DEFAULTS: dict[str, dict] = {
+# Per family: the paper's appendix values (episodes per batch, w, epsilon, alpha, nu), except
+# where we measured better ones (docs/results.md): on FrozenLake, w = 0.3 and nu = 0.01 (the
+# appendix has 0.2 and 0.05) keep the base policy in the mix for 30 updates instead of 4.
+PAPER_VALUES: dict[str, dict] = {
     "FrozenLake": dict(episodes_per_batch=30, w=0.2, epsilon=0.01, alpha=3.0, nu=0.05),
-    "FrozenLakeSlippery": dict(episodes_per_batch=30, w=0.2, epsilon=0.01, alpha=3.0, nu=0.05),
+}
+PAPER_VALUES["FrozenLakeSlippery"] = PAPER_VALUES["FrozenLake"]
+_FAMILY_DEFAULTS: dict[str, dict] = {
+    "FrozenLake": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
+    "FrozenLakeSlippery": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
 }
 
 

@@ -97,14 +97,17 @@ def adapt(
     torch.manual_seed(seed)
     make_env = partial(make_env_for, env_id, backend=backend, num_envs=config.num_envs)
 
-    policy = TabularPolicy.from_env(make_env(), pi_star=pi_star, w=config.w)
+    env = make_env()
+    policy = TabularPolicy.from_env(env, pi_star=pi_star, w=config.w)
     loss = ERPOLoss(policy, gamma=spec.gamma, **config.loss_kwargs())
     if num_workers == 1:
         collector = Collector(
-            make_env,
+            env,
             policy,
             frames_per_batch=config.frames_per_batch,
             total_frames=-1,
+            # the env's own device: otherwise the collector moves every step's data to the CPU
+            device=env.device,
             auto_register_policy_transforms=False,  # a tabular policy needs no env transform
         )
     else:

@@ -178,8 +178,9 @@ class ERPOLoss(LossModule):
             ``w <= epsilon`` and the batch mean return improved by at most ``delta`` over the
             previous batch. ``"patience"`` stops once ``w <= epsilon`` and the mean return over the
             last ``window`` batches has not beaten its best by more than ``delta`` for
-            ``patience`` informative updates (updates that changed some pair). Default:
-            ``"patience"``.
+            ``patience`` informative updates (updates that changed some pair). ``"never"`` leaves
+            the end to the frame budget. Default: ``"never"``: measured, both rules stop some runs
+            before the optimum is reached (``docs/results.md``).
         window (int): batches averaged by the patience rule. Default: 20.
         patience (int): informative updates without improvement before the patience rule stops.
             Default: 100.
@@ -248,7 +249,7 @@ class ERPOLoss(LossModule):
         fitness_transform: FitnessTransform = "shift",
         alpha_scope: AlphaScope = "informative",
         min_prob: float = 1e-3,
-        stopping: StoppingRule = "patience",
+        stopping: StoppingRule = "never",
         window: int = 20,
         patience: int = 100,
         episodes_per_batch: int = 1,
