@@ -47,7 +47,7 @@ def _train(args: argparse.Namespace) -> int:
             backend=args.backend,
             num_workers=args.num_workers,
             checkpoint_path=args.checkpoint,
-            progress_bar=args.progress,
+            progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
         )
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
@@ -157,10 +157,20 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--min-prob", type=float)
     train.add_argument("--stopping", choices=("patience", "paper", "never"))
     train.add_argument("--num-workers", type=int, default=1, help="collector processes")
-    train.add_argument("--logger", choices=("csv", "tensorboard", "none"), default="none")
+    train.add_argument(
+        "--logger",
+        choices=("csv", "tensorboard", "none"),
+        default="csv",
+        help="TorchRL logger of the training metrics (default csv, under --log-dir)",
+    )
     train.add_argument("--log-dir", default="runs")
     train.add_argument("--checkpoint", help="save a torchrl checkpoint to this directory")
-    train.add_argument("--progress", action="store_true", help="show a progress bar")
+    train.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="show a progress bar (default: when stderr is a terminal)",
+    )
     train.set_defaults(func=_train)
 
     sweep = sub.add_parser(

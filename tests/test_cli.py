@@ -12,12 +12,15 @@ FIELDS = {"env", "algo", "seed", "frames", "frames_to_converge", "wall_s", "fina
           "greedy_return", "optimal_return", "base_return", "converged"}
 
 
-def test_train_json_reports_exact_returns():
+def test_train_json_reports_exact_returns(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "erpo_torchrl.cli", "train", "erpo/FrozenLake-L1-v0", "--seed", "3",
          "--total-frames", "3000", "--json"],
-        capture_output=True, text=True, check=True, timeout=300,
+        capture_output=True, text=True, check=True, timeout=300, cwd=tmp_path,
     )
+    # CSV logs by default, one file per metric
+    scalars = tmp_path / "runs" / "erpo_FrozenLake_L1_seed3" / "scalars"
+    assert (scalars / "fitness_mean.csv").is_file() and (scalars / "eval" / "greedy_return.csv").is_file()
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert FIELDS <= set(result)
     assert result["env"] == "erpo/FrozenLake-L1-v0" and result["algo"] == "erpo"
