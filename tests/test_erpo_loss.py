@@ -227,3 +227,97 @@ def test_carry_over_buffer_grows_and_refuses_beyond_its_limit():
     with pytest.raises(RuntimeError, match="240000 steps of unfinished episodes exceed max_pending_steps=200000"):
         loss(steps)
     assert loss.pending_steps == n  # the refused batch left the carried-over steps intact
+
+
+def _returns_by_sorting(episode, reward, n_episodes, gamma):
+    """The discounted returns as a stable sort of the steps by episode gives them (reference)."""
+    order = torch.argsort(episode, stable=True)
+    ep_sorted = episode[order]
+    lengths = torch.bincount(ep_sorted, minlength=n_episodes)
+    t = torch.arange(ep_sorted.numel()) - (torch.cumsum(lengths, 0) - lengths)[ep_sorted]
+    discounted = reward[order].double() * torch.pow(
+        torch.tensor(gamma, dtype=torch.float64), t.double()
+    )
+    return torch.zeros(n_episodes, dtype=torch.float64).index_add_(0, ep_sorted, discounted)
+
+
+@pytest.mark.parametrize("layout", ["shuffled", "runs"])
+@pytest.mark.parametrize("gamma", [0.99, 0.9, 1.0])
+def test_episode_returns_equal_a_sort_of_the_steps_bit_for_bit(layout, gamma):
+    g = torch.Generator().manual_seed(0)
+    n_episodes = 60
+    episode = torch.repeat_interleave(
+        torch.arange(n_episodes), torch.randint(1, 200, (n_episodes,), generator=g)
+    )
+    if layout == "shuffled":  # any interleaving: the k-th step of an episode is its k-th label
+        episode = episode[torch.randperm(episode.numel(), generator=g)]
+    else:  # carried-over parts first, then the rest of each episode (as ERPOLoss joins them)
+        cut = torch.rand(episode.numel(), generator=g) < 0.3
+        episode = torch.cat([episode[cut], episode[~cut]])
+    reward = torch.randn(episode.numel(), generator=g).float()
+    reward[torch.rand(episode.numel(), generator=g) < 0.9] = 0.0
+    from erpo_torchrl.objectives import episode_returns
+
+    returns = episode_returns(episode, reward, n_episodes + 1, gamma)  # the last one has no step
+    assert torch.equal(returns, _returns_by_sorting(episode, reward, n_episodes + 1, gamma))
+    assert returns[-1] == 0.0
+
+
+def test_replicator_update_does_not_depend_on_the_layout_of_the_steps():
+    g = torch.Generator().manual_seed(1)
+    n = 5000
+    states, actions = torch.randint(7, (n,), generator=g), torch.randint(3, (n,), generator=g)
+    episodes = torch.randint(40, (n,), generator=g)
+    fitness = torch.rand(40, generator=g, dtype=torch.float64)
+    pi = torch.softmax(torch.randn(7, 3, generator=g, dtype=torch.float64), -1)
+    perm = torch.randperm(n, generator=g)
+    for kwargs in ({}, {"counting": "occurrence", "alpha_scope": "visited", "min_prob": 0.01}):
+        a = replicator_update(pi, states, actions, episodes, fitness, alpha=2.0, **kwargs)
+        b = replicator_update(
+            pi, states[perm], actions[perm], episodes[perm], fitness, alpha=2.0, **kwargs
+        )
+        assert torch.equal(a[0], b[0]) and a[1] == b[1]
+
+
+def test_dense_and_sparse_trajectory_ids_give_the_same_updates():
+    # an episode (id 1) spans three batches; ids 10**12 apart take the sorting path
+    batches = [
+        ([0, 1, 2], [0, 1, 0], [0.0, 0.0, 1.0], [True, False, True], [0, 1, 2]),
+        ([1, 2, 0], [1, 1, 0], [0.0, 0.0, 0.0], [False, False, True], [1, 3, 4]),
+        ([2, 0, 1], [0, 0, 1], [1.0, 1.0, 0.0], [True, True, False], [1, 3, 5]),
+    ]
+    dense = ERPOLoss(make_policy(), alpha=2.0, min_prob=0.0, gamma=0.5)
+    sparse = ERPOLoss(make_policy(), alpha=2.0, min_prob=0.0, gamma=0.5)
+    for states, actions, rewards, dones, ids in batches:
+        a = dense(batch(states, actions, rewards, dones, traj_ids=ids))
+        b = sparse(batch(states, actions, rewards, dones, traj_ids=[i * 10**12 for i in ids]))
+        assert torch.equal(dense.actor_network.pi_new, sparse.actor_network.pi_new)
+        for key in ("fitness_mean", "fitness_max", "episodes", "pairs_updated", "change"):
+            assert torch.equal(a[key], b[key])
+        assert dense.pending_steps == sparse.pending_steps
+    # the last batch finished episode 1 (rewarded at its third step: 0.5**2) and 3 (second: 0.5)
+    assert int(a["episodes"]) == 2 and float(a["fitness_max"]) == pytest.approx(0.5)
+    assert float(a["fitness_min"]) == pytest.approx(0.25)
+    assert dense.pending_steps == 1  # episode 5 waits
+
+
+def test_carry_over_buffer_is_a_replay_buffer_that_logs_nothing():
+    import logging
+
+    from torchrl.data import ReplayBuffer
+
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger = logging.getLogger("torchrl")
+    logger.addHandler(handler)
+    try:
+        loss = ERPOLoss(make_policy(), max_pending_steps=200_000)
+        n = 70_000  # more than the initial capacity: the buffer grows once
+        for _ in range(2):
+            loss(batch([0] * n, [0] * n, [0.0] * n, [False] * n, traj_ids=list(range(n))))
+    finally:
+        logger.removeHandler(handler)
+    assert isinstance(loss.pending, ReplayBuffer) and loss.pending_steps == 2 * n
+    assert loss.pending.storage.max_size == 200_000
+    assert records == []

@@ -20,7 +20,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data import ReplayBuffer, TensorStorage
 from torchrl.objectives import LossModule
 
 from erpo_torchrl.modules.tabular_policy import TabularPolicy
@@ -31,6 +31,22 @@ Counting = Literal["unique", "occurrence"]
 FitnessTransform = Literal["shift", "none"]
 AlphaScope = Literal["informative", "visited"]
 StoppingRule = Literal["patience", "paper", "never"]
+
+# the per-step view ERPOLoss builds from a batch (ERPOLoss._steps), also the carry-over layout
+_STEP_DTYPES = {
+    "state": torch.long,
+    "action": torch.long,
+    "reward": torch.float64,
+    "done": torch.bool,
+    "traj": torch.long,
+}
+# the steps of finished episodes that ERPOLoss hands to its update
+_FINISHED_DTYPES = {
+    "state": torch.long,
+    "action": torch.long,
+    "reward": torch.float64,
+    "episode": torch.long,
+}
 
 
 def episode_returns(
@@ -48,24 +64,50 @@ def episode_returns(
     Returns:
         ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
     """
-    order = torch.argsort(episode, stable=True)
-    ep_sorted = episode[order]
-    lengths = torch.bincount(ep_sorted, minlength=n_episodes)
+    device = episode.device
+    n_steps = episode.numel()
+    lengths = torch.bincount(episode, minlength=n_episodes)
     first = torch.cumsum(lengths, 0) - lengths
-    t = torch.arange(ep_sorted.numel(), device=episode.device) - first[ep_sorted]
-    discounted = reward[order].double() * torch.pow(
-        torch.tensor(gamma, dtype=torch.float64, device=episode.device), t.double()
-    )
-    return torch.zeros(n_episodes, dtype=torch.float64, device=episode.device).index_add_(
-        0, ep_sorted, discounted
+    # gamma^t of every step, the steps listed episode by episode (t = 0, 1, ... in each). Only
+    # rewarded steps read it, yet it is evaluated for all: ATen's vectorised pow and its scalar
+    # remainder loop can differ in the last bit, and evaluating this very list keeps every step
+    # on the path it takes in the plain per-step formula (so the returns match it bit for bit).
+    t = torch.arange(n_steps, dtype=torch.float64, device=device)
+    t -= first.double().repeat_interleave(lengths, output_size=n_steps)
+    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t)
+    # a step with a zero reward adds exactly 0
+    rewarded = (reward != 0).nonzero().squeeze(1)
+    discounted = reward[rewarded].double() * discount[_stable_rank(episode, rewarded)]
+    return torch.zeros(n_episodes, dtype=torch.float64, device=device).index_add_(
+        0, episode[rewarded], discounted
     )
 
 
-def _presence(episode, index, n_index, fitness):
-    """Sum of fitness and count of episodes containing each index (each episode counted once)."""
-    pairs = torch.unique(episode * n_index + index)
-    idx = pairs % n_index
-    f = fitness[pairs // n_index]
+def _stable_rank(key: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
+    """Where the elements ``key[at]`` land in a stable sort of ``key``.
+
+    Sorts the runs of equal consecutive keys rather than the elements: the steps of an episode
+    come in a few runs (one per collector batch it spans), and the result is right for any order.
+    """
+    n = key.numel()
+    new_run = torch.ones(n, dtype=torch.bool, device=key.device)
+    torch.ne(key[1:], key[:-1], out=new_run[1:])
+    start = new_run.nonzero().squeeze(1)
+    length = torch.diff(start, append=start.new_tensor([n]))
+    order = torch.argsort(key[start], stable=True)
+    # a run begins in the sorted list after all runs sorted before it
+    sorted_start = torch.empty_like(start)
+    sorted_start[order] = torch.cumsum(length[order], 0) - length[order]
+    run = torch.searchsorted(start, at, right=True) - 1
+    return sorted_start[run] + at - start[run]
+
+
+def _presence(keys, n_index, fitness):
+    """Sum of fitness and count of episodes containing each index, from the sorted distinct keys
+    ``episode * n_index + index`` (so each episode counts once, and sums run in episode order)."""
+    episode = keys // n_index
+    idx = keys - episode * n_index
+    f = fitness.index_select(0, episode)
     total = torch.zeros(n_index, dtype=torch.float64, device=fitness.device).index_add_(0, idx, f)
     count = torch.bincount(idx, minlength=n_index)
     return total, count
@@ -105,8 +147,15 @@ def replicator_update(
     """
     n_states, n_actions = pi.shape
     pair = states * n_actions + actions
-    sum_sa, n_sa = _presence(episodes, pair, n_states * n_actions, fitness)
-    sum_s, n_s = _presence(episodes, states, n_states, fitness)
+    # the distinct (episode, pair) keys, sorted: a sort then a pass dropping repeats (on CPU faster
+    # than torch.unique), of int32 keys where they fit (they sort about twice as fast)
+    keys = episodes * (n_states * n_actions) + pair
+    if fitness.numel() * n_states * n_actions <= torch.iinfo(torch.int32).max:
+        keys = keys.int()
+    keys = torch.unique_consecutive(torch.sort(keys).values)
+    sum_sa, n_sa = _presence(keys, n_states * n_actions, fitness)
+    # key // n_actions = episode * n_states + state, still sorted: no second sort
+    sum_s, n_s = _presence(torch.unique_consecutive(keys // n_actions), n_states, fitness)
     mean_sa = (sum_sa / n_sa.clamp_min(1)).view(n_states, n_actions)
     mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
     visited = (n_sa > 0).view(n_states, n_actions)
@@ -297,10 +346,34 @@ class ERPOLoss(LossModule):
         self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
         # next episode id per row, used only when the data carries no trajectory ids
         self._row_episode_ids: torch.Tensor | None = None
+        # memory for the joined and the finished steps, kept from one batch to the next: fresh
+        # megabytes for every batch cost more in page faults than the work done in them
+        self._workspace: dict[str, TensorDict] = {}
 
     @staticmethod
     def _pending_buffer(capacity: int) -> ReplayBuffer:
-        return ReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=1)
+        """An empty carry-over buffer of ``capacity`` steps, its tensor storage allocated here (a
+        lazy storage allocates on its first write, and logs it)."""
+        storage = TensorDict(
+            {key: torch.empty(capacity, dtype=dtype) for key, dtype in _STEP_DTYPES.items()},
+            [capacity],
+        )
+        buffer = ReplayBuffer(storage=TensorStorage(storage), batch_size=1)
+        buffer.empty()  # a storage built on given tensors counts them as written
+        return buffer
+
+    def _scratch(self, name: str, n: int, dtypes: dict, device: torch.device) -> TensorDict:
+        """``n`` steps of the entries ``dtypes`` in the workspace ``name`` (grown as needed)."""
+        buffer = self._workspace.get(name)
+        if buffer is None or buffer.shape[0] < n or buffer.device != device:
+            size = 1 << max(n - 1, 0).bit_length()
+            buffer = TensorDict(
+                {key: torch.empty(size, dtype=d, device=device) for key, d in dtypes.items()},
+                [size],
+                device=device,
+            )
+            self._workspace[name] = buffer
+        return buffer[:n]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """ERPO has no value estimator: nothing to forward."""
@@ -353,17 +426,36 @@ class ERPOLoss(LossModule):
         self._row_episode_ids = self._row_episode_ids + rows.long().sum(-1)
         return ids.reshape(done.shape)
 
-    def _complete_episodes(self, steps: TensorDict) -> TensorDict | None:
-        """Joins carried-over steps with new ones; returns the steps of finished episodes and
-        stores the rest for later."""
+    def _complete_episodes(self, steps: TensorDict) -> tuple[TensorDict, int] | None:
+        """Joins carried-over steps with new ones and stores the steps of unfinished episodes for
+        later.
+
+        Returns:
+            The steps of finished episodes (valid until the next call), with the ``"episode"``
+            index of each (episodes numbered in the order of their trajectory ids), and the number
+            of episodes; ``None`` (everything waits) when fewer than ``episodes_per_batch``
+            episodes finished.
+        """
         if len(self.pending):
-            steps = torch.cat([self.pending[:], steps])
-        finished_ids = torch.unique(steps["traj"][steps["done"]])
-        finished = torch.isin(steps["traj"], finished_ids)
-        n_complete = finished_ids.numel()
-        waiting = steps[~finished]
+            n = len(self.pending) + steps.shape[0]
+            joined = self._scratch("joined", n, _STEP_DTYPES, steps["traj"].device)
+            steps = torch.cat([self.pending[:], steps], out=joined)
+        ended, slot = _trajectory_ends(steps)
+        n_complete = int(ended.sum())
         if n_complete < self.episodes_per_batch:
-            waiting, finished = steps, torch.zeros_like(finished)
+            self._carry_over(steps)
+            return None
+        finished = ended.index_select(0, slot)
+        self._carry_over(_take(steps, (~finished).nonzero().squeeze(1)))
+        keep = finished.nonzero().squeeze(1)
+        # the finished trajectories numbered 0, 1, ... in the order of their ids
+        episode = (torch.cumsum(ended, 0) - 1).index_select(0, slot)
+        steps = steps.select("state", "action", "reward").set("episode", episode)
+        out = self._scratch("finished", keep.numel(), _FINISHED_DTYPES, episode.device)
+        return _take(steps, keep, out=out), n_complete
+
+    def _carry_over(self, waiting: TensorDict) -> None:
+        """Replaces the carried-over steps with ``waiting`` (left as they are on refusal)."""
         if waiting.shape[0] > self.max_pending_steps:
             raise RuntimeError(
                 f"{waiting.shape[0]} steps of unfinished episodes exceed max_pending_steps="
@@ -376,16 +468,16 @@ class ERPOLoss(LossModule):
             self.pending = self._pending_buffer(min(grown, self.max_pending_steps))
         if waiting.shape[0]:
             self.pending.extend(waiting)
-        if not finished.any():
-            return None
-        return steps[finished]
 
     # ---- the update -------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on a collector batch and returns its metrics."""
         with torch.no_grad():
-            episodes = self._complete_episodes(self._steps(tensordict))
-            return self._update(episodes)
+            finished = self._complete_episodes(self._steps(tensordict))
+            if finished is None:
+                w = float(self.actor_network.w)
+                return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
+            return self._update(*finished)
 
     def update_from_episodes(self, episodes: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on stored, complete episodes (a logged dataset, a replay buffer's
@@ -397,23 +489,23 @@ class ERPOLoss(LossModule):
         """
         with torch.no_grad():
             steps = self._steps(episodes)
-            ended = torch.unique(steps["traj"][steps["done"]])
-            unfinished = ~torch.isin(steps["traj"], ended)
+            ended, slot = _trajectory_ends(steps)
+            unfinished = ~ended[slot]
             if unfinished.any():
                 raise ValueError(
                     f"update_from_episodes needs complete episodes; {int(unfinished.sum())} steps "
                     f"belong to episodes with no done step (trajectory ids "
                     f"{torch.unique(steps['traj'][unfinished])[:5].tolist()}...)."
                 )
-            return self._update(steps)
+            # every trajectory ended: number them 0, 1, ... in the order of their ids
+            steps.set("episode", (torch.cumsum(ended, 0) - 1)[slot])
+            return self._update(steps, int(ended.sum()))
 
-    def _update(self, steps: TensorDict | None) -> TensorDict:
+    def _update(self, steps: TensorDict, n_episodes: int) -> TensorDict:
+        """The update on the steps of complete episodes, their ``"episode"`` in ``[0, n)``."""
         policy = self.actor_network
         w = float(policy.w)
-        if steps is None:
-            return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
-        _, episode = torch.unique(steps["traj"], return_inverse=True)
-        n_episodes = int(episode.max()) + 1
+        episode = steps["episode"]
         returns = episode_returns(episode, steps["reward"], n_episodes, self.gamma)
         fitness = self._fitness(returns)
         new_pi, n_pairs = replicator_update(
@@ -484,6 +576,39 @@ class ERPOLoss(LossModule):
             },
             [],
         )
+
+
+def _trajectory_ends(steps: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which trajectories of ``steps`` end there, in a table in the order of their ids.
+
+    The table has a slot per id from the lowest to the highest when the ids are that dense (the
+    collector's trajectory ids count up: no sort needed), else one per distinct id (one sort).
+    Slots of ids absent from ``steps`` read ``False``.
+
+    Returns:
+        ``ended`` (``[n_slots]``) and ``slot`` (``[M]``, each step's slot).
+    """
+    traj = steps["traj"]
+    lowest, highest = (int(x) for x in torch.aminmax(traj)) if traj.numel() else (0, 0)
+    if highest - lowest < 2 * traj.numel():
+        slot, n_slots = traj - lowest, highest - lowest + 1
+    else:
+        ids, slot = torch.unique(traj, return_inverse=True)
+        n_slots = ids.numel()
+    ended = torch.zeros(n_slots, dtype=torch.bool, device=traj.device)
+    return ended.index_fill_(0, slot[steps["done"]], True), slot
+
+
+def _take(steps: TensorDict, index: torch.Tensor, out: TensorDict | None = None) -> TensorDict:
+    """The steps at ``index``, into ``out`` if given (an index select per entry: cheaper than
+    indexing by a mask)."""
+    if out is None:
+        return TensorDict(
+            {key: value.index_select(0, index) for key, value in steps.items()}, [index.numel()]
+        )
+    for key, value in steps.items():
+        torch.index_select(value, 0, index, out=out.get(key))
+    return out
 
 
 def _check_range(name, value, *, low=None, high=None, low_open=False, high_open=False) -> None:
