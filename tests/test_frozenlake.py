@@ -4,7 +4,6 @@ import collections
 
 import gymnasium as gym
 import pytest
-import torch
 from scipy import stats
 
 import erpo_torchrl  # noqa: F401  (registers the environments)
@@ -93,9 +92,9 @@ def write(tmp_path, text):
         ("SFF\nFXF\nFFG\n", r"layout.txt:2:2: unknown character 'X'"),
         ("# comment\nSFF\nFF\nFFG\n", r"layout.txt:3:3: the layout is not rectangular"),
         ("FFF\nFFF\nFFG\n", r"exactly one start 'S' \(none found\)"),
-        ("SFS\nFFF\nFFG\n", r"exactly one start 'S' \(row 1 column 1, row 1 column 3\)"),
+        ("#\nSFS\nFFF\nFFG\n", r"exactly one start 'S' \(line 2 column 1, line 2 column 3\)"),
         ("SFF\nFFF\nFFF\n", r"at least one goal 'G'"),
-        ("SFF\nHHH\nFFG\n", r"no goal 'G' can be reached from the start at row 1 column 1"),
+        ("SFF\nHHH\nFFG\n", r"no goal 'G' can be reached from the start at line 1 column 1 without crossing a hole 'H'"),
         ("# only a comment\n\n", r"no rows"),
     ],
 )

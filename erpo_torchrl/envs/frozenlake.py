@@ -11,7 +11,7 @@ from pathlib import Path
 
 from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
 
-from erpo_torchrl.envs.layouts import LayoutError, find_cells, layout_path, reachable, read_layout
+from erpo_torchrl.envs.layouts import LayoutError, layout_path, read_start_goal_layout
 from erpo_torchrl.envs.registry import LevelSpec, register_level
 
 __all__ = ["FROZENLAKE_GAMMA", "FROZENLAKE_MAX_STEPS", "make_frozenlake", "read_frozenlake_layout"]
@@ -29,20 +29,9 @@ def read_frozenlake_layout(path: str | Path) -> list[str]:
         LayoutError: unknown character, non-rectangular grid, not exactly one start, no goal, or
             no goal reachable from the start without crossing a hole, naming line and column.
     """
-    rows = read_layout(path, allowed="SFHG")
-    starts, goals = find_cells(rows, "S"), find_cells(rows, "G")
-    if len(starts) != 1:
-        where = ", ".join(f"row {r + 1} column {c + 1}" for r, c in starts) or "none found"
-        raise LayoutError(f"{path}: a FrozenLake layout needs exactly one start 'S' ({where}).")
-    if not goals:
-        raise LayoutError(f"{path}: a FrozenLake layout needs at least one goal 'G'.")
-    if not set(goals) & reachable(rows, starts[0], passable="SFG"):
-        r, c = starts[0]
-        raise LayoutError(
-            f"{path}: no goal 'G' can be reached from the start at row {r + 1} column {c + 1} "
-            "without crossing a hole 'H'."
-        )
-    return rows
+    return read_start_goal_layout(
+        path, family="FrozenLake", allowed="SFHG", blocked="H", blocked_name="a hole 'H'"
+    )
 
 
 def make_frozenlake(

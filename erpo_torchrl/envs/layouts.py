@@ -6,7 +6,7 @@ from collections import deque
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["LayoutError", "layout_path", "read_layout", "reachable"]
+__all__ = ["LayoutError", "layout_path", "read_layout", "read_start_goal_layout", "reachable"]
 
 
 class LayoutError(ValueError):
@@ -88,3 +88,47 @@ def reachable(rows: list[str], start: tuple[int, int], passable: str) -> set[tup
                 seen.add((nr, nc))
                 queue.append((nr, nc))
     return seen
+
+
+def read_start_goal_layout(
+    path: str | Path, *, family: str, allowed: str, blocked: str, blocked_name: str
+) -> list[str]:
+    """Reads a grid with one start ``S`` and goals ``G``, and checks that a goal can be reached.
+
+    Args:
+        path: the layout file.
+        family: the family's name, for the messages.
+        allowed: the characters a cell may hold.
+        blocked: the characters that cannot be walked through on the way to a goal.
+        blocked_name: what they are called in the messages, e.g. ``"a hole 'H'"``.
+
+    Raises:
+        LayoutError: unknown character, non-rectangular grid, not exactly one start, no goal, or no
+            goal reachable from the start; cells are named by their line and column in the file.
+    """
+    text = Path(path).read_text()
+    rows = read_layout(path, allowed=allowed, text=text)
+    starts, goals = find_cells(rows, "S"), find_cells(rows, "G")
+    if len(starts) != 1:
+        where = ", ".join(_where(text, r, c) for r, c in starts) or "none found"
+        raise LayoutError(f"{path}: a {family} layout needs exactly one start 'S' ({where}).")
+    if not goals:
+        raise LayoutError(f"{path}: a {family} layout needs at least one goal 'G'.")
+    passable = "".join(ch for ch in allowed if ch not in blocked)
+    if not set(goals) & reachable(rows, starts[0], passable=passable):
+        raise LayoutError(
+            f"{path}: no goal 'G' can be reached from the start at "
+            f"{_where(text, *starts[0])} without crossing {blocked_name}."
+        )
+    return rows
+
+
+def _where(text: str, row: int, col: int) -> str:
+    """``line L column C`` of grid cell ``(row, col)`` in the file (comments and blank lines
+    skipped), so that these errors point into the file as :func:`read_layout`'s do."""
+    grid_lines = [
+        n
+        for n, line in enumerate(text.splitlines(), start=1)
+        if line.rstrip() and not line.lstrip().startswith("#")
+    ]
+    return f"line {grid_lines[row]} column {col + 1}"

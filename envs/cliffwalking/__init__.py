@@ -1,0 +1,1 @@
+"""Layouts of the CliffWalking family (S start, G goal, . walkable, C cliff)."""
