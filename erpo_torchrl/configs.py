@@ -63,12 +63,14 @@ class ERPOConfig:
 PAPER_VALUES: dict[str, dict] = {
     "FrozenLake": dict(episodes_per_batch=30, w=0.2, epsilon=0.01, alpha=3.0, nu=0.05),
     "CliffWalking": dict(episodes_per_batch=50, w=0.3, epsilon=0.01, alpha=2.0, nu=0.05),
+    "Taxi": dict(episodes_per_batch=20, w=0.5, epsilon=0.01, alpha=3.0, nu=0.01),
 }
 PAPER_VALUES["FrozenLakeSlippery"] = PAPER_VALUES["FrozenLake"]
 _FAMILY_DEFAULTS: dict[str, dict] = {
     "FrozenLake": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
     "FrozenLakeSlippery": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
     "CliffWalking": PAPER_VALUES["CliffWalking"],  # not tuned yet
+    "Taxi": PAPER_VALUES["Taxi"],  # not tuned yet
 }
 
 

@@ -2,6 +2,7 @@
 
 from erpo_torchrl.envs import cliffwalking  # noqa: F401  (registers the CliffWalking family)
 from erpo_torchrl.envs import frozenlake  # noqa: F401  (registers the FrozenLake family)
+from erpo_torchrl.envs import taxi  # noqa: F401  (registers the Taxi family)
 from erpo_torchrl.envs.layouts import LayoutError, read_layout
 from erpo_torchrl.envs.registry import (
     LevelSpec,
