@@ -30,6 +30,9 @@ class ERPOConfig:
     alpha_scope: str = "informative"
     min_prob: float = 1e-3
     stopping: str = "never"
+    # exact evaluation after every eval_interval-th batch (frames_to_converge is measured at
+    # that resolution); larger for big models, where an evaluation costs more than a batch
+    eval_interval: int = 1
     window: int = 20
     patience: int = 100
 
@@ -69,8 +72,8 @@ PAPER_VALUES["FrozenLakeSlippery"] = PAPER_VALUES["FrozenLake"]
 _FAMILY_DEFAULTS: dict[str, dict] = {
     "FrozenLake": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
     "FrozenLakeSlippery": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
-    "CliffWalking": PAPER_VALUES["CliffWalking"],  # not tuned yet
-    "Taxi": PAPER_VALUES["Taxi"],  # not tuned yet
+    "CliffWalking": dict(PAPER_VALUES["CliffWalking"], eval_interval=10),  # not tuned yet
+    "Taxi": dict(PAPER_VALUES["Taxi"], eval_interval=10),  # not tuned yet
 }
 
 

@@ -118,7 +118,7 @@ def adapt(
             total_frames=-1,
             auto_register_policy_transforms=False,
         )
-    evaluation = ExactEvaluation(model, policy.training_policy)
+    evaluation = ExactEvaluation(model, policy.training_policy, interval=config.eval_interval)
     trainer = ERPOTrainer(
         collector=collector,
         total_frames=config.total_frames,
