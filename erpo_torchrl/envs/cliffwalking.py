@@ -15,8 +15,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from erpo_torchrl.envs.layouts import LayoutError, find_cells, layout_path, read_start_goal_layout
-from erpo_torchrl.envs.registry import LevelSpec, register_level
+from erpo_torchrl.envs.layouts import LayoutError, find_cells, level_layout, read_start_goal_layout
+from erpo_torchrl.envs.registry import register_family
 
 __all__ = [
     "CLIFFWALKING_GAMMA",
@@ -31,7 +31,6 @@ CLIFFWALKING_GAMMA = 0.99
 # cap is what bounds it. 5000 steps is far beyond the longest safe path (21 steps on level 3) and
 # long enough that gamma**5000 makes the truncated tail negligible in every reported return.
 CLIFFWALKING_MAX_STEPS = 5000
-LEVELS = 4
 
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
 _MOVES = {UP: (-1, 0), RIGHT: (0, 1), DOWN: (1, 0), LEFT: (0, -1)}
@@ -150,30 +149,11 @@ def make_cliffwalking(
         >>> int(env.observation_space.n), int(env.action_space.n)
         (72, 4)
     """
-    if (level is None) == (layout is None):
-        raise ValueError("give exactly one of level (0..3) or layout (a layout file).")
-    if layout is None:
-        if level not in range(LEVELS):
-            raise ValueError(f"level must be one of 0..{LEVELS - 1}, got {level!r}.")
-        layout = layout_path("cliffwalking", f"L{level}.txt")
+    layout = level_layout("cliffwalking", level, layout)
     return CliffWalkingGrid(read_cliffwalking_layout(layout), **kwargs)
 
 
-def _register() -> None:
-    for level in range(LEVELS):
-        register_level(
-            LevelSpec(
-                env_id=f"erpo/CliffWalking-L{level}-v0",
-                family="CliffWalking",
-                level=level,
-                gamma=CLIFFWALKING_GAMMA,
-                max_steps=CLIFFWALKING_MAX_STEPS,
-                base_id="erpo/CliffWalking-L0-v0",
-                entry_point=make_cliffwalking,
-                kwargs={"level": level},
-            )
-        )
-
-
-_register()
+register_family(
+    "CliffWalking", make_cliffwalking, gamma=CLIFFWALKING_GAMMA, max_steps=CLIFFWALKING_MAX_STEPS
+)
 __all__ += ["LayoutError"]

@@ -11,15 +11,14 @@ from pathlib import Path
 
 from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
 
-from erpo_torchrl.envs.layouts import LayoutError, layout_path, read_start_goal_layout
-from erpo_torchrl.envs.registry import LevelSpec, register_level
+from erpo_torchrl.envs.layouts import LayoutError, level_layout, read_start_goal_layout
+from erpo_torchrl.envs.registry import register_family
 
 __all__ = ["FROZENLAKE_GAMMA", "FROZENLAKE_MAX_STEPS", "make_frozenlake", "read_frozenlake_layout"]
 
 FROZENLAKE_GAMMA = 0.99
 # a 10x10 lake: the shortest path is 18 steps; 200 leaves room for the slippery variants
 FROZENLAKE_MAX_STEPS = 200
-LEVELS = 4
 
 
 def read_frozenlake_layout(path: str | Path) -> list[str]:
@@ -45,31 +44,16 @@ def make_frozenlake(
         >>> env.observation_space.n, env.action_space.n
         (100, 4)
     """
-    if (level is None) == (layout is None):
-        raise ValueError("give exactly one of level (0..3) or layout (a layout file).")
-    if layout is None:
-        if level not in range(LEVELS):
-            raise ValueError(f"level must be one of 0..{LEVELS - 1}, got {level!r}.")
-        layout = layout_path("frozenlake", f"L{level}.txt")
+    layout = level_layout("frozenlake", level, layout)
     return FrozenLakeEnv(desc=read_frozenlake_layout(layout), is_slippery=slippery, **kwargs)
 
 
-def _register() -> None:
-    for family, slippery in (("FrozenLake", False), ("FrozenLakeSlippery", True)):
-        for level in range(LEVELS):
-            register_level(
-                LevelSpec(
-                    env_id=f"erpo/{family}-L{level}-v0",
-                    family=family,
-                    level=level,
-                    gamma=FROZENLAKE_GAMMA,
-                    max_steps=FROZENLAKE_MAX_STEPS,
-                    base_id=f"erpo/{family}-L0-v0",
-                    entry_point=make_frozenlake,
-                    kwargs={"level": level, "slippery": slippery},
-                )
-            )
-
-
-_register()
+register_family(
+    "FrozenLake", make_frozenlake, gamma=FROZENLAKE_GAMMA, max_steps=FROZENLAKE_MAX_STEPS,
+    slippery=False,
+)
+register_family(
+    "FrozenLakeSlippery", make_frozenlake, gamma=FROZENLAKE_GAMMA,
+    max_steps=FROZENLAKE_MAX_STEPS, slippery=True,
+)
 __all__ += ["LayoutError"]

@@ -6,7 +6,18 @@ from collections import deque
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["LayoutError", "layout_path", "read_layout", "read_start_goal_layout", "reachable"]
+__all__ = [
+    "LEVELS",
+    "LayoutError",
+    "level_layout",
+    "layout_path",
+    "read_layout",
+    "read_start_goal_layout",
+    "reachable",
+]
+
+# every family has a base level and three changed ones
+LEVELS = 4
 
 
 class LayoutError(ValueError):
@@ -23,6 +34,21 @@ def layout_path(family_dir: str, name: str) -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"no shipped layout {family_dir}/{name} (looked at {path}).")
     return path
+
+
+def level_layout(family_dir: str, level: int | None, layout: str | Path | None) -> Path:
+    """The layout file of a shipped ``level`` (0..3) or a user's ``layout`` file, exactly one given.
+
+    Raises:
+        ValueError: both or neither given, or a level outside 0..3.
+    """
+    if (level is None) == (layout is None):
+        raise ValueError(f"give exactly one of level (0..{LEVELS - 1}) or layout (a layout file).")
+    if layout is not None:
+        return Path(layout)
+    if level not in range(LEVELS):
+        raise ValueError(f"level must be one of 0..{LEVELS - 1}, got {level!r}.")
+    return layout_path(family_dir, f"L{level}.txt")
 
 
 def read_layout(source: str | Path, *, allowed: str, text: str | None = None) -> list[str]:

@@ -11,7 +11,15 @@ import torch
 
 from erpo_torchrl.tabular import TabularModel, value_iteration
 
-__all__ = ["LevelSpec", "base_policy", "get_level", "level_ids", "register_level", "tabular_model"]
+__all__ = [
+    "LevelSpec",
+    "base_policy",
+    "get_level",
+    "level_ids",
+    "register_family",
+    "register_level",
+    "tabular_model",
+]
 
 
 @dataclass(frozen=True)
@@ -55,6 +63,32 @@ def register_level(spec: LevelSpec) -> None:
             entry_point=spec.entry_point,
             kwargs=dict(spec.kwargs),
             max_episode_steps=spec.max_steps,
+        )
+
+
+def register_family(
+    family: str,
+    entry_point: Callable[..., gym.Env],
+    *,
+    gamma: float,
+    max_steps: int,
+    levels: int = 4,
+    **kwargs,
+) -> None:
+    """Registers levels ``erpo/<family>-L0-v0`` .. ``L<levels-1>``, built by
+    ``entry_point(level=k, **kwargs)``, with level 0 as the base of every level."""
+    for level in range(levels):
+        register_level(
+            LevelSpec(
+                env_id=f"erpo/{family}-L{level}-v0",
+                family=family,
+                level=level,
+                gamma=gamma,
+                max_steps=max_steps,
+                base_id=f"erpo/{family}-L0-v0",
+                entry_point=entry_point,
+                kwargs={"level": level, **kwargs},
+            )
         )
 
 

@@ -47,8 +47,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from erpo_torchrl.envs.layouts import LayoutError, layout_path, read_layout
-from erpo_torchrl.envs.registry import LevelSpec, register_level
+from erpo_torchrl.envs.layouts import LayoutError, level_layout, read_layout
+from erpo_torchrl.envs.registry import register_family
 
 __all__ = [
     "STATIONS",
@@ -63,7 +63,6 @@ __all__ = [
 TAXI_GAMMA = 0.99
 # the longest optimal episode on the shipped levels is a few dozen steps; 200 is gymnasium's cap
 TAXI_MAX_STEPS = 200
-LEVELS = 4
 # station letters in the order of their index in the state (gymnasium's order)
 STATIONS = "RGYB"
 SOUTH, NORTH, EAST, WEST, PICKUP, DROPOFF = range(6)
@@ -331,30 +330,9 @@ def make_taxi(*, level: int | None = None, layout: str | Path | None = None, **k
         >>> int(make_taxi(level=2).observation_space.n)
         500
     """
-    if (level is None) == (layout is None):
-        raise ValueError("give exactly one of level (0..3) or layout (a layout file).")
-    if layout is None:
-        if level not in range(LEVELS):
-            raise ValueError(f"level must be one of 0..{LEVELS - 1}, got {level!r}.")
-        layout = layout_path("taxi", f"L{level}.txt")
+    layout = level_layout("taxi", level, layout)
     return TaxiGrid(read_taxi_layout(layout), **kwargs)
 
 
-def _register() -> None:
-    for level in range(LEVELS):
-        register_level(
-            LevelSpec(
-                env_id=f"erpo/Taxi-L{level}-v0",
-                family="Taxi",
-                level=level,
-                gamma=TAXI_GAMMA,
-                max_steps=TAXI_MAX_STEPS,
-                base_id="erpo/Taxi-L0-v0",
-                entry_point=make_taxi,
-                kwargs={"level": level},
-            )
-        )
-
-
-_register()
+register_family("Taxi", make_taxi, gamma=TAXI_GAMMA, max_steps=TAXI_MAX_STEPS)
 __all__ += ["LayoutError"]
