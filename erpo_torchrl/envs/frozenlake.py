@@ -41,7 +41,7 @@ def make_frozenlake(
     Examples:
         >>> from erpo_torchrl.envs.frozenlake import make_frozenlake
         >>> env = make_frozenlake(level=1)
-        >>> env.observation_space.n, env.action_space.n
+        >>> int(env.observation_space.n), int(env.action_space.n)
         (100, 4)
     """
     layout = level_layout("frozenlake", level, layout)
