@@ -117,6 +117,43 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _envs(args: argparse.Namespace) -> int:
+    import torch
+
+    from erpo_torchrl.envs import base_policy, get_level, level_ids, tabular_model
+    from erpo_torchrl.tabular import evaluate_policy, value_iteration
+
+    rows = []
+    for env_id in level_ids():
+        spec, model = get_level(env_id), tabular_model(env_id)
+        uniform = torch.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+        rows.append(
+            {
+                "id": env_id,
+                "family": spec.family,
+                "level": spec.level,
+                "n_states": model.n_states,
+                "n_actions": model.n_actions,
+                "gamma": spec.gamma,
+                "max_steps": spec.max_steps,
+                "optimal_return": value_iteration(model).optimal_return,
+                "base_return": evaluate_policy(model, base_policy(env_id)),
+                "random_return": evaluate_policy(model, uniform),
+            }
+        )
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print("id | states | actions | gamma | cap | V* | base policy | uniform random")
+    for row in rows:
+        print(
+            f"{row['id']} | {row['n_states']} | {row['n_actions']} | {row['gamma']} | "
+            f"{row['max_steps']} | {row['optimal_return']:.4f} | {row['base_return']:.4f} | "
+            f"{row['random_return']:.4f}"
+        )
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from erpo_torchrl import bench
 
@@ -189,6 +226,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=_sweep)
+
+    envs = sub.add_parser(
+        "envs", help="list every family and level with its exact V*, base and random returns"
+    )
+    envs.add_argument("--json", action="store_true", help="print one JSON list")
+    envs.set_defaults(func=_envs)
 
     bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput [--json] ...'")
     bench.add_argument("which", choices=("throughput",))

@@ -38,3 +38,20 @@ def test_unknown_env_and_bad_values_are_reported(capsys):
     assert "alpha must be in (0, inf), got -1.0" in capsys.readouterr().err
     assert main(["train", "erpo/FrozenLake-L1-v0", "--w", "2", "--total-frames", "100"]) == 2
     assert "w must be in [0, 1], got 2.0" in capsys.readouterr().err
+
+
+def test_envs_lists_every_level_with_exact_figures(capsys):
+    assert main(["envs", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    by_id = {row["id"]: row for row in rows}
+    families = {"FrozenLake", "FrozenLakeSlippery", "CliffWalking", "Taxi"}
+    for family in families:
+        for k in range(4):
+            row = by_id[f"erpo/{family}-L{k}-v0"]
+            assert row["family"] == family and row["level"] == k
+            assert row["optimal_return"] >= row["base_return"] - 1e-9
+            assert row["optimal_return"] >= row["random_return"] - 1e-9
+            if k >= 1:
+                assert row["base_return"] < row["optimal_return"] - 1e-3
+    assert by_id["erpo/FrozenLake-L1-v0"]["optimal_return"] == pytest.approx(0.99**17)
+    assert by_id["erpo/Taxi-L0-v0"]["n_states"] == 500
