@@ -7,18 +7,20 @@ import json
 import logging
 import sys
 from functools import partial
+from pathlib import Path
 
 __all__ = ["main"]
 
 
 def _train(args: argparse.Namespace) -> int:
     from erpo_torchrl.configs import default_config
-    from erpo_torchrl.envs import get_level
+    from erpo_torchrl.envs import get_level, register_layout
     from erpo_torchrl.run import adapt, make_logger
 
     try:
-        spec = get_level(args.env_id)
-    except KeyError as err:
+        env_id = args.env_id if args.layout is None else register_layout(args.env_id, args.layout)
+        spec = get_level(env_id)
+    except (KeyError, FileNotFoundError) as err:
         print(f"erpo train: {err.args[0]}", file=sys.stderr)
         return 2
     config = default_config(spec.family).replace(
@@ -36,11 +38,12 @@ def _train(args: argparse.Namespace) -> int:
         min_prob=args.min_prob,
         stopping=args.stopping,
     )
-    name = f"erpo_{spec.family}_L{spec.level}_seed{args.seed}"
+    level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
+    name = f"erpo_{spec.family}_{level}_seed{args.seed}"
     try:
         logger = make_logger(args.logger, args.log_dir, name)
         result = adapt(
-            args.env_id,
+            env_id,
             seed=args.seed,
             config=config,
             logger=logger,
@@ -172,6 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
         "ENV_ID with ERPO; every return printed is exact, computed on the level's tabular model.",
     )
     train.add_argument("env_id", help="e.g. erpo/FrozenLake-L2-v0")
+    train.add_argument(
+        "--layout",
+        help="a layout file of ENV_ID's family (same format and size as envs/<family>/L0.txt): "
+        "adapt the family's base policy to it instead of to ENV_ID's own layout",
+    )
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--total-frames", type=int, help="frame budget (default 250000)")
     train.add_argument("--json", action="store_true", help="print the result as one JSON line")

@@ -94,6 +94,12 @@ def adapt(
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
     model = tabular_model(env_id)
     pi_star = base_policy(env_id)
+    if pi_star.shape != (model.n_states, model.n_actions):
+        raise ValueError(
+            f"{env_id} has {model.n_states} states and {model.n_actions} actions, its base level "
+            f"{spec.base_id} has {pi_star.shape[0]} and {pi_star.shape[1]}: a layout must have the "
+            "size of its family's base level."
+        )
     torch.manual_seed(seed)
     make_env = partial(make_env_for, env_id, backend=backend, num_envs=config.num_envs)
 

@@ -55,3 +55,29 @@ def test_envs_lists_every_level_with_exact_figures(capsys):
                 assert row["base_return"] < row["optimal_return"] - 1e-3
     assert by_id["erpo/FrozenLake-L1-v0"]["optimal_return"] == pytest.approx(0.99**17)
     assert by_id["erpo/Taxi-L0-v0"]["n_states"] == 500
+
+
+def test_train_on_a_user_layout(tmp_path, capsys):
+    from erpo_torchrl.envs.layouts import layout_path
+
+    rows = [line for line in layout_path("frozenlake", "L1.txt").read_text().splitlines()
+            if not line.startswith("#")]
+    rows[1] = "FFFFFFFFFH"  # one more hole, at the right edge of the second row
+    mine = tmp_path / "my_lake.txt"
+    mine.write_text("\n".join(rows) + "\n")
+    assert main(["train", "erpo/FrozenLake-L1-v0", "--layout", str(mine), "--total-frames", "600",
+                 "--json", "--logger", "none"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["env"].startswith("erpo/FrozenLake-my_lake-")
+    assert result["optimal_return"] == pytest.approx(0.99**17)
+
+    bad = tmp_path / "bad.txt"
+    bad.write_text("SFF\nFXF\nFFG\n")
+    assert main(["train", "erpo/FrozenLake-L1-v0", "--layout", str(bad), "--logger", "none"]) == 2
+    assert "bad.txt:2:2: unknown character 'X'" in capsys.readouterr().err
+    small = tmp_path / "small.txt"
+    small.write_text("SFF\nFHF\nFFG\n")
+    assert main(["train", "erpo/FrozenLake-L1-v0", "--layout", str(small), "--logger", "none"]) == 2
+    assert "a layout must have the size of its family's base level" in capsys.readouterr().err
+    assert main(["train", "erpo/FrozenLake-L1-v0", "--layout", str(tmp_path / "none.txt")]) == 2
+    assert "no layout file" in capsys.readouterr().err

@@ -9,6 +9,7 @@ from erpo_torchrl.envs.registry import (
     base_policy,
     get_level,
     level_ids,
+    register_layout,
     register_level,
     tabular_model,
 )
@@ -23,6 +24,7 @@ __all__ = [
     "level_ids",
     "make_tabular_env",
     "read_layout",
+    "register_layout",
     "register_level",
     "tabular_model",
 ]

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import gymnasium as gym
 import torch
@@ -17,6 +20,7 @@ __all__ = [
     "get_level",
     "level_ids",
     "register_family",
+    "register_layout",
     "register_level",
     "tabular_model",
 ]
@@ -29,7 +33,7 @@ class LevelSpec:
     Attributes:
         env_id: the gymnasium id, e.g. ``"erpo/FrozenLake-L1-v0"``.
         family: the family name, e.g. ``"FrozenLake"`` or ``"FrozenLakeSlippery"``.
-        level: 0 for the base environment, 1..3 for the changed ones.
+        level: 0 for the base environment, 1..3 for the changed ones, -1 for a user's layout.
         gamma: the family's discount factor (returns, fitness, value iteration).
         max_steps: the episode cap.
         base_id: id of level 0 of the same family, where the base policy is optimal.
@@ -90,6 +94,30 @@ def register_family(
                 kwargs={"level": level, **kwargs},
             )
         )
+
+
+def register_layout(env_id: str, layout: str | Path) -> str:
+    """Registers a user's layout file as a new level of ``env_id``'s family and returns its id.
+
+    The level keeps the family's dynamics, discount, cap and base level (so its base policy is
+    the family's); only the layout is the user's. The layout is checked when the env is built.
+
+    Raises:
+        FileNotFoundError: if the file does not exist.
+    """
+    spec = get_level(env_id)
+    path = Path(layout).resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"no layout file {str(layout)!r}.")
+    # one id per file, so that the cached model of an edited file is not reused: the content's hash
+    digest = hashlib.sha1(path.read_bytes()).hexdigest()[:8]
+    new_id = f"erpo/{spec.family}-{path.stem}-{digest}-v0"
+    register_level(
+        dataclasses.replace(
+            spec, env_id=new_id, level=-1, kwargs={**spec.kwargs, "level": None, "layout": str(path)}
+        )
+    )
+    return new_id
 
 
 def level_ids() -> list[str]:
