@@ -54,6 +54,7 @@ from erpo_torchrl.envs import base_policy, get_level
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.run import make_collector
 
 __all__ = ["TARGETS", "format_report", "main", "throughput"]
 
@@ -119,22 +120,6 @@ def _random_policy(env) -> RandomPolicy:
     return RandomPolicy(env.action_spec, action_key=env.action_key)
 
 
-def _collector(env, policy, frames_per_batch: int) -> Collector:
-    return Collector(
-        env,
-        policy,
-        frames_per_batch=frames_per_batch,
-        total_frames=-1,
-        # An explicit device puts policy, env and storage on the env's device; left unset, the
-        # collector keeps a device-less carrier and casts it to the env's device (a pass over
-        # every entry) at every step.
-        device=env.device,
-        # A tabular policy, like the random one, needs no env transform: registering none keeps
-        # the collector from wrapping the env (and from warning about it).
-        auto_register_policy_transforms=False,
-    )
-
-
 def _collect(collector: Collector, seconds: float, warmup_batches: int) -> tuple[int, float]:
     batches = iter(collector)
     for _ in range(warmup_batches):
@@ -160,7 +145,7 @@ def _erpo_loop(
     policy = TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=w)
     # The objective exactly as `erpo train` builds it for this family.
     loss = ERPOLoss(policy, gamma=spec.gamma, **default_config(spec.family).loss_kwargs())
-    collector = _collector(env, policy, frames_per_batch)
+    collector = make_collector(env, policy, frames_per_batch)
     clock = {"update": 0.0, "sync": 0.0, "batches": 0, "updated": 0, "episodes": 0}
 
     def push_weights() -> None:
@@ -300,7 +285,7 @@ def throughput(
             raw = _raw_gym(env_id, seconds, warmup_batches * gym_frames_per_batch, seed)
             gym_env = GymEnv(env_id, categorical_action_encoding=categorical_encoding)
             gym_env.set_seed(seed)
-            collector = _collector(gym_env, _random_policy(gym_env), gym_frames_per_batch)
+            collector = make_collector(gym_env, _random_policy(gym_env), gym_frames_per_batch)
             try:
                 gym_case = _collect(collector, seconds, warmup_batches)
             finally:
@@ -309,7 +294,7 @@ def throughput(
             tabular_env = make_tabular_env(
                 env_id, num_envs=num_envs, categorical_encoding=categorical_encoding, seed=seed
             )
-            collector = _collector(tabular_env, _random_policy(tabular_env), frames_per_batch)
+            collector = make_collector(tabular_env, _random_policy(tabular_env), frames_per_batch)
             try:
                 tabular_case = _collect(collector, seconds, warmup_batches)
             finally:

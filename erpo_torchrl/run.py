@@ -19,7 +19,7 @@ from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import evaluate_policy
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
 
-__all__ = ["BACKENDS", "adapt", "make_env_for", "make_logger"]
+__all__ = ["BACKENDS", "adapt", "make_collector", "make_env_for", "make_logger"]
 
 BACKENDS = ("tabular", "gym")
 
@@ -37,6 +37,23 @@ def make_env_for(env_id: str, *, backend: str = "tabular", num_envs: int = 1) ->
             return GymEnv(env_id)
         return SerialEnv(num_envs, partial(GymEnv, env_id))
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
+
+
+def make_collector(env: EnvBase, policy, frames_per_batch: int) -> Collector:
+    """A TorchRL ``Collector`` running ``policy`` on ``env`` without end (the trainer counts).
+
+    The collector lives on the env's device: otherwise it keeps a device-less carrier and casts
+    every step's data to the env's device. A tabular policy needs no env transform, so none is
+    registered (which also keeps the collector from wrapping the env and warning about it).
+    """
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        device=env.device,
+        auto_register_policy_transforms=False,
+    )
 
 
 def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
@@ -107,15 +124,7 @@ def adapt(
     policy = TabularPolicy.from_env(env, pi_star=pi_star, w=config.w)
     loss = ERPOLoss(policy, gamma=spec.gamma, **config.loss_kwargs())
     if num_workers == 1:
-        collector = Collector(
-            env,
-            policy,
-            frames_per_batch=config.frames_per_batch,
-            total_frames=-1,
-            # the env's own device: otherwise the collector moves every step's data to the CPU
-            device=env.device,
-            auto_register_policy_transforms=False,  # a tabular policy needs no env transform
-        )
+        collector = make_collector(env, policy, config.frames_per_batch)
     else:
         collector = MultiSyncCollector(
             [make_env] * num_workers,

@@ -28,3 +28,23 @@ def batch(states, actions, rewards, dones, traj_ids=None, truncated=None):
     if traj_ids is not None:
         td["collector", "traj_ids"] = torch.tensor(traj_ids)
     return td
+
+
+def assert_model_matches_env(env_id):
+    """Steps the real env of a deterministic level from every state with every action (its
+    ``unwrapped.s`` set) and checks the tabular model: same next state, reward and end flag."""
+    import gymnasium as gym
+
+    from erpo_torchrl.envs import tabular_model
+
+    model = tabular_model(env_id)
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    for s in range(model.n_states):
+        for a in range(model.n_actions):
+            env.s = s
+            s_next, reward, terminated, truncated, _ = env.step(a)
+            assert model.transitions[s, a, s_next] == 1.0
+            assert model.rewards[s, a, s_next] == reward
+            assert bool(model.terminated[s, a, s_next]) == terminated
+            assert not truncated

@@ -15,6 +15,8 @@ from erpo_torchrl.envs.cliffwalking import (
 )
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
+from helpers import assert_model_matches_env
+
 LEVEL_IDS = [f"erpo/CliffWalking-L{k}-v0" for k in range(4)]
 
 
@@ -68,17 +70,7 @@ def test_levels_add_cliff_cells():
 
 @pytest.mark.parametrize("env_id", LEVEL_IDS)
 def test_model_matches_the_env_step_by_step(env_id):
-    model = tabular_model(env_id)
-    env = gym.make(env_id).unwrapped
-    env.reset(seed=0)
-    for s in range(model.n_states):
-        for a in range(model.n_actions):
-            env.s = s
-            s_next, reward, terminated, truncated, _ = env.step(a)
-            assert model.transitions[s, a, s_next] == 1.0
-            assert model.rewards[s, a, s_next] == reward
-            assert bool(model.terminated[s, a, s_next]) == terminated
-            assert not truncated
+    assert_model_matches_env(env_id)
 
 
 def test_the_cliff_sends_the_agent_back_to_the_start_without_ending():

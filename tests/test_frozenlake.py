@@ -11,6 +11,8 @@ from erpo_torchrl.envs import LayoutError, base_policy, get_level, level_ids, ta
 from erpo_torchrl.envs.frozenlake import make_frozenlake, read_frozenlake_layout
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
+from helpers import assert_model_matches_env
+
 DETERMINISTIC = [f"erpo/FrozenLake-L{k}-v0" for k in range(4)]
 SLIPPERY = [f"erpo/FrozenLakeSlippery-L{k}-v0" for k in range(4)]
 
@@ -50,16 +52,7 @@ def test_levels_add_holes():
 
 @pytest.mark.parametrize("env_id", DETERMINISTIC)
 def test_model_matches_the_env_step_by_step(env_id):
-    model = tabular_model(env_id)
-    env = gym.make(env_id).unwrapped
-    env.reset(seed=0)
-    for s in range(model.n_states):
-        for a in range(model.n_actions):
-            env.s = s
-            s_next, reward, terminated, _, _ = env.step(a)
-            assert model.transitions[s, a, s_next] == 1.0
-            assert model.rewards[s, a, s_next] == reward
-            assert bool(model.terminated[s, a, s_next]) == terminated
+    assert_model_matches_env(env_id)
 
 
 def test_slippery_model_matches_sampled_frequencies():
