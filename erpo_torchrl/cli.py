@@ -37,6 +37,7 @@ def _train(args: argparse.Namespace) -> int:
         alpha_scope=args.alpha_scope,
         min_prob=args.min_prob,
         stopping=args.stopping,
+        stop_at_optimum=args.stop_at_optimum,
     )
     level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
     name = f"erpo_{spec.family}_{level}_seed{args.seed}"
@@ -144,6 +145,11 @@ def _envs(args: argparse.Namespace) -> int:
                 "random_return": evaluate_policy(model, uniform),
             }
         )
+    if args.draw is not None:
+        from erpo_torchrl.envs.pictures import draw_levels
+
+        for path in draw_levels(level_ids(), args.draw):
+            print(f"wrote {path}", file=sys.stderr)
     if args.json:
         print(json.dumps(rows))
         return 0
@@ -201,6 +207,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--alpha-scope", choices=("informative", "visited"))
     train.add_argument("--min-prob", type=float)
     train.add_argument("--stopping", choices=("patience", "paper", "never"))
+    train.add_argument(
+        "--stop-at-optimum",
+        action="store_const",
+        const=True,
+        help="end the run as soon as the greedy policy is exactly optimal (within 1%% of V*, "
+        "judged on the model): wall_s is then the time to reach the optimum",
+    )
     train.add_argument("--num-workers", type=int, default=1, help="collector processes")
     train.add_argument(
         "--logger",
@@ -239,6 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
         "envs", help="list every family and level with its exact V*, base and random returns"
     )
     envs.add_argument("--json", action="store_true", help="print one JSON list")
+    envs.add_argument(
+        "--draw",
+        metavar="DIR",
+        help="also draw every level as DIR/<family>-L<k>.png (layout, base policy's and an "
+        "optimal path)",
+    )
     envs.set_defaults(func=_envs)
 
     bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput [--json] ...'")

@@ -33,6 +33,9 @@ class ERPOConfig:
     # exact evaluation after every eval_interval-th batch (frames_to_converge is measured at
     # that resolution); larger for big models, where an evaluation costs more than a batch
     eval_interval: int = 1
+    # end the run once the greedy policy is exactly optimal (judged on the model): for timing how
+    # fast the optimum is reached; by default the run spends its budget, showing it stays there
+    stop_at_optimum: bool = False
     window: int = 20
     patience: int = 100
 
@@ -67,6 +70,8 @@ PAPER_VALUES: dict[str, dict] = {
     "FrozenLake": dict(episodes_per_batch=30, w=0.2, epsilon=0.01, alpha=3.0, nu=0.05),
     "CliffWalking": dict(episodes_per_batch=50, w=0.3, epsilon=0.01, alpha=2.0, nu=0.05),
     "Taxi": dict(episodes_per_batch=20, w=0.5, epsilon=0.01, alpha=3.0, nu=0.01),
+    "DistributionShift": dict(episodes_per_batch=50, w=0.3, epsilon=0.01, alpha=2.0, nu=0.01),
+    "WallsLava": dict(episodes_per_batch=30, w=0.5, epsilon=0.01, alpha=2.0, nu=0.01),
 }
 PAPER_VALUES["FrozenLakeSlippery"] = PAPER_VALUES["FrozenLake"]
 _FAMILY_DEFAULTS: dict[str, dict] = {
@@ -74,6 +79,8 @@ _FAMILY_DEFAULTS: dict[str, dict] = {
     "FrozenLakeSlippery": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
     "CliffWalking": dict(PAPER_VALUES["CliffWalking"], eval_interval=10),  # not tuned yet
     "Taxi": dict(PAPER_VALUES["Taxi"], eval_interval=10),  # not tuned yet
+    "DistributionShift": dict(PAPER_VALUES["DistributionShift"]),  # not tuned yet
+    "WallsLava": dict(PAPER_VALUES["WallsLava"]),  # not tuned yet
 }
 
 

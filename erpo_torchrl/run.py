@@ -133,7 +133,12 @@ def adapt(
             total_frames=-1,
             auto_register_policy_transforms=False,
         )
-    evaluation = ExactEvaluation(model, policy.training_policy, interval=config.eval_interval)
+    evaluation = ExactEvaluation(
+        model,
+        policy.training_policy,
+        interval=config.eval_interval,
+        stop_at_optimum=config.stop_at_optimum,
+    )
     trainer = ERPOTrainer(
         collector=collector,
         total_frames=config.total_frames,
@@ -162,10 +167,19 @@ def adapt(
         "base_return": evaluate_policy(model, pi_star),
         "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
         "updates": int(loss.updates),
-        "stopped_by": "stopping rule" if loss.should_stop else "frame budget",
+        "stopped_by": _stopped_by(trainer, loss),
         "gamma": spec.gamma,
         "max_steps": spec.max_steps,
         "backend": backend,
         "config": vars(config),
         "policy": policy,
     }
+
+
+def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
+    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"`` or ``"frame budget"``."""
+    if loss.should_stop:
+        return "stopping rule"
+    if getattr(trainer, "_stop_reason", None) == ExactEvaluation.STOP_REASON:
+        return ExactEvaluation.STOP_REASON
+    return "frame budget"

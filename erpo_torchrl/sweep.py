@@ -31,7 +31,7 @@ def parse_variant(text: str) -> dict:
     """``"counting=occurrence,alpha=1"`` -> ``{"counting": "occurrence", "alpha": 1.0}``, typed by
     the fields of :class:`~erpo_torchrl.configs.ERPOConfig`. The empty string is the defaults."""
     fields = {f.name: f.type for f in dataclasses.fields(ERPOConfig)}
-    casts = {"int": int, "float": float, "str": str}
+    casts = {"int": int, "float": float, "str": str, "bool": _boolean}
     variant = {}
     for item in filter(None, (part.strip() for part in text.split(","))):
         key, sep, value = item.partition("=")
@@ -41,6 +41,14 @@ def parse_variant(text: str) -> dict:
             )
         variant[key] = casts[fields[key]](value)
     return variant
+
+
+def _boolean(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise ValueError(f"a yes/no value must be true or false, got {text!r}.")
 
 
 def sweep(

@@ -88,3 +88,20 @@ def test_stopping_rule_ends_training_before_the_frame_budget():
 def test_trainer_refuses_a_loss_that_is_not_erpo():
     with pytest.raises(TypeError, match="loss_module must be an ERPOLoss"):
         ERPOTrainer(collector=None, total_frames=10, loss_module=torch.nn.Identity())
+
+
+def test_stop_at_optimum_ends_the_run_where_the_greedy_policy_becomes_optimal():
+    from erpo_torchrl.configs import default_config
+    from erpo_torchrl.run import adapt
+
+    config = default_config("FrozenLake").replace(stop_at_optimum=True)
+    result = adapt("erpo/FrozenLake-L1-v0", seed=0, config=config)
+    assert result["stopped_by"] == "exact optimum reached" and result["converged"]
+    assert result["frames"] == result["frames_to_converge"] < config.total_frames
+    assert result["greedy_return"] == pytest.approx(result["optimal_return"], rel=0.01)
+
+
+def test_stop_at_optimum_must_be_a_bool():
+    model, _, policy, _ = small_problem()
+    with pytest.raises(ValueError, match="stop_at_optimum must be True or False, got 'yes'"):
+        ExactEvaluation(model, policy.training_policy, stop_at_optimum="yes")

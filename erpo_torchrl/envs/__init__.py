@@ -1,8 +1,10 @@
 """Environment families of the benchmark, registered in gymnasium on import."""
 
 from erpo_torchrl.envs import cliffwalking  # noqa: F401  (registers the CliffWalking family)
+from erpo_torchrl.envs import distributionshift  # noqa: F401  (registers DistributionShift)
 from erpo_torchrl.envs import frozenlake  # noqa: F401  (registers the FrozenLake family)
 from erpo_torchrl.envs import taxi  # noqa: F401  (registers the Taxi family)
+from erpo_torchrl.envs import wallslava  # noqa: F401  (registers the WallsLava family)
 from erpo_torchrl.envs.layouts import LayoutError, read_layout
 from erpo_torchrl.envs.registry import (
     LevelSpec,

@@ -65,21 +65,16 @@ def episode_returns(
         ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
     """
     device = episode.device
-    n_steps = episode.numel()
     lengths = torch.bincount(episode, minlength=n_episodes)
     first = torch.cumsum(lengths, 0) - lengths
-    # gamma^t of every step, the steps listed episode by episode (t = 0, 1, ... in each). Only
-    # rewarded steps read it, yet it is evaluated for all: ATen's vectorised pow and its scalar
-    # remainder loop can differ in the last bit, and evaluating this very list keeps every step
-    # on the path it takes in the plain per-step formula (so the returns match it bit for bit).
-    t = torch.arange(n_steps, dtype=torch.float64, device=device)
-    t -= first.double().repeat_interleave(lengths, output_size=n_steps)
-    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t)
-    # a step with a zero reward adds exactly 0
+    # only rewarded steps add to a return (few of them in sparse-reward tasks), so only their
+    # time index t is needed: their rank among the episode's steps
     rewarded = (reward != 0).nonzero().squeeze(1)
-    discounted = reward[rewarded].double() * discount[_stable_rank(episode, rewarded)]
+    ep = episode[rewarded]
+    t = (_stable_rank(episode, rewarded) - first[ep]).double()
+    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t)
     return torch.zeros(n_episodes, dtype=torch.float64, device=device).index_add_(
-        0, episode[rewarded], discounted
+        0, ep, reward[rewarded].double() * discount
     )
 
 

@@ -33,13 +33,27 @@ class ExactEvaluation(TrainerHookBase):
     Keyword Args:
         interval (int): evaluate after every ``interval``-th call. Default: 1.
         rel_tol (float): relative tolerance of convergence. Default: 0.01.
+        stop_at_optimum (bool): ask the trainer to stop as soon as the greedy policy is within
+            ``rel_tol`` of ``V*`` (the time to reach the optimum, measured with the exact model as
+            the judge; the run then says nothing about staying there). Default: ``False``.
     """
 
+    STOP_REASON = "exact optimum reached"
+
     def __init__(
-        self, model: TabularModel, policy_getter, *, interval: int = 1, rel_tol: float = 0.01
+        self,
+        model: TabularModel,
+        policy_getter,
+        *,
+        interval: int = 1,
+        rel_tol: float = 0.01,
+        stop_at_optimum: bool = False,
     ) -> None:
         if isinstance(interval, bool) or not isinstance(interval, int) or interval < 1:
             raise ValueError(f"interval must be a positive integer, got {interval!r}.")
+        if not isinstance(stop_at_optimum, bool):
+            raise ValueError(f"stop_at_optimum must be True or False, got {stop_at_optimum!r}.")
+        self.stop_at_optimum = stop_at_optimum
         self.model = model
         self.policy_getter = policy_getter
         self.interval = interval
@@ -74,6 +88,8 @@ class ExactEvaluation(TrainerHookBase):
         if self._calls % self.interval:
             return None
         record = self.evaluate(self._trainer.collected_frames)
+        if self.stop_at_optimum and self.frames_to_converge is not None:
+            self._trainer.request_stop(self.STOP_REASON)
         return {"eval/return": record["return"], "eval/greedy_return": record["greedy_return"]}
 
     def register(self, trainer, name: str = "exact_evaluation") -> None:
