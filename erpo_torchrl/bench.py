@@ -145,7 +145,8 @@ def _erpo_loop(
     policy = TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=w)
     # The objective exactly as `erpo train` builds it for this family.
     loss = ERPOLoss(policy, gamma=spec.gamma, **default_config(spec.family).loss_kwargs())
-    collector = make_collector(env, policy, frames_per_batch)
+    # the collector exactly as `erpo train` builds it (episodes found from the done flags)
+    collector = make_collector(env, policy, frames_per_batch, track_traj_ids=False)
     clock = {"update": 0.0, "sync": 0.0, "batches": 0, "updated": 0, "episodes": 0}
 
     def push_weights() -> None:

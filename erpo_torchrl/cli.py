@@ -215,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
         "judged on the model): wall_s is then the time to reach the optimum",
     )
     train.add_argument("--num-workers", type=int, default=1, help="collector processes")
+    _add_threads_option(train)
     train.add_argument(
         "--logger",
         choices=("csv", "tensorboard", "none"),
@@ -246,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--set", help="overrides applied to every variant, e.g. 'total_frames=1e5'")
     sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular")
     sweep.add_argument("--json", action="store_true")
+    _add_threads_option(sweep)
     sweep.set_defaults(func=_sweep)
 
     envs = sub.add_parser(
@@ -271,7 +273,24 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     # TorchRL logs every storage allocation at INFO; keep the command's output to its results
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    if getattr(args, "num_threads", None) is not None:
+        import torch
+
+        if args.num_threads < 1:
+            print(f"erpo: --num-threads must be at least 1, got {args.num_threads}.", file=sys.stderr)
+            return 2
+        torch.set_num_threads(args.num_threads)
     return args.func(args)
+
+
+def _add_threads_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: a tabular run's tensors are small, and a second thread "
+        "costs more than it brings, many times more on a busy machine)",
+    )
 
 
 if __name__ == "__main__":

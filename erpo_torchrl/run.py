@@ -1,50 +1,271 @@
-"""The main job: adapt the base policy of a family to one of its levels with ERPO."""
+"""The main job: adapt the base policy of a family to one of its levels with ERPO.
+
+:func:`adapt` is made of small building blocks, each usable on its own and shared with the Hydra
+factories of :mod:`erpo_torchrl.trainers.configs` (so that ``erpo train`` and
+``trainers/erpo/train.py`` build the very same objects): :class:`EnvMaker` (the env),
+:func:`make_base_policy`, :func:`make_policy`, :func:`make_loss`, :func:`make_erpo_collector`,
+:func:`make_trainer`, and :func:`build_run`, which wires them into an :class:`ERPORun`.
+"""
 
 from __future__ import annotations
 
+import logging
 import time
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import torch
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import (
+    AsyncCollector,
+    BaseCollector,
+    Collector,
+    MultiAsyncCollector,
+    MultiSyncCollector,
+)
 from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 
 from erpo_torchrl.configs import ERPOConfig, default_config
-from erpo_torchrl.envs import base_policy, get_level, tabular_model
+from erpo_torchrl.envs import base_policy, get_level, level_ids, register_layout, tabular_model
+from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.tabular import evaluate_policy
+from erpo_torchrl.tabular import TabularModel, evaluate_policy
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
 
-__all__ = ["BACKENDS", "adapt", "make_collector", "make_env_for", "make_logger"]
+__all__ = [
+    "BACKENDS",
+    "ERPORun",
+    "EnvMaker",
+    "adapt",
+    "build_run",
+    "make_base_policy",
+    "make_collector",
+    "make_env_for",
+    "make_erpo_collector",
+    "make_logger",
+    "make_loss",
+    "make_policy",
+    "make_trainer",
+]
 
 BACKENDS = ("tabular", "gym")
+_log = logging.getLogger(__name__)
 
 
-def make_env_for(env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvBase:
+def make_env_for(
+    env_id: str, *, backend: str = "tabular", num_envs: int = 1, categorical_encoding: bool = False
+) -> EnvBase:
     """A TorchRL env of ``num_envs`` copies of a registered level, on either backend.
 
-    Both give the same specs (one-hot observations and actions, as ``GymEnv`` does for
-    ``Discrete`` spaces), so policies and objectives run on either unchanged.
+    Both give the same specs: one-hot observations and actions, as ``GymEnv`` does for
+    ``Discrete`` spaces, or scalar indices with ``categorical_encoding=True`` (``GymEnv``'s
+    ``categorical_action_encoding=True``), so policies and objectives run on either unchanged.
+    With ``backend="gym"`` any gymnasium id works, registered level or not.
     """
     if backend == "tabular":
-        return make_tabular_env(env_id, num_envs=num_envs)
+        return make_tabular_env(env_id, num_envs=num_envs, categorical_encoding=categorical_encoding)
     if backend == "gym":
-        if num_envs == 1:
-            return GymEnv(env_id)
-        return SerialEnv(num_envs, partial(GymEnv, env_id))
+        make_one = partial(GymEnv, env_id, categorical_action_encoding=categorical_encoding)
+        return make_one() if num_envs == 1 else SerialEnv(num_envs, make_one)
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
 
 
-def make_collector(env: EnvBase, policy, frames_per_batch: int) -> Collector:
+@dataclass(frozen=True)
+class EnvMaker:
+    """Makes the TorchRL env of a level (or of any gymnasium id) when called; picklable.
+
+    It is what TorchRL collectors call ``create_env_fn``: collector workers in other processes
+    call it there. A level registered from a user's layout file (``register_layout``) is
+    registered again where it is missing (a spawned worker), from ``layout`` and ``base_id``.
+
+    Args:
+        env_id (str): a registered level (``erpo/<Family>-L<k>-v0``) or any gymnasium id
+            (``backend="gym"`` only: the tabular backend needs the level's model).
+
+    Keyword Args:
+        backend ("tabular" or "gym"): the batched env over the exact model, or ``GymEnv``.
+            Default: ``"tabular"``.
+        num_envs (int): env copies stepped together. Default: 1.
+        layout (str, optional): the layout file ``env_id`` was registered from, if any.
+        base_id (str, optional): the level ``layout`` was registered against.
+        categorical_encoding (bool): states and actions as scalar indices rather than one-hot
+            vectors. Default: ``True``: ERPO reads indices, and a one-hot step costs more.
+
+    Examples:
+        >>> from erpo_torchrl.run import EnvMaker
+        >>> make_env = EnvMaker.for_level("erpo/FrozenLake-L1-v0", num_envs=4)
+        >>> make_env().batch_size, make_env.family, make_env.has_model
+        (torch.Size([4]), 'FrozenLake', True)
+    """
+
+    env_id: str
+    backend: str = "tabular"
+    num_envs: int = 1
+    layout: str | None = None
+    base_id: str | None = None
+    categorical_encoding: bool = True
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}.")
+        n = self.num_envs
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {n!r}.")
+        if self.backend == "tabular" and self.spec is None:
+            raise ValueError(
+                f"{self.env_id!r} is not a level of an ERPO family, so it has no tabular model: "
+                "use backend='gym' (GymEnv over the gymnasium env)."
+            )
+
+    @classmethod
+    def for_level(cls, env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvMaker:
+        """The maker of a registered level's env, remembering its layout file if it has one.
+
+        Raises:
+            KeyError: if ``env_id`` is not a registered level, listing the known ids.
+        """
+        spec = get_level(env_id)
+        layout = spec.kwargs.get("layout") if spec.level == -1 else None
+        return cls(
+            env_id,
+            backend=backend,
+            num_envs=num_envs,
+            layout=layout,
+            base_id=spec.base_id if layout is not None else None,
+        )
+
+    def _ensure_registered(self) -> None:
+        """Registers the layout level ``env_id`` where this process lacks it (a spawned worker)."""
+        if self.layout is None or self.env_id in level_ids():
+            return
+        register_layout(self.base_id, self.layout)
+        if self.env_id not in level_ids():
+            raise ValueError(
+                f"the layout file {self.layout!r} changed since {self.env_id!r} was registered "
+                "from it."
+            )
+
+    @property
+    def spec(self) -> LevelSpec | None:
+        """The level's spec, ``None`` for a gymnasium id that is not a level of a family."""
+        self._ensure_registered()
+        return get_level(self.env_id) if self.env_id in level_ids() else None
+
+    @property
+    def family(self) -> str | None:
+        """The level's family, ``None`` for a gymnasium id outside the families."""
+        spec = self.spec
+        return spec.family if spec is not None else None
+
+    @property
+    def has_model(self) -> bool:
+        """Whether the level has an exact tabular model (every registered level has one)."""
+        return self.spec is not None
+
+    def __call__(self) -> EnvBase:
+        self._ensure_registered()
+        return make_env_for(
+            self.env_id,
+            backend=self.backend,
+            num_envs=self.num_envs,
+            categorical_encoding=self.categorical_encoding,
+        )
+
+
+def make_base_policy(
+    source: str | Path | torch.Tensor, *, env_id: str, n_states: int, n_actions: int
+) -> torch.Tensor:
+    """The base policy ``pi_star`` of a run, as an ``[n_states, n_actions]`` table.
+
+    Args:
+        source: ``"base"`` (the optimal policy of the level's family on its level 0, by value
+            iteration: registered levels only), ``"uniform"``, a table, or the path of a file
+            holding one (saved with ``torch.save``, loaded with ``weights_only=True``; or a
+            ``.npy`` file).
+
+    Keyword Args:
+        env_id (str): the level (or gymnasium id) the policy is for, named in errors.
+        n_states (int): number of states of the env.
+        n_actions (int): number of actions of the env.
+
+    Raises:
+        ValueError: a ``"base"`` policy for an env outside the families, a table of another
+            shape, or an unknown file; the message says what is allowed.
+
+    Examples:
+        >>> from erpo_torchrl.run import make_base_policy
+        >>> make_base_policy("uniform", env_id="FrozenLake-v1", n_states=16, n_actions=4)[0]
+        tensor([0.2500, 0.2500, 0.2500, 0.2500])
+    """
+    if isinstance(source, torch.Tensor):
+        table = source
+    elif source == "uniform":
+        return torch.full((n_states, n_actions), 1.0 / n_actions)
+    elif source == "base":
+        if env_id not in level_ids():
+            raise ValueError(
+                f"{env_id!r} is not a level of an ERPO family, so it has no base policy: give one "
+                "as a file (a [n_states, n_actions] table saved with torch.save, or .npy) or "
+                "'uniform'."
+            )
+        spec = get_level(env_id)
+        table = base_policy(env_id)
+        if table.shape != (n_states, n_actions):
+            raise ValueError(
+                f"{env_id} has {n_states} states and {n_actions} actions, its base level "
+                f"{spec.base_id} has {table.shape[0]} and {table.shape[1]}: a layout must have the "
+                "size of its family's base level."
+            )
+        return table
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ValueError(
+                f"base policy must be 'base', 'uniform' or an existing file, got {str(source)!r}."
+            )
+        if path.suffix == ".npy":
+            import numpy as np
+
+            table = torch.from_numpy(np.load(path, allow_pickle=False))
+        else:
+            table = torch.load(path, weights_only=True)
+        if not isinstance(table, torch.Tensor):
+            raise ValueError(f"{path} must hold one tensor, got {type(table).__name__}.")
+    table = table.float()
+    if table.shape != (n_states, n_actions):
+        raise ValueError(
+            f"the base policy must have shape [{n_states}, {n_actions}] (the states and actions "
+            f"of {env_id}), got {list(table.shape)}."
+        )
+    return table
+
+
+def make_policy(env: EnvBase, *, pi_star: torch.Tensor, w: float) -> TabularPolicy:
+    """The ERPO training policy over ``env``'s states and actions (encodings from its specs)."""
+    return TabularPolicy.from_env(env, pi_star=pi_star, w=w)
+
+
+def make_loss(policy: TabularPolicy, *, config: ERPOConfig, gamma: float | None = None) -> ERPOLoss:
+    """The ERPO objective of ``policy`` with the options of ``config`` and the discount ``gamma``
+    (the env's; ``None`` keeps ERPOLoss's default)."""
+    kwargs = config.loss_kwargs()
+    if gamma is not None:
+        kwargs["gamma"] = gamma
+    return ERPOLoss(policy, **kwargs)
+
+
+def make_collector(env: EnvBase, policy, frames_per_batch: int, **kwargs) -> Collector:
     """A TorchRL ``Collector`` running ``policy`` on ``env`` without end (the trainer counts).
 
     The collector lives on the env's device: otherwise it keeps a device-less carrier and casts
     every step's data to the env's device. A tabular policy needs no env transform, so none is
     registered (which also keeps the collector from wrapping the env and warning about it).
+    ``kwargs`` go to ``Collector`` as they are.
     """
     return Collector(
         env,
@@ -53,6 +274,67 @@ def make_collector(env: EnvBase, policy, frames_per_batch: int) -> Collector:
         total_frames=-1,
         device=env.device,
         auto_register_policy_transforms=False,
+        **kwargs,
+    )
+
+
+def make_erpo_collector(
+    create_env_fn,
+    policy,
+    frames_per_batch: int,
+    *,
+    num_workers: int = 1,
+    env: EnvBase | None = None,
+    collector_cls: type[BaseCollector] | None = None,
+    **kwargs,
+) -> BaseCollector:
+    """The collector of an ERPO run: one process, or ``num_workers`` worker processes.
+
+    Args:
+        create_env_fn (callable): makes the env (an :class:`EnvMaker`); called in every worker.
+        policy: the policy the collector runs (workers run copies, kept in sync by the trainer).
+        frames_per_batch (int): frames per batch, all workers together.
+
+    Keyword Args:
+        num_workers (int): worker processes; 1 collects in this process. Default: 1.
+        env (EnvBase, optional): an env already made by ``create_env_fn``, used by a
+            one-process collector instead of a new one.
+        collector_cls (type, optional): the TorchRL collector class: ``Collector`` (one
+            process, the default for one worker) or a multi-process one such as
+            ``MultiSyncCollector`` (the default for more) or ``MultiAsyncCollector``.
+        **kwargs: more keyword arguments of the collector class. ``track_traj_ids`` is
+            ``False`` unless given: ERPOLoss finds episodes from the done flags of each row of a
+            batch, and the collector's trajectory ids would cost about a third of every step.
+    """
+    kwargs = {"track_traj_ids": False, **kwargs}
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
+    if collector_cls is None:
+        collector_cls = Collector if num_workers == 1 else MultiSyncCollector
+    if collector_cls is Collector:
+        if num_workers != 1:
+            raise ValueError(
+                f"Collector collects in this process, got num_workers={num_workers}: use a "
+                "multi-process collector (MultiSyncCollector or MultiAsyncCollector) for workers."
+            )
+        env = env if env is not None else create_env_fn()
+        return make_collector(env, policy, frames_per_batch, **kwargs)
+    if not (
+        isinstance(collector_cls, type)
+        and issubclass(collector_cls, (MultiSyncCollector, MultiAsyncCollector))
+        and not issubclass(collector_cls, AsyncCollector)
+    ):
+        raise ValueError(
+            "collector_cls must be Collector, MultiSyncCollector or MultiAsyncCollector, got "
+            f"{getattr(collector_cls, '__name__', collector_cls)!r}."
+        )
+    kwargs = {"auto_register_policy_transforms": False, **kwargs}
+    return collector_cls(
+        [create_env_fn] * num_workers,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        **kwargs,
     )
 
 
@@ -69,6 +351,220 @@ def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger 
 
         return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
     raise ValueError(f"logger must be one of 'csv', 'tensorboard', 'none', got {kind!r}.")
+
+
+def make_trainer(
+    *,
+    collector: BaseCollector,
+    loss: ERPOLoss,
+    config: ERPOConfig,
+    evaluation: ExactEvaluation | None = None,
+    seed: int = 0,
+    logger: Logger | None = None,
+    checkpoint_path: str | Path | None = None,
+    progress_bar: bool = False,
+    **kwargs,
+) -> ERPOTrainer:
+    """The :class:`~erpo_torchrl.trainers.ERPOTrainer` of a run, with its exact evaluation hook
+    (if any) registered; ``kwargs`` go to the trainer (``save_trainer_interval``, ...)."""
+    return ERPOTrainer(
+        collector=collector,
+        total_frames=config.total_frames,
+        loss_module=loss,
+        logger=logger,
+        progress_bar=progress_bar,
+        seed=seed,
+        save_trainer_file=checkpoint_path,
+        hooks=[evaluation] if evaluation is not None else None,
+        **kwargs,
+    )
+
+
+@dataclass
+class ERPORun:
+    """Everything of one ERPO run, built by :func:`build_run`; :meth:`train` runs it.
+
+    ``model`` and ``evaluation`` are ``None`` for a gymnasium env without a tabular model: the
+    run is then not evaluated exactly, and the returns of its result are ``None``.
+    """
+
+    env_id: str
+    backend: str
+    seed: int
+    config: ERPOConfig
+    spec: LevelSpec | None
+    model: TabularModel | None
+    pi_star: torch.Tensor
+    policy: TabularPolicy
+    loss: ERPOLoss
+    collector: BaseCollector
+    evaluation: ExactEvaluation | None
+    trainer: ERPOTrainer
+
+    def train(self) -> dict:
+        """Trains until the stopping rule or the frame budget, then returns :meth:`result`."""
+        start = time.perf_counter()
+        self.trainer.train()  # shuts the collector down at the end
+        return self.result(wall_s=time.perf_counter() - start)
+
+    def result(self, *, wall_s: float) -> dict:
+        """The result of :func:`adapt` (see there) for the run's state now."""
+        trainer, loss, evaluation = self.trainer, self.loss, self.evaluation
+        if evaluation is not None:
+            final = evaluation.evaluate(trainer.collected_frames)
+            exact = {
+                "frames_to_converge": evaluation.frames_to_converge,
+                "final_return": final["return"],
+                "greedy_return": final["greedy_return"],
+                "optimal_return": evaluation.optimal_return,
+                "base_return": evaluate_policy(self.model, self.pi_star),
+                "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
+            }
+        else:
+            exact = dict.fromkeys(
+                ("frames_to_converge", "final_return", "greedy_return", "optimal_return",
+                 "base_return", "converged")
+            )
+        return {
+            "env": self.env_id,
+            "algo": "erpo",
+            "seed": self.seed,
+            "frames": int(trainer.collected_frames),
+            "frames_to_converge": exact["frames_to_converge"],
+            "wall_s": round(wall_s, 3),
+            "final_return": exact["final_return"],
+            "greedy_return": exact["greedy_return"],
+            "optimal_return": exact["optimal_return"],
+            "base_return": exact["base_return"],
+            "converged": exact["converged"],
+            "updates": int(loss.updates),
+            "stopped_by": _stopped_by(trainer, loss),
+            "gamma": self.spec.gamma if self.spec is not None else loss.gamma,
+            "max_steps": self.spec.max_steps if self.spec is not None else None,
+            "backend": self.backend,
+            "config": vars(self.config),
+            "policy": self.policy,
+        }
+
+
+def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
+    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"`` or ``"frame budget"``."""
+    if loss.should_stop:
+        return "stopping rule"
+    if getattr(trainer, "_stop_reason", None) == ExactEvaluation.STOP_REASON:
+        return ExactEvaluation.STOP_REASON
+    return "frame budget"
+
+
+def build_run(
+    env: EnvMaker,
+    *,
+    seed: int = 0,
+    config: ERPOConfig | None = None,
+    logger: Logger | None = None,
+    num_workers: int = 1,
+    checkpoint_path: str | Path | None = None,
+    progress_bar: bool = False,
+    pi_star: str | Path | torch.Tensor = "base",
+    gamma: float | None = None,
+    collector_cls: type[BaseCollector] | None = None,
+    collector_kwargs: dict[str, Any] | None = None,
+    trainer_kwargs: dict[str, Any] | None = None,
+) -> ERPORun:
+    """Builds every object of an ERPO run on ``env`` from the building blocks of this module.
+
+    Args:
+        env (EnvMaker): the env; its ``num_envs`` should be ``config.num_envs``.
+
+    Keyword Args:
+        seed (int): seeds torch before the env is made, then the trainer. Default: 0.
+        config (ERPOConfig, optional): defaults to the family's (``default_config``), or
+            ``ERPOConfig()`` for a gymnasium env outside the families.
+        logger (Logger, optional): a TorchRL logger.
+        num_workers (int): collector processes (1: collect in this process). Default: 1.
+        checkpoint_path (str or Path, optional): where the trainer saves its checkpoint.
+        progress_bar (bool): show a progress bar. Default: False.
+        pi_star: the base policy, see :func:`make_base_policy`. Default: ``"base"``.
+        gamma (float, optional): the fitness discount; ``None`` is the level's discount (or
+            ERPOLoss's default for a gymnasium env outside the families).
+        collector_cls (type, optional): see :func:`make_erpo_collector`.
+        collector_kwargs (dict, optional): more keyword arguments of the collector.
+        trainer_kwargs (dict, optional): more keyword arguments of the trainer.
+
+    Without a tabular model (a gymnasium env outside the families) there is no exact
+    evaluation: a warning says so, and the run's returns are ``None``.
+    """
+    spec = env.spec
+    if config is None:
+        config = default_config(spec.family) if spec is not None else ERPOConfig()
+    model = tabular_model(env.env_id) if spec is not None else None
+    if gamma is None and spec is not None:
+        gamma = spec.gamma
+    if model is not None:
+        pi_star = make_base_policy(
+            pi_star, env_id=env.env_id, n_states=model.n_states, n_actions=model.n_actions
+        )
+    torch.manual_seed(seed)
+    torch_env = env()
+    if model is None:
+        _log.warning(
+            "%s has no tabular model: exact evaluation skipped (no V*, no exact returns); "
+            "only the training metrics are logged.",
+            env.env_id,
+        )
+        n_states, _ = discrete_encoding(
+            torch_env.observation_spec_unbatched["observation"], "observation"
+        )
+        n_actions, _ = discrete_encoding(torch_env.action_spec_unbatched, "action")
+        pi_star = make_base_policy(
+            pi_star, env_id=env.env_id, n_states=n_states, n_actions=n_actions
+        )
+    policy = make_policy(torch_env, pi_star=pi_star, w=config.w)
+    loss = make_loss(policy, config=config, gamma=gamma)
+    collector = make_erpo_collector(
+        env,
+        policy,
+        config.frames_per_batch,
+        num_workers=num_workers,
+        env=torch_env,
+        collector_cls=collector_cls,
+        **(collector_kwargs or {}),
+    )
+    evaluation = (
+        ExactEvaluation(
+            model,
+            policy.training_policy,
+            interval=config.eval_interval,
+            stop_at_optimum=config.stop_at_optimum,
+        )
+        if model is not None
+        else None
+    )
+    trainer = make_trainer(
+        collector=collector,
+        loss=loss,
+        config=config,
+        evaluation=evaluation,
+        seed=seed,
+        logger=logger,
+        checkpoint_path=checkpoint_path,
+        progress_bar=progress_bar,
+        **(trainer_kwargs or {}),
+    )
+    return ERPORun(
+        env_id=env.env_id,
+        backend=env.backend,
+        seed=seed,
+        config=config,
+        spec=spec,
+        model=model,
+        pi_star=pi_star,
+        policy=policy,
+        loss=loss,
+        collector=collector,
+        evaluation=evaluation,
+        trainer=trainer,
+    )
 
 
 def adapt(
@@ -89,6 +585,7 @@ def adapt(
     :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
     (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
+    The run is :func:`build_run` on :meth:`EnvMaker.for_level`, then :meth:`ERPORun.train`.
 
     Returns:
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
@@ -109,77 +606,14 @@ def adapt(
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
-    model = tabular_model(env_id)
-    pi_star = base_policy(env_id)
-    if pi_star.shape != (model.n_states, model.n_actions):
-        raise ValueError(
-            f"{env_id} has {model.n_states} states and {model.n_actions} actions, its base level "
-            f"{spec.base_id} has {pi_star.shape[0]} and {pi_star.shape[1]}: a layout must have the "
-            "size of its family's base level."
-        )
-    torch.manual_seed(seed)
-    make_env = partial(make_env_for, env_id, backend=backend, num_envs=config.num_envs)
-
-    env = make_env()
-    policy = TabularPolicy.from_env(env, pi_star=pi_star, w=config.w)
-    loss = ERPOLoss(policy, gamma=spec.gamma, **config.loss_kwargs())
-    if num_workers == 1:
-        collector = make_collector(env, policy, config.frames_per_batch)
-    else:
-        collector = MultiSyncCollector(
-            [make_env] * num_workers,
-            policy,
-            frames_per_batch=config.frames_per_batch,
-            total_frames=-1,
-            auto_register_policy_transforms=False,
-        )
-    evaluation = ExactEvaluation(
-        model,
-        policy.training_policy,
-        interval=config.eval_interval,
-        stop_at_optimum=config.stop_at_optimum,
-    )
-    trainer = ERPOTrainer(
-        collector=collector,
-        total_frames=config.total_frames,
-        loss_module=loss,
-        logger=logger,
-        progress_bar=progress_bar,
+    env = EnvMaker.for_level(env_id, backend=backend, num_envs=config.num_envs)
+    run = build_run(
+        env,
         seed=seed,
-        save_trainer_file=checkpoint_path,
-        hooks=[evaluation],
+        config=config,
+        logger=logger,
+        num_workers=num_workers,
+        checkpoint_path=checkpoint_path,
+        progress_bar=progress_bar,
     )
-    start = time.perf_counter()
-    trainer.train()
-    wall_s = time.perf_counter() - start
-
-    final = evaluation.evaluate(trainer.collected_frames)
-    return {
-        "env": env_id,
-        "algo": "erpo",
-        "seed": seed,
-        "frames": int(trainer.collected_frames),
-        "frames_to_converge": evaluation.frames_to_converge,
-        "wall_s": round(wall_s, 3),
-        "final_return": final["return"],
-        "greedy_return": final["greedy_return"],
-        "optimal_return": evaluation.optimal_return,
-        "base_return": evaluate_policy(model, pi_star),
-        "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
-        "updates": int(loss.updates),
-        "stopped_by": _stopped_by(trainer, loss),
-        "gamma": spec.gamma,
-        "max_steps": spec.max_steps,
-        "backend": backend,
-        "config": vars(config),
-        "policy": policy,
-    }
-
-
-def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
-    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"`` or ``"frame budget"``."""
-    if loss.should_stop:
-        return "stopping rule"
-    if getattr(trainer, "_stop_reason", None) == ExactEvaluation.STOP_REASON:
-        return ExactEvaluation.STOP_REASON
-    return "frame budget"
+    return run.train()

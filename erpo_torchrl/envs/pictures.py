@@ -5,7 +5,7 @@
 (optimal on level 0) in red and of an optimal policy of the level in green, traced on the level's
 exact model from its start; a red cross marks where the base policy's path ends without reaching
 a goal (a hole, or a loop: a fall back to the start, a wall it keeps running into). Taxi, whose
-start is random, shows its walls and stations only.
+start is random, shows its walls and stations only, and the slippery FrozenLake its lake only.
 """
 
 from __future__ import annotations
@@ -171,7 +171,9 @@ def draw_level(env_id: str, path: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 6))
     position = _scene(env_id)(ax)
     title = f"{spec.family}  L{spec.level}" if spec.level >= 0 else f"{spec.family}  {env_id}"
-    if position is not None:
+    # a most likely path says little where moves slip (it shows the agent pushing a wall)
+    deterministic = bool((model.transitions.amax(-1) == 1).all())
+    if position is not None and deterministic:
         traced = (
             ("optimal", value_iteration(model).policy, _OPTIMAL_COLOUR, "-", 0.12),
             ("base policy", base_policy(env_id), _BASE_COLOUR, "--", -0.12),

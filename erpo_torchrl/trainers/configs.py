@@ -1,0 +1,639 @@
+"""Hydra configs of ERPO, registered in TorchRL's ConfigStore beside PPO, DQN and A2C.
+
+Importing this module registers TorchRL's own configs (``torchrl.trainers.algorithms.configs``)
+and ERPO's, in the same groups:
+
+========== ============================================================================
+group      names
+========== ============================================================================
+trainer    ``erpo`` (:class:`ERPOTrainerConfig`)
+loss       ``erpo`` (:class:`ERPOLossConfig`)
+model      ``tabular_policy`` (:class:`TabularPolicyConfig`)
+env        ``erpo_<family>`` for every registered family, e.g. ``erpo_frozenlake``
+           (:class:`ERPOEnvConfig`), and ``erpo_gym`` (:class:`ERPOGymEnvConfig`: any
+           gymnasium id with discrete spaces)
+========== ============================================================================
+
+Collectors and loggers are TorchRL's own (``collector: sync``, ``multi_sync``, ...;
+``logger: csv``, ``tensorboard``, ...). The hyperparameters are those of
+:class:`~erpo_torchrl.configs.ERPOConfig`: a field left ``None`` takes the family's default
+(:func:`~erpo_torchrl.configs.default_config`), so no default is written twice.
+
+One code path: :func:`make_erpo_trainer` turns the instantiated nodes into the arguments of
+:func:`erpo_torchrl.run.build_run`, the builder behind ``erpo train``
+(:func:`erpo_torchrl.run.adapt`).
+The model and loss nodes are partials; the trainer reads their settings, and called on their own
+they build their object with the same building blocks (:func:`~erpo_torchrl.run.make_policy`,
+:func:`~erpo_torchrl.run.make_loss`).
+
+Examples:
+    >>> from hydra.utils import instantiate
+    >>> from erpo_torchrl.trainers.configs import ERPOEnvConfig
+    >>> make_env = instantiate(ERPOEnvConfig(family="FrozenLake", level=2, num_envs=4))
+    >>> make_env.env_id, make_env().batch_size
+    ('erpo/FrozenLake-L2-v0', torch.Size([4]))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from hydra.core.config_store import ConfigStore
+from hydra.utils import get_class, to_absolute_path
+from omegaconf import MISSING, OmegaConf
+from torchrl.collectors import BaseCollector
+
+# registers TorchRL's configs (trainer: ppo, dqn, a2c, ...; collector; logger; ...)
+from torchrl.trainers.algorithms.configs import collectors as _torchrl_collectors
+from torchrl.trainers.algorithms.configs.common import ConfigBase
+from torchrl.trainers.algorithms.configs.envs import EnvConfig
+from torchrl.trainers.algorithms.configs.objectives import LossConfig
+from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
+
+from erpo_torchrl.configs import ERPOConfig, default_config
+from erpo_torchrl.envs import get_level, level_ids, register_layout
+from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.modules.tabular_policy import discrete_encoding
+from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.run import (
+    BACKENDS,
+    EnvMaker,
+    ERPORun,
+    build_run,
+    make_base_policy,
+    make_loss,
+    make_policy,
+)
+from erpo_torchrl.trainers.erpo import ERPOTrainer
+
+__all__ = [
+    "ERPOEnvConfig",
+    "ERPOGymEnvConfig",
+    "ERPOLossConfig",
+    "ERPOTrainerConfig",
+    "TabularPolicyConfig",
+    "env_config_name",
+    "families",
+    "make_erpo_env",
+    "make_erpo_gym_env",
+    "make_erpo_loss",
+    "make_erpo_run",
+    "make_erpo_trainer",
+    "make_tabular_policy",
+    "register_configs",
+    "run_name",
+]
+
+_MODULE = __name__
+
+
+# --------------------------------------------------------------------------------------------
+# environments
+# --------------------------------------------------------------------------------------------
+
+
+def families() -> list[str]:
+    """The registered environment families, in registration order."""
+    return list(dict.fromkeys(get_level(i).family for i in level_ids() if get_level(i).level >= 0))
+
+
+def env_config_name(family: str) -> str:
+    """The name of a family's config in the ``env`` group: ``erpo_`` and the family in lower
+    case (``FrozenLake`` -> ``erpo_frozenlake``, ``FrozenLakeSlippery`` ->
+    ``erpo_frozenlakeslippery``)."""
+    return f"erpo_{family.lower()}"
+
+
+def _defaults(env: EnvMaker) -> ERPOConfig:
+    """The default hyperparameters of an env's family (``ERPOConfig()`` outside the families)."""
+    family = env.family
+    return default_config(family) if family is not None else ERPOConfig()
+
+
+@dataclass
+class ERPOEnvConfig(EnvConfig):
+    """A level of an ERPO environment family (``env: erpo_<family>``).
+
+    Instantiates to an :class:`~erpo_torchrl.run.EnvMaker`: a picklable maker of the TorchRL
+    env (what TorchRL collectors take as ``create_env_fn``), which also tells the trainer the
+    level (its exact model, base policy and discount).
+
+    Attributes:
+        family: the family, e.g. ``"FrozenLake"`` (``erpo envs`` lists them).
+        level: the level, 0 (the base level) to 3. Default: 1.
+        layout: a layout file of the family (same format and size as
+            ``envs/<family>/L0.txt``), used instead of the level's layout; ``level`` is then
+            ignored. Default: ``None``.
+        backend: ``"tabular"`` (the batched env over the exact model) or ``"gym"``
+            (``GymEnv``). Default: ``"tabular"``.
+        num_envs: env copies stepped together; ``None`` is the family's default.
+    """
+
+    family: str = MISSING
+    level: int = 1
+    layout: str | None = None
+    backend: str = "tabular"
+    num_envs: int | None = None
+    _target_: str = f"{_MODULE}.make_erpo_env"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+
+def make_erpo_env(
+    *,
+    family: str,
+    level: int = 1,
+    layout: str | None = None,
+    backend: str = "tabular",
+    num_envs: int | None = None,
+) -> EnvMaker:
+    """The env maker of a family's level (the target of :class:`ERPOEnvConfig`).
+
+    Raises:
+        ValueError: an unknown family or level, or a bad backend, naming what is allowed.
+        FileNotFoundError: a layout file that does not exist.
+    """
+    known = families()
+    if family not in known:
+        raise ValueError(f"unknown family {family!r}; the families are: {', '.join(known)}.")
+    ids = {get_level(i).level: i for i in level_ids() if get_level(i).family == family}
+    if layout is not None:
+        env_id = register_layout(ids[0], to_absolute_path(str(layout)))
+    elif level in ids and level >= 0:
+        env_id = ids[level]
+    else:
+        allowed = sorted(k for k in ids if k >= 0)
+        raise ValueError(f"{family} has levels {allowed}, got level={level!r}.")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
+    if num_envs is None:
+        num_envs = default_config(family).num_envs
+    return EnvMaker.for_level(env_id, backend=backend, num_envs=num_envs)
+
+
+@dataclass
+class ERPOGymEnvConfig(EnvConfig):
+    """Any gymnasium env with discrete observation and action spaces, by id (``env: erpo_gym``).
+
+    An id of a registered level (``erpo/<Family>-L<k>-v0``) keeps its model and base policy.
+    Any other env has no tabular model: ERPO then needs a base policy given to the model
+    (``model.pi_star=uniform`` or a file), and the run is not evaluated exactly. An id of the
+    form ``"module:Env-v0"`` imports ``module`` first (gymnasium's syntax), also in collector
+    worker processes, so an env registered by a user's package works there too.
+
+    Attributes:
+        env_id: the gymnasium id, e.g. ``"FrozenLake-v1"`` or ``"my_pkg:MyEnv-v0"``.
+        backend: ``"gym"`` (``GymEnv``), or ``"tabular"`` for a registered level. Default
+            ``"gym"``.
+        num_envs: env copies stepped together; ``None`` is the family's default (or
+            ``ERPOConfig``'s outside the families).
+    """
+
+    env_id: str = MISSING
+    backend: str = "gym"
+    num_envs: int | None = None
+    _target_: str = f"{_MODULE}.make_erpo_gym_env"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+
+def _check_discrete_spaces(env_id: str) -> None:
+    try:
+        env = gym.make(env_id)
+    except gym.error.Error as err:
+        raise ValueError(f"cannot make the gymnasium env {env_id!r}: {err}") from err
+    try:
+        spaces = {"observation": env.observation_space, "action": env.action_space}
+    finally:
+        env.close()
+    bad = {
+        name: space for name, space in spaces.items() if not isinstance(space, gym.spaces.Discrete)
+    }
+    if bad:
+        found = ", ".join(f"{name} space {space}" for name, space in bad.items())
+        raise ValueError(
+            f"the gymnasium env {env_id!r} has {found}: ERPO keeps one row of action "
+            "probabilities per state, so its observation and action spaces must both be "
+            "gymnasium.spaces.Discrete."
+        )
+
+
+def make_erpo_gym_env(
+    *, env_id: str, backend: str = "gym", num_envs: int | None = None
+) -> EnvMaker:
+    """The env maker of a gymnasium id (the target of :class:`ERPOGymEnvConfig`).
+
+    Raises:
+        ValueError: an id gymnasium cannot make, spaces that are not ``Discrete`` (naming
+            them), or the tabular backend for an env without a tabular model.
+
+    Examples:
+        >>> from erpo_torchrl.trainers.configs import make_erpo_gym_env
+        >>> make_erpo_gym_env(env_id="FrozenLake-v1", num_envs=1).has_model
+        False
+        >>> make_erpo_gym_env(env_id="CartPole-v1")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: the gymnasium env 'CartPole-v1' has observation space Box(...), ...
+    """
+    if env_id in level_ids():
+        if num_envs is None:
+            num_envs = default_config(get_level(env_id).family).num_envs
+        return EnvMaker.for_level(env_id, backend=backend, num_envs=num_envs)
+    _check_discrete_spaces(env_id)
+    if num_envs is None:
+        num_envs = ERPOConfig().num_envs
+    return EnvMaker(env_id, backend=backend, num_envs=num_envs)
+
+
+# --------------------------------------------------------------------------------------------
+# policy and objective
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TabularPolicyConfig(ConfigBase):
+    """The ERPO training policy (``model: tabular_policy``), a
+    :class:`~erpo_torchrl.modules.TabularPolicy`; a partial that takes the env.
+
+    Attributes:
+        w: initial weight of the base policy in the training policy; ``None`` is the family's
+            default.
+        pi_star: the base policy: ``"base"`` (the family's level-0 optimum by value iteration;
+            registered levels only), ``"uniform"``, or the path of a ``[n_states, n_actions]``
+            table saved with ``torch.save`` (or a ``.npy`` file). Default: ``"base"``.
+    """
+
+    w: float | None = None
+    pi_star: str = "base"
+    _partial_: bool = True
+    _target_: str = f"{_MODULE}.make_tabular_policy"
+
+    def __post_init__(self) -> None:
+        pass
+
+
+def _pi_star_source(pi_star: str) -> str:
+    return pi_star if pi_star in ("base", "uniform") else to_absolute_path(str(pi_star))
+
+
+def make_tabular_policy(
+    create_env_fn: EnvMaker, *, w: float | None = None, pi_star: str = "base"
+) -> TabularPolicy:
+    """The tabular policy over an env's states and actions (the target of
+    :class:`TabularPolicyConfig`), built as :func:`~erpo_torchrl.run.build_run` builds it.
+
+    Examples:
+        >>> from hydra.utils import instantiate
+        >>> from erpo_torchrl.trainers.configs import ERPOEnvConfig, TabularPolicyConfig
+        >>> make_env = instantiate(ERPOEnvConfig(family="FrozenLake", level=1, num_envs=1))
+        >>> policy = instantiate(TabularPolicyConfig(w=0.5))(make_env)
+        >>> policy.n_states, policy.n_actions, float(policy.w)
+        (100, 4, 0.5)
+    """
+    env = create_env_fn()
+    obs_spec = env.observation_spec_unbatched["observation"]
+    n_states, _ = discrete_encoding(obs_spec, "observation")
+    n_actions, _ = discrete_encoding(env.action_spec_unbatched, "action")
+    table = make_base_policy(
+        _pi_star_source(pi_star),
+        env_id=create_env_fn.env_id,
+        n_states=n_states,
+        n_actions=n_actions,
+    )
+    w = w if w is not None else _defaults(create_env_fn).w
+    return make_policy(env, pi_star=table, w=w)
+
+
+@dataclass
+class ERPOLossConfig(LossConfig):
+    """The ERPO objective (``loss: erpo``), :class:`~erpo_torchrl.objectives.ERPOLoss`; a
+    partial that takes the policy.
+
+    Every field is an option of ``ERPOLoss`` (and of :class:`~erpo_torchrl.configs.ERPOConfig`);
+    ``None`` is the family's default. ``gamma`` is the fitness discount, ``None`` the level's
+    (the exact evaluation always uses the level's).
+    """
+
+    alpha: float | None = None
+    nu: float | None = None
+    epsilon: float | None = None
+    delta: float | None = None
+    gamma: float | None = None
+    counting: str | None = None
+    fitness_transform: str | None = None
+    alpha_scope: str | None = None
+    min_prob: float | None = None
+    stopping: str | None = None
+    window: int | None = None
+    patience: int | None = None
+    episodes_per_batch: int | None = None
+    _partial_: bool = True
+    _target_: str = f"{_MODULE}.make_erpo_loss"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+
+_LOSS_OPTIONS = tuple(
+    f.name
+    for f in dataclasses.fields(ERPOLossConfig)
+    if not f.name.startswith("_") and f.name != "gamma"
+)
+
+
+def make_erpo_loss(
+    actor_network: TabularPolicy,
+    *,
+    create_env_fn: EnvMaker | None = None,
+    gamma: float | None = None,
+    **options: Any,
+) -> ERPOLoss:
+    """The ERPO objective of a policy (the target of :class:`ERPOLossConfig`), built as
+    :func:`~erpo_torchrl.run.build_run` builds it.
+
+    Args:
+        actor_network (TabularPolicy): the policy to adapt.
+
+    Keyword Args:
+        create_env_fn (EnvMaker, optional): the env, whose family gives the defaults and
+            whose level gives ``gamma``; without it, ``ERPOConfig()``'s defaults.
+        gamma (float, optional): the fitness discount.
+        **options: the other fields of :class:`ERPOLossConfig` (``None``: the default).
+    """
+    unknown = set(options) - set(_LOSS_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown ERPO loss options {sorted(unknown)}; allowed: {_LOSS_OPTIONS}.")
+    defaults = _defaults(create_env_fn) if create_env_fn is not None else ERPOConfig()
+    config = defaults.replace(**options)
+    if gamma is None and create_env_fn is not None and create_env_fn.spec is not None:
+        gamma = create_env_fn.spec.gamma
+    return make_loss(actor_network, config=config, gamma=gamma)
+
+
+# --------------------------------------------------------------------------------------------
+# trainer
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ERPOTrainerConfig(TrainerConfig):
+    """The ERPO trainer (``trainer: erpo``), :class:`~erpo_torchrl.trainers.ERPOTrainer`.
+
+    Attributes:
+        create_env_fn: the env node (``${env}``), an :class:`ERPOEnvConfig` or
+            :class:`ERPOGymEnvConfig`.
+        actor_network: the policy node (``${model}``), a :class:`TabularPolicyConfig`.
+        loss_module: the objective node (``${loss}``), an :class:`ERPOLossConfig`.
+        collector: a TorchRL collector node instantiated as a partial (``collector: sync``,
+            ``multi_sync`` or ``multi_async``, with ``_partial_: true``). Its class,
+            ``num_workers`` and ``frames_per_batch`` (``None``: the family's default) are read;
+            every other field that differs from TorchRL's default goes to the collector.
+            ``create_env_fn`` must be the trainer's env or unset, ``policy`` unset (the
+            collector runs the trainer's policy), and ``total_frames`` is ignored (the trainer
+            counts).
+        logger: a TorchRL logger (``logger: csv``, ``tensorboard``, ...) or ``None``.
+        total_frames: frame budget; ``None`` is the family's default.
+        eval_interval: exact evaluation after every this many batches; ``None``: the default.
+        stop_at_optimum: stop once the exact evaluation finds the greedy policy within 1% of
+            V*; ``None``: the default (no).
+        seed: seeds torch, then the trainer. Default: 0.
+        progress_bar: show a progress bar; ``None``: when stderr is a terminal.
+        save_trainer_file: a checkpoint directory (``torchrl.checkpoint``), or ``None``.
+        save_trainer_interval: frames between two checkpoints; ``None``: the trainer's default.
+        log_interval: frames between two writes of a metric; ``None``: the trainer's default.
+    """
+
+    create_env_fn: Any = None
+    actor_network: Any = None
+    loss_module: Any = None
+    collector: Any = None
+    logger: Any = None
+    total_frames: int | None = None
+    eval_interval: int | None = None
+    stop_at_optimum: bool | None = None
+    seed: int = 0
+    progress_bar: bool | None = None
+    save_trainer_file: str | None = None
+    save_trainer_interval: int | None = None
+    log_interval: int | None = None
+    _target_: str = f"{_MODULE}.make_erpo_trainer"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+
+def _partial_settings(node: Any, factory, what: str) -> dict[str, Any]:
+    """The settings of a node instantiated as a partial of ``factory`` (``{}`` for ``None``)."""
+    if node is None:
+        return {}
+    if isinstance(node, functools.partial) and node.func is factory and not node.args:
+        return dict(node.keywords)
+    raise TypeError(
+        f"{what} must be a config of {factory.__name__} instantiated as a partial "
+        f"(_partial_: true) or None, got {node!r}."
+    )
+
+
+def _collector_config_defaults(cls: type) -> dict[str, Any]:
+    """The field defaults of TorchRL's config of collector class ``cls`` (``{}`` if none)."""
+    configs = (
+        _torchrl_collectors.CollectorConfig,
+        _torchrl_collectors.MultiSyncCollectorConfig,
+        _torchrl_collectors.MultiAsyncCollectorConfig,
+        _torchrl_collectors.AsyncCollectorConfig,
+    )
+    for config in configs:
+        if get_class(config._target_) is cls:
+            return {
+                f.name: f.default
+                for f in dataclasses.fields(config)
+                if f.default is not dataclasses.MISSING
+            }
+    return {}
+
+
+def _collector_settings(collector: Any, env: EnvMaker) -> tuple[Any, int, Any, dict]:
+    """``(collector class, num_workers, frames_per_batch, other keyword arguments)`` of a
+    collector node instantiated as a partial."""
+    if collector is None:
+        return None, 1, None, {}
+    if isinstance(collector, BaseCollector) or not isinstance(collector, functools.partial):
+        raise TypeError(
+            "trainer.collector must be a TorchRL collector config instantiated as a partial "
+            "(_partial_: true), such as collector=sync or collector=multi_sync: ERPO builds the "
+            f"collector around its own policy. Got {collector!r}."
+        )
+    cls, settings = collector.func, dict(collector.keywords)
+    defaults = _collector_config_defaults(cls)
+    create_env_fn = settings.pop("create_env_fn", None)
+    if create_env_fn is not None and create_env_fn != env:
+        raise ValueError(
+            "collector.create_env_fn must be the trainer's env (${env}) or unset, got "
+            f"{create_env_fn!r}."
+        )
+    for name in ("policy", "policy_factory"):
+        if settings.pop(name, None) is not None:
+            raise ValueError(
+                f"collector.{name} must be unset: the collector runs the trainer's tabular policy."
+            )
+    settings.pop("total_frames", None)  # the trainer's frame budget counts
+    frames_per_batch = settings.pop("frames_per_batch", None)
+    num_workers = settings.pop("num_workers", None) or 1
+    kwargs = {
+        name: value
+        for name, value in settings.items()
+        if name not in defaults or value != defaults[name]
+    }
+    return cls, num_workers, frames_per_batch, kwargs
+
+
+def make_erpo_run(
+    *,
+    create_env_fn: EnvMaker,
+    actor_network: Any = None,
+    loss_module: Any = None,
+    collector: Any = None,
+    logger: Any = None,
+    total_frames: int | None = None,
+    eval_interval: int | None = None,
+    stop_at_optimum: bool | None = None,
+    seed: int = 0,
+    progress_bar: bool | None = None,
+    save_trainer_file: str | None = None,
+    save_trainer_interval: int | None = None,
+    log_interval: int | None = None,
+) -> ERPORun:
+    """The :class:`~erpo_torchrl.run.ERPORun` of instantiated config nodes (arguments as the
+    fields of :class:`ERPOTrainerConfig`), built by :func:`~erpo_torchrl.run.build_run`.
+
+    The hyperparameters are ``default_config(family)`` with every setting that is not ``None``
+    replaced, so the run equals ``adapt`` (and ``erpo train``) with the same settings.
+    """
+    if not isinstance(create_env_fn, EnvMaker):
+        raise TypeError(
+            "trainer.create_env_fn must be an ERPO env (env=erpo_<family> or env=erpo_gym), got "
+            f"{create_env_fn!r}."
+        )
+    env = create_env_fn
+    policy_settings = _partial_settings(actor_network, make_tabular_policy, "trainer.actor_network")
+    if not env.has_model and policy_settings.get("pi_star", "base") == "base":
+        raise ValueError(
+            f"{env.env_id!r} is not a level of an ERPO family, so it has no base policy: set "
+            "model.pi_star=uniform, or model.pi_star=FILE (a [n_states, n_actions] table saved "
+            "with torch.save, or a .npy file)."
+        )
+    loss_settings = _partial_settings(loss_module, make_erpo_loss, "trainer.loss_module")
+    gamma = loss_settings.pop("gamma", None)
+    loss_settings.pop("create_env_fn", None)
+    unknown = set(loss_settings) - set(_LOSS_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown ERPO loss options {sorted(unknown)}; allowed: {_LOSS_OPTIONS}.")
+    collector_cls, num_workers, frames_per_batch, collector_kwargs = _collector_settings(
+        collector, env
+    )
+    config = _defaults(env).replace(
+        total_frames=total_frames,
+        eval_interval=eval_interval,
+        stop_at_optimum=stop_at_optimum,
+        num_envs=env.num_envs,
+        frames_per_batch=frames_per_batch,
+        w=policy_settings.get("w"),
+        **loss_settings,
+    )
+    trainer_kwargs = {
+        name: value
+        for name, value in (
+            ("save_trainer_interval", save_trainer_interval),
+            ("log_interval", log_interval),
+        )
+        if value is not None
+    }
+    return build_run(
+        env,
+        seed=seed,
+        config=config,
+        logger=logger,
+        num_workers=num_workers,
+        checkpoint_path=save_trainer_file,
+        progress_bar=sys.stderr.isatty() if progress_bar is None else progress_bar,
+        pi_star=_pi_star_source(policy_settings.get("pi_star", "base")),
+        gamma=gamma,
+        collector_cls=collector_cls,
+        collector_kwargs=collector_kwargs,
+        trainer_kwargs=trainer_kwargs,
+    )
+
+
+def make_erpo_trainer(**kwargs: Any) -> ERPOTrainer:
+    """The ERPO trainer of instantiated config nodes (the target of :class:`ERPOTrainerConfig`;
+    arguments as in :func:`make_erpo_run`).
+
+    The trainer's ``erpo_run`` attribute is its :class:`~erpo_torchrl.run.ERPORun`, whose
+    ``result(wall_s=...)`` after training is the result of ``adapt``.
+
+    Examples:
+        >>> from hydra.utils import instantiate
+        >>> from erpo_torchrl.trainers.configs import ERPOEnvConfig, ERPOTrainerConfig
+        >>> trainer = instantiate(ERPOTrainerConfig(
+        ...     create_env_fn=ERPOEnvConfig(family="FrozenLake", level=1), total_frames=600,
+        ...     progress_bar=False))
+        >>> trainer.train()
+        >>> trainer.erpo_run.result(wall_s=0.0)["frames"]
+        600
+    """
+    run = make_erpo_run(**kwargs)
+    run.trainer.erpo_run = run
+    return run.trainer
+
+
+# --------------------------------------------------------------------------------------------
+# registration
+# --------------------------------------------------------------------------------------------
+
+
+def run_name(env: Any, seed: Any) -> str:
+    """The experiment name of a run, as ``erpo train`` names it:
+    ``erpo_<family>_L<level>_seed<seed>`` (the layout file's stem instead of ``L<level>`` with a
+    layout), or
+    ``erpo_<gym id>_seed<seed>`` (a registered level's id named as its family's config would
+    name it). Registered as the OmegaConf resolver ``erpo_run_name``.
+
+    Examples:
+        >>> from erpo_torchrl.trainers.configs import run_name
+        >>> run_name({"family": "Taxi", "level": 2}, 0), run_name({"env_id": "FrozenLake-v1"}, 1)
+        ('erpo_Taxi_L2_seed0', 'erpo_FrozenLake-v1_seed1')
+    """
+    if env.get("family") is not None:
+        layout = env.get("layout")
+        level = Path(layout).stem if layout is not None else f"L{env['level']}"
+        return f"erpo_{env['family']}_{level}_seed{seed}"
+    env_id = str(env["env_id"])
+    if env_id in level_ids() and get_level(env_id).level >= 0:
+        spec = get_level(env_id)
+        return f"erpo_{spec.family}_L{spec.level}_seed{seed}"
+    return f"erpo_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
+
+
+def register_configs() -> None:
+    """Stores ERPO's configs in Hydra's ConfigStore (done on import; again after registering a
+    new family, to add its ``env`` config) and the OmegaConf resolver ``erpo_run_name``."""
+    cs = ConfigStore.instance()
+    cs.store(group="trainer", name="erpo", node=ERPOTrainerConfig)
+    cs.store(group="loss", name="erpo", node=ERPOLossConfig)
+    cs.store(group="model", name="tabular_policy", node=TabularPolicyConfig)
+    for family in families():
+        cs.store(group="env", name=env_config_name(family), node=ERPOEnvConfig(family=family))
+    cs.store(group="env", name="erpo_gym", node=ERPOGymEnvConfig)
+    OmegaConf.register_new_resolver("erpo_run_name", run_name, replace=True)
+
+
+register_configs()
