@@ -321,3 +321,32 @@ def test_carry_over_buffer_is_a_replay_buffer_that_logs_nothing():
     assert isinstance(loss.pending, ReplayBuffer) and loss.pending_steps == 2 * n
     assert loss.pending.storage.max_size == 200_000
     assert records == []
+
+
+def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table():
+    # the same collected steps, once with the collector's trajectory ids and once without (the
+    # loss then finds the episodes from the done flags of each row): the same updates
+    import erpo_torchrl  # noqa: F401
+    from erpo_torchrl.envs import base_policy
+    from erpo_torchrl.envs.tabular_env import make_tabular_env
+    from erpo_torchrl.run import make_collector
+
+    env_id = "erpo/FrozenLake-L1-v0"
+    env = make_tabular_env(env_id, num_envs=16, categorical_encoding=True, seed=0)
+    collector = make_collector(env, TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
+                               frames_per_batch=16 * 25)
+    batches = [b.clone() for b, _ in zip(collector, range(12))]
+    collector.shutdown()
+    with_ids, without_ids = (
+        ERPOLoss(TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
+                 episodes_per_batch=10)
+        for _ in range(2)
+    )
+    assert len({int(b["collector", "traj_ids"].max()) for b in batches}) > 1
+    for b in batches:
+        a = with_ids(b)
+        c = without_ids(b.exclude(("collector", "traj_ids")))
+        assert int(a["episodes"]) == int(c["episodes"]) and int(a["pending_steps"]) == int(c["pending_steps"])
+    assert int(with_ids.updates) > 3
+    torch.testing.assert_close(with_ids.actor_network.pi_new, without_ids.actor_network.pi_new,
+                               rtol=1e-6, atol=1e-7)

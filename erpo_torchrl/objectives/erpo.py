@@ -341,6 +341,7 @@ class ERPOLoss(LossModule):
         self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
         # next episode id per row, used only when the data carries no trajectory ids
         self._row_episode_ids: torch.Tensor | None = None
+        self._next_episode_id = 0
         # memory for the joined and the finished steps, kept from one batch to the next: fresh
         # megabytes for every batch cost more in page faults than the work done in them
         self._workspace: dict[str, TensorDict] = {}
@@ -411,14 +412,26 @@ class ERPOLoss(LossModule):
     def _episode_ids_from_done(self, done: torch.Tensor) -> torch.Tensor:
         """Episode ids for data without trajectory ids: each row of the last dim is a stream of
         consecutive steps, a new episode starting after every done; a row's unfinished episode
-        continues in the same row of the next batch."""
+        continues in the same row of the next batch.
+
+        Ids are handed out from one counter, in order of the rows and then of time, so the ids
+        of a batch stay dense (an id table indexes them without sorting).
+        """
         rows = done.reshape(-1, done.shape[-1]) if done.ndim > 1 else done.reshape(1, -1)
-        n_rows, length = rows.shape
+        n_rows = rows.shape[0]
         if self._row_episode_ids is None or self._row_episode_ids.numel() != n_rows:
-            self._row_episode_ids = torch.arange(n_rows) * (1 << 40)
-        started = torch.cumsum(rows.long(), -1) - rows.long()
-        ids = self._row_episode_ids.unsqueeze(-1) + started
-        self._row_episode_ids = self._row_episode_ids + rows.long().sum(-1)
+            self._row_episode_ids = torch.arange(n_rows, device=rows.device)
+            self._next_episode_id = n_rows
+        ends = rows.long()
+        # the k-th episode of a row in this batch (k = 0 continues the row's current one)
+        k = torch.cumsum(ends, -1) - ends
+        n_new = ends.sum(-1)
+        first_new = self._next_episode_id + torch.cumsum(n_new, 0) - n_new
+        current = self._row_episode_ids.unsqueeze(-1)
+        ids = torch.where(k == 0, current, first_new.unsqueeze(-1) + k - 1)
+        # a row whose last episode ended goes on with the last id handed out to it
+        self._row_episode_ids = torch.where(n_new > 0, first_new + n_new - 1, self._row_episode_ids)
+        self._next_episode_id += int(n_new.sum())
         return ids.reshape(done.shape)
 
     def _complete_episodes(self, steps: TensorDict) -> tuple[TensorDict, int] | None:
