@@ -16,7 +16,8 @@ same wall-clock budget, with frames counted exactly:
     and the table is pushed back with ``collector.update_policy_weights_``.
 
 Both random cases use TorchRL's ``RandomPolicy`` on the env's action spec, and every collector
-is given the env's device explicitly (see :func:`_random_policy` and :func:`_collector` for why);
+is given the env's device explicitly (see :func:`_random_policy` for why) and built as ``erpo
+train`` builds ERPO's, without trajectory-id bookkeeping (ERPO finds episodes from the done flags);
 the same settings serve all cases, so the ratios compare simulators, not collector options.
 
 Running them in one process on one machine state is the point: on a small shared machine the
@@ -145,7 +146,6 @@ def _erpo_loop(
     policy = TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=w)
     # The objective exactly as `erpo train` builds it for this family.
     loss = ERPOLoss(policy, gamma=spec.gamma, **default_config(spec.family).loss_kwargs())
-    # the collector exactly as `erpo train` builds it (episodes found from the done flags)
     collector = make_collector(env, policy, frames_per_batch, track_traj_ids=False)
     clock = {"update": 0.0, "sync": 0.0, "batches": 0, "updated": 0, "episodes": 0}
 
@@ -286,7 +286,9 @@ def throughput(
             raw = _raw_gym(env_id, seconds, warmup_batches * gym_frames_per_batch, seed)
             gym_env = GymEnv(env_id, categorical_action_encoding=categorical_encoding)
             gym_env.set_seed(seed)
-            collector = make_collector(gym_env, _random_policy(gym_env), gym_frames_per_batch)
+            collector = make_collector(
+                gym_env, _random_policy(gym_env), gym_frames_per_batch, track_traj_ids=False
+            )
             try:
                 gym_case = _collect(collector, seconds, warmup_batches)
             finally:
@@ -295,7 +297,9 @@ def throughput(
             tabular_env = make_tabular_env(
                 env_id, num_envs=num_envs, categorical_encoding=categorical_encoding, seed=seed
             )
-            collector = make_collector(tabular_env, _random_policy(tabular_env), frames_per_batch)
+            collector = make_collector(
+                tabular_env, _random_policy(tabular_env), frames_per_batch, track_traj_ids=False
+            )
             try:
                 tabular_case = _collect(collector, seconds, warmup_batches)
             finally:

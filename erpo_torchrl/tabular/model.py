@@ -223,10 +223,16 @@ def evaluate_policy(
     horizon = _horizon(model, horizon)
     limit = horizon if horizon is not None else 1_000_000
     V = torch.zeros(model.n_states, dtype=pi.dtype)
-    for _ in range(limit):
-        V_next = r_pi + model.gamma * P_pi @ V
-        delta = (V_next - V).abs().max().item()
-        V = V_next
-        if delta <= tol:
+    for it in range(1, limit + 1):
+        V_next = torch.addmv(r_pi, P_pi, V, alpha=model.gamma)
+        # the change is read every few backups only: reading it costs as much as a backup, and
+        # a backup past convergence changes nothing
+        if it % _CHECK_EVERY == 0 and (V_next - V).abs().max().item() <= tol:
+            V = V_next
             break
+        V = V_next
     return float(model.start @ V)
+
+
+# backups between two convergence checks of evaluate_policy
+_CHECK_EVERY = 8
