@@ -11,6 +11,12 @@ from pathlib import Path
 
 __all__ = ["main"]
 
+# the baselines' names, listed here so that building the parser imports no training code
+_BASELINES = (
+    "ppo", "a2c", "dqn", "ppo-b", "a2c-b", "dqn-b", "ppo-dr", "ppo-bc", "qlearning",
+    "qlearning-b", "sb3-ppo", "sb3-a2c", "sb3-dqn",
+)
+
 
 def _train(args: argparse.Namespace) -> int:
     from erpo_torchrl.configs import default_config
@@ -23,6 +29,8 @@ def _train(args: argparse.Namespace) -> int:
     except (KeyError, FileNotFoundError) as err:
         print(f"erpo train: {err.args[0]}", file=sys.stderr)
         return 2
+    if args.algo != "erpo":
+        return _train_baseline(args, env_id, spec)
     config = default_config(spec.family).replace(
         total_frames=args.total_frames,
         num_envs=args.num_envs,
@@ -69,6 +77,61 @@ def _train(args: argparse.Namespace) -> int:
             f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}, "
             f"{result['updates']} updates, stopped by the {result['stopped_by']}, "
             f"{result['wall_s']:.1f} s"
+        )
+    return 0
+
+
+# options of `erpo train` that only ERPO has
+_ERPO_ONLY = ("frames_per_batch", "episodes_per_batch", "w", "alpha", "nu", "epsilon", "counting",
+              "fitness_transform", "alpha_scope", "min_prob", "stopping", "checkpoint",
+              "stop_at_optimum")
+
+
+def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
+    from erpo_torchrl.baselines import train_baseline
+    from erpo_torchrl.run import make_logger
+
+    given = [name for name in _ERPO_ONLY if getattr(args, name, None) is not None]
+    if args.num_workers != 1:
+        given.append("num_workers")
+    if given:
+        options = ", ".join("--" + name.replace("_", "-") for name in given)
+        print(f"erpo train: {options}: options of --algo erpo only, not of {args.algo}.",
+              file=sys.stderr)
+        return 2
+    hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
+               if v is not None}
+    level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
+    name = f"{args.algo}_{spec.family}_{level}_seed{args.seed}"
+    try:
+        logger = make_logger(args.logger, args.log_dir, name)
+        result = train_baseline(
+            env_id,
+            args.algo,
+            seed=args.seed,
+            hparams=hparams,
+            logger=logger,
+            backend=args.backend,
+            progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
+        )
+    except (ValueError, TypeError) as err:
+        print(f"erpo train: {err}", file=sys.stderr)
+        return 2
+    result.pop("policy")
+    result.pop("initial_policy")
+    if args.json:
+        print(json.dumps(result))
+    else:
+        ftc = result["frames_to_converge"]
+        pretrain = result.get("pretrain_frames")
+        print(
+            f"{result['env']}  {result['algo']}  seed {result['seed']}: "
+            f"{'converged' if result['converged'] else 'NOT converged'} "
+            f"(greedy return {result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, "
+            f"base policy {result['base_return']:.4f}, training policy {result['final_return']:.4f})\n"
+            f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}"
+            + (f", frames before the new level {pretrain}" if pretrain is not None else "")
+            + f", {result['updates']} updates, {result['wall_s']:.1f} s"
         )
     return 0
 
@@ -185,6 +248,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--layout",
         help="a layout file of ENV_ID's family (same format and size as envs/<family>/L0.txt): "
         "adapt the family's base policy to it instead of to ENV_ID's own layout",
+    )
+    train.add_argument(
+        "--algo",
+        choices=("erpo", *_BASELINES),
+        default="erpo",
+        help="erpo (default), or a baseline measured the same way: TorchRL ppo, a2c, dqn; "
+        "ppo-b, a2c-b, dqn-b (trained on level 0 first); ppo-dr (a mixture of the levels); "
+        "ppo-bc (actor cloned from the base policy); qlearning, qlearning-b (from the base Q*); "
+        "sb3-ppo, sb3-a2c, sb3-dqn (stable-baselines3). Their hyperparameters: "
+        "erpo_torchrl/baselines/hparams/*.yaml; --total-frames and --num-envs override them",
     )
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--total-frames", type=int, help="frame budget (default 250000)")

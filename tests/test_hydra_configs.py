@@ -17,6 +17,7 @@ from hydra.utils import instantiate
 from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector, MultiSyncCollector
 
+from erpo_torchrl.baselines.common import load_hparams
 from erpo_torchrl.cli import main as erpo_main
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy
@@ -88,12 +89,16 @@ def test_every_shipped_config_composes_and_instantiates(config, tmp_path, monkey
     monkeypatch.chdir(tmp_path)  # the CSV logger writes under runs/
     cfg = _compose(config.parent, ["trainer.progress_bar=false"], name=config.stem)
     trainer = instantiate(cfg.trainer)
-    assert trainer.total_frames > 0 and trainer.collector is not None
+    assert trainer.total_frames > 0
     if isinstance(trainer, ERPOTrainer):
         run = trainer.erpo_run
         assert isinstance(trainer.collector, Collector)
         assert isinstance(trainer.loss_module, ERPOLoss) and trainer.policy is run.policy
         assert run.config == default_config(run.spec.family)  # nothing set: the family's defaults
+    else:  # a baseline (trainers/ppo, a2c, dqn): nothing set, the hyperparameter file's values
+        assert isinstance(trainer, C.BaselineRun) and trainer.algo == config.parts[-3]
+        assert trainer.hparams == {}
+        assert trainer.config == load_hparams(trainer.algo, "FrozenLake")
 
 
 @pytest.mark.parametrize("family", C.families())

@@ -12,6 +12,9 @@ model      ``tabular_policy`` (:class:`TabularPolicyConfig`)
 env        ``erpo_<family>`` for every registered family, e.g. ``erpo_frozenlake``
            (:class:`ERPOEnvConfig`), and ``erpo_gym`` (:class:`ERPOGymEnvConfig`: any
            gymnasium id with discrete spaces)
+trainer    ``baseline_ppo``, ``baseline_a2c``, ``baseline_dqn`` (:class:`PPOBaselineConfig`,
+           :class:`A2CBaselineConfig`, :class:`DQNBaselineConfig`): the TorchRL baselines of
+           ``erpo train --algo ppo|a2c|dqn``
 ========== ============================================================================
 
 Collectors and loggers are TorchRL's own (``collector: sync``, ``multi_sync``, ...;
@@ -26,6 +29,12 @@ The model and loss nodes are partials; the trainer reads their settings, and cal
 they build their object with the same building blocks (:func:`~erpo_torchrl.run.make_policy`,
 :func:`~erpo_torchrl.run.make_loss`).
 
+The baselines' trainer configs instantiate to a :class:`BaselineRun`, whose ``train()`` is
+:func:`erpo_torchrl.baselines.train_baseline`, the function behind ``erpo train --algo``; their
+hyperparameters left ``None`` take the value of the algorithm's hyperparameter file
+(``erpo_torchrl/baselines/hparams/<algo>.yaml``) for the env's family.
+:func:`train_from_config` is what every ``trainers/<algo>/train.py`` does with its config.
+
 Examples:
     >>> from hydra.utils import instantiate
     >>> from erpo_torchrl.trainers.configs import ERPOEnvConfig
@@ -38,16 +47,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
+import logging
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import torch
 from hydra.core.config_store import ConfigStore
-from hydra.utils import get_class, to_absolute_path
-from omegaconf import MISSING, OmegaConf
+from hydra.utils import get_class, instantiate, to_absolute_path
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from torchrl.collectors import BaseCollector
+from torchrl.record.loggers import Logger
 
 # registers TorchRL's configs (trainer: ppo, dqn, a2c, ...; collector; logger; ...)
 from torchrl.trainers.algorithms.configs import collectors as _torchrl_collectors
@@ -56,6 +70,8 @@ from torchrl.trainers.algorithms.configs.envs import EnvConfig
 from torchrl.trainers.algorithms.configs.objectives import LossConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
+from erpo_torchrl.baselines import train_baseline
+from erpo_torchrl.baselines.common import load_hparams
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import get_level, level_ids, register_layout
 from erpo_torchrl.modules import TabularPolicy
@@ -73,21 +89,33 @@ from erpo_torchrl.run import (
 from erpo_torchrl.trainers.erpo import ERPOTrainer
 
 __all__ = [
+    "A2CBaselineConfig",
+    "BASELINE_ALGOS",
+    "BaselineRun",
+    "BaselineTrainerConfig",
+    "DQNBaselineConfig",
     "ERPOEnvConfig",
     "ERPOGymEnvConfig",
     "ERPOLossConfig",
     "ERPOTrainerConfig",
+    "PPOBaselineConfig",
     "TabularPolicyConfig",
+    "baseline_config_name",
     "env_config_name",
     "families",
+    "make_a2c_baseline",
+    "make_baseline_run",
+    "make_dqn_baseline",
     "make_erpo_env",
     "make_erpo_gym_env",
     "make_erpo_loss",
     "make_erpo_run",
     "make_erpo_trainer",
+    "make_ppo_baseline",
     "make_tabular_policy",
     "register_configs",
     "run_name",
+    "train_from_config",
 ]
 
 _MODULE = __name__
@@ -596,31 +624,415 @@ def make_erpo_trainer(**kwargs: Any) -> ERPOTrainer:
 
 
 # --------------------------------------------------------------------------------------------
+# the TorchRL baselines (PPO, A2C, DQN)
+# --------------------------------------------------------------------------------------------
+
+BASELINE_ALGOS = ("ppo", "a2c", "dqn")
+
+# settings of the hyperparameter files that are not fields of the trainer configs: num_envs is
+# the env node's (env.num_envs), pretrain_frames a setting of the -B variants (ppo-b, ...) only
+_NOT_TRAINER_FIELDS = ("num_envs", "pretrain_frames")
+
+
+def baseline_config_name(algo: str) -> str:
+    """The name of a baseline's config in the ``trainer`` group: ``baseline_<algo>`` (TorchRL's
+    own ``trainer: ppo``, ``a2c`` and ``dqn`` keep their names)."""
+    return f"baseline_{algo}"
+
+
+@dataclass
+class BaselineRun:
+    """One run of a TorchRL baseline, what ``trainer: baseline_<algo>`` instantiates to.
+
+    Instantiating checks the env and the hyperparameters' names and resolves the
+    hyperparameters; :meth:`train` then runs :func:`erpo_torchrl.baselines.train_baseline`, the
+    function behind ``erpo train ENV_ID --algo <algo>``, which builds the algorithm's TorchRL
+    objective, collector and trainer and evaluates the policy exactly on the level's model.
+
+    Attributes:
+        env_id: the level, e.g. ``"erpo/FrozenLake-L1-v0"``.
+        algo: ``"ppo"``, ``"a2c"`` or ``"dqn"``.
+        seed: the seed of the run.
+        backend: ``"tabular"`` (the batched env over the exact model) or ``"gym"`` (``GymEnv``).
+        hparams: the hyperparameters set (``train_baseline``'s ``hparams``); every other one is
+            the hyperparameter file's value for the level's family.
+        config: every hyperparameter of the run (the file's values with ``hparams`` replaced),
+            as the result's ``config`` reports them.
+        logger: a TorchRL logger, or ``None``.
+        progress_bar: show a progress bar.
+        result: the result dict of ``train_baseline`` once :meth:`train` has run, else ``None``.
+    """
+
+    env_id: str
+    algo: str
+    seed: int
+    backend: str
+    hparams: dict[str, Any]
+    config: dict[str, Any]
+    logger: Logger | None = None
+    progress_bar: bool = False
+    result: dict[str, Any] | None = None
+
+    @property
+    def total_frames(self) -> int:
+        """The frame budget (the trainers finish the batch that crosses it)."""
+        return self.config["total_frames"]
+
+    def train(self) -> dict[str, Any]:
+        """Runs :func:`~erpo_torchrl.baselines.train_baseline` and returns its result (the
+        fields of :func:`erpo_torchrl.run.adapt`, with ``policy`` and ``initial_policy`` the
+        final and the initial ``[n_states, n_actions]`` tables)."""
+        self.result = train_baseline(
+            self.env_id,
+            self.algo,
+            seed=self.seed,
+            hparams=dict(self.hparams),
+            logger=self.logger,
+            backend=self.backend,
+            progress_bar=self.progress_bar,
+        )
+        return self.result
+
+
+def _baseline_env(node: Any) -> tuple[EnvMaker, int | None]:
+    """``(env maker, num_envs or None)`` of an env node instantiated as a partial."""
+    factories = (make_erpo_env, make_erpo_gym_env)
+    if not (isinstance(node, functools.partial) and node.func in factories and not node.args):
+        raise TypeError(
+            "trainer.create_env_fn must be an ERPO env config (env=erpo_<family> or env=erpo_gym) "
+            "instantiated as a partial (_partial_: true): a baseline makes its env itself, with "
+            f"num_envs from the hyperparameter file unless env.num_envs is set. Got {node!r}."
+        )
+    settings = dict(node.keywords)
+    num_envs = settings.pop("num_envs", None)
+    # num_envs=1 keeps the env maker from taking ERPO's default; the baseline makes its own env
+    env = node.func(**settings, num_envs=1 if num_envs is None else num_envs)
+    if not env.has_model:
+        raise ValueError(
+            f"{env.env_id!r} is not a level of an ERPO family: a baseline is evaluated exactly on "
+            "a level's tabular model, so it needs env=erpo_<family>, or env=erpo_gym with "
+            "env.env_id=erpo/<Family>-L<k>-v0."
+        )
+    return env, num_envs
+
+
+def _plain(value: Any) -> Any:
+    """An OmegaConf list or dict as a plain Python one (the hyperparameters go to JSON)."""
+    if isinstance(value, (ListConfig, DictConfig)):
+        return OmegaConf.to_container(value, resolve=True)
+    return value
+
+
+def make_baseline_run(
+    *,
+    algo: str,
+    create_env_fn: Any,
+    logger: Logger | None = None,
+    seed: int = 0,
+    progress_bar: bool | None = None,
+    **hparams: Any,
+) -> BaselineRun:
+    """The :class:`BaselineRun` of instantiated config nodes (arguments as the fields of
+    :class:`BaselineTrainerConfig` and of the algorithm's config).
+
+    Keyword Args:
+        algo: one of :data:`BASELINE_ALGOS`.
+        create_env_fn: the env node instantiated as a partial of :func:`make_erpo_env` or
+            :func:`make_erpo_gym_env` (a registered level); its ``num_envs`` is the
+            ``num_envs`` hyperparameter, ``None``: the file's.
+        logger: a TorchRL logger, or ``None``.
+        seed: the seed. Default: 0.
+        progress_bar: show a progress bar; ``None``: when stderr is a terminal.
+        **hparams: hyperparameters of the algorithm's file
+            (``erpo_torchrl/baselines/hparams/<algo>.yaml``); ``None`` is the file's value.
+
+    Raises:
+        ValueError: an unknown ``algo``, an env outside the families, or a name that is not a
+            hyperparameter of the algorithm (naming the allowed ones).
+        TypeError: an env node that is not an ERPO env config instantiated as a partial.
+
+    Examples:
+        >>> import functools
+        >>> from erpo_torchrl.trainers.configs import make_baseline_run, make_erpo_env
+        >>> env = functools.partial(make_erpo_env, family="Taxi", level=2)
+        >>> run = make_baseline_run(algo="a2c", create_env_fn=env, learning_rate=1e-3)
+        >>> run.env_id, run.hparams, run.config["n_steps"], run.config["learning_rate"]
+        ('erpo/Taxi-L2-v0', {'learning_rate': 0.001}, 5, 0.001)
+    """
+    if algo not in BASELINE_ALGOS:
+        raise ValueError(f"algo must be one of {', '.join(BASELINE_ALGOS)}, got {algo!r}.")
+    env, num_envs = _baseline_env(create_env_fn)
+    not_fields = sorted(set(hparams) & set(_NOT_TRAINER_FIELDS))
+    if not_fields:
+        raise ValueError(
+            f"{', '.join(not_fields)}: not settings of the {algo} trainer config (num_envs is "
+            "env.num_envs; pretrain_frames a setting of the -B variants only)."
+        )
+    overrides = {name: _plain(value) for name, value in hparams.items() if value is not None}
+    if num_envs is not None:
+        overrides["num_envs"] = num_envs
+    try:
+        config = load_hparams(algo, env.family, overrides=overrides)
+    except ValueError as err:
+        raise ValueError(f"trainer: {err}") from err
+    return BaselineRun(
+        env_id=env.env_id,
+        algo=algo,
+        seed=seed,
+        backend=env.backend,
+        hparams=overrides,
+        config=config,
+        logger=logger,
+        progress_bar=sys.stderr.isatty() if progress_bar is None else bool(progress_bar),
+    )
+
+
+def make_ppo_baseline(**settings: Any) -> BaselineRun:
+    """The target of :class:`PPOBaselineConfig`: :func:`make_baseline_run` with ``algo="ppo"``."""
+    return make_baseline_run(algo="ppo", **settings)
+
+
+def make_a2c_baseline(**settings: Any) -> BaselineRun:
+    """The target of :class:`A2CBaselineConfig`: :func:`make_baseline_run` with ``algo="a2c"``."""
+    return make_baseline_run(algo="a2c", **settings)
+
+
+def make_dqn_baseline(**settings: Any) -> BaselineRun:
+    """The target of :class:`DQNBaselineConfig`: :func:`make_baseline_run` with ``algo="dqn"``."""
+    return make_baseline_run(algo="dqn", **settings)
+
+
+@dataclass
+class BaselineTrainerConfig(TrainerConfig):
+    """What the trainer configs of the baselines share (``trainer: baseline_<algo>``).
+
+    Every hyperparameter is a field named as in the algorithm's file
+    (``erpo_torchrl/baselines/hparams/<algo>.yaml``), and ``None`` is the file's value for the
+    env's family, so no value is written twice; ``num_envs`` is the env node's
+    (``env.num_envs``).
+
+    Attributes:
+        create_env_fn: the env node (``${env}``), an :class:`ERPOEnvConfig` or
+            :class:`ERPOGymEnvConfig` of a registered level, instantiated as a partial
+            (``_partial_: true``, set here for a dataclass given as it is).
+        logger: a TorchRL logger (``logger: csv``, ``tensorboard``, ...) or ``None``.
+        seed: the seed. Default: 0.
+        progress_bar: show a progress bar; ``None``: when stderr is a terminal.
+        total_frames: the frame budget.
+        eval_interval_frames: frames between two exact evaluations of the policy.
+    """
+
+    create_env_fn: Any = None
+    logger: Any = None
+    seed: int = 0
+    progress_bar: bool | None = None
+    total_frames: int | None = None
+    eval_interval_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if isinstance(self.create_env_fn, EnvConfig):
+            self.create_env_fn._partial_ = True
+
+
+@dataclass
+class PPOBaselineConfig(BaselineTrainerConfig):
+    """PPO with TorchRL's ``ClipPPOLoss`` and ``PPOTrainer`` (``trainer: baseline_ppo``), as
+    ``erpo train --algo ppo`` (:func:`erpo_torchrl.baselines.ppo.train_ppo`).
+
+    The fields are the hyperparameters of ``hparams/ppo.yaml`` (a batch is
+    ``env.num_envs * n_steps`` frames, then ``n_epochs`` passes of minibatches of
+    ``batch_size``); see :class:`BaselineTrainerConfig` for the others.
+    """
+
+    n_steps: int | None = None
+    learning_rate: float | None = None
+    batch_size: int | None = None
+    n_epochs: int | None = None
+    gamma: float | None = None
+    gae_lambda: float | None = None
+    clip_range: float | None = None
+    normalize_advantage: bool | None = None
+    ent_coef: float | None = None
+    vf_coef: float | None = None
+    max_grad_norm: float | None = None
+    hidden: list[int] | None = None
+    gae_per_epoch: bool | None = None
+    _target_: str = f"{_MODULE}.make_ppo_baseline"
+
+
+@dataclass
+class A2CBaselineConfig(BaselineTrainerConfig):
+    """A2C with TorchRL's ``A2CLoss`` and ``A2CTrainer`` (``trainer: baseline_a2c``), as
+    ``erpo train --algo a2c`` (:func:`erpo_torchrl.baselines.a2c.train_a2c`).
+
+    The fields are the hyperparameters of ``hparams/a2c.yaml`` (one RMSprop step per batch of
+    ``env.num_envs * n_steps`` frames); see :class:`BaselineTrainerConfig` for the others.
+    """
+
+    n_steps: int | None = None
+    learning_rate: float | None = None
+    rms_prop_eps: float | None = None
+    gamma: float | None = None
+    gae_lambda: float | None = None
+    ent_coef: float | None = None
+    vf_coef: float | None = None
+    max_grad_norm: float | None = None
+    normalize_advantage: bool | None = None
+    hidden: list[int] | None = None
+    _target_: str = f"{_MODULE}.make_a2c_baseline"
+
+
+@dataclass
+class DQNBaselineConfig(BaselineTrainerConfig):
+    """DQN with TorchRL's ``DQNLoss`` and ``DQNTrainer`` (``trainer: baseline_dqn``), as
+    ``erpo train --algo dqn`` (:func:`erpo_torchrl.baselines.dqn.train_dqn`).
+
+    The fields are the hyperparameters of ``hparams/dqn.yaml`` (``gradient_steps`` per
+    ``env.num_envs * train_freq`` frames, ``frames_per_batch`` frames per collector batch); see
+    :class:`BaselineTrainerConfig` for the others.
+    """
+
+    learning_rate: float | None = None
+    buffer_size: int | None = None
+    learning_starts: int | None = None
+    batch_size: int | None = None
+    tau: float | None = None
+    gamma: float | None = None
+    train_freq: int | None = None
+    gradient_steps: int | None = None
+    target_update_interval: int | None = None
+    exploration_fraction: float | None = None
+    exploration_initial_eps: float | None = None
+    exploration_final_eps: float | None = None
+    max_grad_norm: float | None = None
+    hidden: list[int] | None = None
+    frames_per_batch: int | None = None
+    _target_: str = f"{_MODULE}.make_dqn_baseline"
+
+
+_BASELINE_CONFIGS = {
+    "ppo": PPOBaselineConfig,
+    "a2c": A2CBaselineConfig,
+    "dqn": DQNBaselineConfig,
+}
+
+
+# --------------------------------------------------------------------------------------------
+# the entry points (trainers/<algo>/train.py)
+# --------------------------------------------------------------------------------------------
+
+_train_log = logging.getLogger("erpo.train")
+
+
+def _log_result(result: dict[str, Any]) -> None:
+    if result["optimal_return"] is not None:
+        ftc = result["frames_to_converge"]
+        _train_log.info(
+            "%s: greedy return %.4f, optimal V* %.4f, base policy %.4f, training policy %.4f; "
+            "frames to converge %s",
+            "converged" if result["converged"] else "NOT converged",
+            result["greedy_return"],
+            result["optimal_return"],
+            result["base_return"],
+            result["final_return"],
+            ftc if ftc is not None else "never",
+        )
+    _train_log.info(
+        "frames %d, %d updates, stopped by the %s, %.1f s",
+        result["frames"],
+        result["updates"],
+        result["stopped_by"],
+        result["wall_s"],
+    )
+    _train_log.info("result: %s", json.dumps(result))
+
+
+def train_from_config(cfg: DictConfig, *, result_file: str | Path | None = "result.json") -> dict:
+    """What ``trainers/<algo>/train.py`` does with its composed config: instantiates
+    ``cfg.trainer``, trains it, logs the result and writes it to ``result_file``.
+
+    The result has the fields of ``erpo train --json`` (the policy tables left out). The log
+    (logger ``erpo.train``; Hydra writes it to the run directory's ``train.log``) gives the
+    run's settings, a summary against ``V*`` and the line ``result: {...}`` (the result as
+    JSON). ``cfg.num_threads``, if set, is the number of torch threads.
+
+    Args:
+        cfg: a composed config whose ``trainer`` instantiates to an
+            :class:`~erpo_torchrl.trainers.ERPOTrainer` (``trainer: erpo``) or a
+            :class:`BaselineRun` (``trainer: baseline_ppo``, ``baseline_a2c``,
+            ``baseline_dqn``).
+
+    Keyword Args:
+        result_file: where the result is written as JSON, relative to the working directory
+            (Hydra's run directory with ``hydra.job.chdir``); ``None``: nowhere.
+            Default: ``"result.json"``.
+
+    Raises:
+        TypeError: a trainer node that instantiates to something else.
+    """
+    # TorchRL logs every storage allocation at INFO; keep the log to the run's results
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    if cfg.get("num_threads") is not None:
+        torch.set_num_threads(cfg.num_threads)
+    trainer = instantiate(cfg.trainer)
+    if isinstance(trainer, BaselineRun):
+        _train_log.info(
+            "%s, %s, seed %d, %s backend: %s",
+            trainer.env_id, trainer.algo, trainer.seed, trainer.backend, trainer.config,
+        )
+        result = trainer.train()
+    elif isinstance(trainer, ERPOTrainer) and hasattr(trainer, "erpo_run"):
+        run = trainer.erpo_run
+        _train_log.info(
+            "%s, seed %d, %s backend: %s", run.env_id, run.seed, run.backend, run.config
+        )
+        start = time.perf_counter()
+        trainer.train()
+        result = run.result(wall_s=time.perf_counter() - start)
+    else:
+        raise TypeError(
+            "cfg.trainer must instantiate to an ERPO trainer (trainer: erpo) or a baseline run "
+            f"(trainer: {', '.join(map(baseline_config_name, BASELINE_ALGOS))}), got {trainer!r}."
+        )
+    result = {k: v for k, v in result.items() if k not in ("policy", "initial_policy")}
+    _log_result(result)
+    if result_file is not None:
+        with open(result_file, "w") as f:
+            json.dump(result, f, indent=1)
+    return result
+
+
+# --------------------------------------------------------------------------------------------
 # registration
 # --------------------------------------------------------------------------------------------
 
 
-def run_name(env: Any, seed: Any) -> str:
+def run_name(env: Any, seed: Any, algo: str = "erpo") -> str:
     """The experiment name of a run, as ``erpo train`` names it:
-    ``erpo_<family>_L<level>_seed<seed>`` (the layout file's stem instead of ``L<level>`` with a
-    layout), or
-    ``erpo_<gym id>_seed<seed>`` (a registered level's id named as its family's config would
-    name it). Registered as the OmegaConf resolver ``erpo_run_name``.
+    ``<algo>_<family>_L<level>_seed<seed>`` (the layout file's stem instead of ``L<level>`` with
+    a layout), or
+    ``<algo>_<gym id>_seed<seed>`` (a registered level's id named as its family's config would
+    name it). Registered as the OmegaConf resolver ``erpo_run_name``
+    (``${erpo_run_name:${env},${trainer.seed}}`` for ERPO,
+    ``${erpo_run_name:${env},${trainer.seed},ppo}`` for a baseline).
 
     Examples:
         >>> from erpo_torchrl.trainers.configs import run_name
         >>> run_name({"family": "Taxi", "level": 2}, 0), run_name({"env_id": "FrozenLake-v1"}, 1)
         ('erpo_Taxi_L2_seed0', 'erpo_FrozenLake-v1_seed1')
+        >>> run_name({"family": "Taxi", "level": 2}, 0, "dqn")
+        'dqn_Taxi_L2_seed0'
     """
     if env.get("family") is not None:
         layout = env.get("layout")
         level = Path(layout).stem if layout is not None else f"L{env['level']}"
-        return f"erpo_{env['family']}_{level}_seed{seed}"
+        return f"{algo}_{env['family']}_{level}_seed{seed}"
     env_id = str(env["env_id"])
     if env_id in level_ids() and get_level(env_id).level >= 0:
         spec = get_level(env_id)
-        return f"erpo_{spec.family}_L{spec.level}_seed{seed}"
-    return f"erpo_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
+        return f"{algo}_{spec.family}_L{spec.level}_seed{seed}"
+    return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
 
 
 def register_configs() -> None:
@@ -633,6 +1045,8 @@ def register_configs() -> None:
     for family in families():
         cs.store(group="env", name=env_config_name(family), node=ERPOEnvConfig(family=family))
     cs.store(group="env", name="erpo_gym", node=ERPOGymEnvConfig)
+    for algo, node in _BASELINE_CONFIGS.items():
+        cs.store(group="trainer", name=baseline_config_name(algo), node=node)
     OmegaConf.register_new_resolver("erpo_run_name", run_name, replace=True)
 
 

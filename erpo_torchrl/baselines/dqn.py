@@ -1,0 +1,190 @@
+"""DQN with TorchRL's ``DQNLoss`` and ``DQNTrainer``: ``--algo dqn``.
+
+A ReLU MLP Q-network over the one-hot observation, epsilon-greedy exploration annealed linearly
+over ``exploration_fraction`` of the budget (TorchRL's ``EGreedyModule``), a uniform replay
+buffer, the Huber TD loss against a hard-updated target network, and uniformly random actions
+for the first ``learning_starts`` frames before any update, as in stable-baselines3's DQN, whose
+hyperparameters (the paper's appendix A.1) are in ``hparams/dqn.yaml``. The ratio of gradient
+steps to frames is stable-baselines3's: ``gradient_steps`` per ``num_envs * train_freq`` frames.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.record.loggers import Logger
+from torchrl.trainers.algorithms import DQNTrainer
+
+from erpo_torchrl.baselines.common import (
+    MLP,
+    EnvFactory,
+    Stopwatch,
+    start_evaluation,
+    UpdateCounter,
+    check_level_size,
+    env_sizes,
+    epsilon_greedy_table,
+    evaluation_for,
+    load_hparams,
+    make_result,
+    positive_float,
+    positive_int,
+    resolve_env_factory,
+    tabulate,
+    unit_float,
+)
+from erpo_torchrl.envs import get_level, tabular_model
+
+__all__ = ["make_q_network", "train_dqn"]
+
+
+def make_q_network(env, *, hidden: list[int]) -> QValueActor:
+    """A ``QValueActor`` over a ReLU MLP (PyTorch's default initialisation, as
+    stable-baselines3's ``QNetwork``): writes ``"action_value"`` and the greedy one-hot
+    ``"action"``."""
+    n_states, n_actions = env_sizes(env)
+    net = MLP(n_states, n_actions, hidden=hidden, activation="relu", init="default")
+    return QValueActor(net, in_keys=["observation"], spec=env.action_spec_unbatched,
+                       action_space="one-hot")
+
+
+def _compact_observations(batch):
+    """One-hot observations as ``uint8`` before they enter the replay buffer (an eighth of
+    the memory of ``int64``; the network casts them to float anyway)."""
+    for key in ("observation", ("next", "observation")):
+        batch.set(key, batch.get(key).to(torch.uint8))
+    return batch
+
+
+def train_dqn(
+    env_id: str,
+    *,
+    seed: int = 0,
+    hparams: dict | None = None,
+    logger: Logger | None = None,
+    backend: str = "tabular",
+    progress_bar: bool = False,
+    q_network: QValueActor | None = None,
+    algo: str = "dqn",
+    make_env: EnvFactory | None = None,
+    stop_when_converged: bool = False,
+    total_frames: int | None = None,
+) -> tuple[dict, QValueActor]:
+    """Trains DQN on ``env_id`` and evaluates it exactly every ``eval_interval_frames`` frames.
+
+    The arguments are those of :func:`~erpo_torchrl.baselines.ppo.train_ppo`, with
+    ``hparams/dqn.yaml``; ``q_network`` is the network to start from (DQN-B). The table
+    evaluated is the epsilon-greedy policy of the Q-values at the current epsilon
+    (``final_return``) and its greedy policy (``greedy_return``).
+
+    Returns:
+        ``(result, q_network)``.
+
+    Examples:
+        >>> from erpo_torchrl.baselines.dqn import train_dqn
+        >>> result, q_network = train_dqn("erpo/FrozenLake-L1-v0", hparams={"total_frames": 2048})
+        >>> # 8 updates per batch of 256 frames, from the batch that completes 1000 random frames on
+        >>> result["frames"], result["updates"]
+        (2048, 40)
+    """
+    spec = get_level(env_id)
+    hp = load_hparams("dqn", spec.family, overrides=hparams)
+    if total_frames is not None:
+        hp["total_frames"] = total_frames
+    names = ("num_envs", "buffer_size", "batch_size", "train_freq", "gradient_steps",
+             "target_update_interval", "total_frames", "eval_interval_frames", "frames_per_batch")
+    num_envs, buffer_size, batch_size, train_freq, gradient_steps, target_interval, budget, \
+        eval_interval, frames_per_batch = (positive_int(hp, k) for k in names)
+    learning_starts = hp["learning_starts"]
+    if isinstance(learning_starts, bool) or not isinstance(learning_starts, int) or learning_starts < 0:
+        raise ValueError(f"learning_starts must be a non-negative integer, got {learning_starts!r}.")
+    learning_rate = positive_float(hp, "learning_rate")
+    max_grad_norm = positive_float(hp, "max_grad_norm")
+    gamma, fraction, eps0, eps1 = (unit_float(hp, k) for k in (
+        "gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"))
+    if hp["tau"] != 1.0:
+        raise ValueError(f"tau must be 1.0 (hard target updates), got {hp['tau']!r}.")
+    frames_per_update = num_envs * train_freq
+    if frames_per_batch % frames_per_update:
+        raise ValueError(
+            f"frames_per_batch must be a multiple of num_envs * train_freq = {frames_per_update}, "
+            f"got {frames_per_batch}."
+        )
+    model = tabular_model(env_id)
+    check_level_size(env_id, model)
+    make_env = resolve_env_factory(env_id, backend, make_env)
+
+    torch.manual_seed(seed)
+    env = make_env(num_envs)
+    if q_network is None:
+        q_network = make_q_network(env, hidden=hp["hidden"])
+    greedy = EGreedyModule(
+        env.action_spec_unbatched, eps_init=eps0, eps_end=eps1,
+        annealing_num_steps=max(1, int(fraction * budget)),
+    )
+    policy = TensorDictSequential(q_network, greedy)
+    loss = DQNLoss(q_network, loss_function="smooth_l1", delay_value=True, action_space="one-hot")
+    loss.make_value_estimator(gamma=gamma)
+    # stable-baselines3 counts the target interval in frames; here it is in gradient steps
+    target_steps = max(1, round(target_interval / frames_per_update * gradient_steps))
+    target_updater = HardUpdate(loss, value_network_update_interval=target_steps)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=learning_rate, foreach=True)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(min(buffer_size, budget)), batch_size=batch_size
+    )
+    # make_collector's settings, plus uniformly random actions for the first learning_starts
+    # frames (the trainer makes no update before them either)
+    collector = Collector(
+        env, policy, frames_per_batch=frames_per_batch, total_frames=-1, device=env.device,
+        auto_register_policy_transforms=False, init_random_frames=learning_starts,
+    )
+
+    def table() -> torch.Tensor:  # the epsilon-greedy policy at the current epsilon
+        q_values = tabulate(q_network, model.n_states, "action_value")
+        return epsilon_greedy_table(q_values, float(greedy.eps))
+
+    evaluation = evaluation_for(
+        env_id, table, eval_interval_frames=eval_interval, frames_per_batch=frames_per_batch,
+        stop_at_optimum=stop_when_converged,
+    )
+    counter = UpdateCounter()
+    hooks = [counter, evaluation]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "DQNTrainer is an experimental feature"
+        warnings.simplefilter("ignore", FutureWarning)  # hook stages TorchRL plans to rename
+        trainer = DQNTrainer(
+            collector=collector,
+            total_frames=budget,
+            frame_skip=1,
+            optim_steps_per_batch=frames_per_batch // frames_per_update * gradient_steps,
+            loss_module=loss,
+            optimizer=optimizer,
+            logger=logger,
+            clip_grad_norm=True,
+            clip_norm=max_grad_norm,
+            progress_bar=progress_bar,
+            seed=seed,
+            log_interval=0,  # every metric of every batch
+            replay_buffer=buffer,
+            target_net_updater=target_updater,
+            greedy_module=greedy,
+            log_rewards=False,
+        )
+    trainer.register_op("batch_process", _compact_observations)
+    for hook in hooks:
+        hook.register(trainer)
+    initial = start_evaluation(evaluation)
+    clock = Stopwatch()
+    trainer.train()
+    result = make_result(
+        env_id=env_id, algo=algo, seed=seed, frames=trainer.collected_frames, wall_s=clock(),
+        evaluation=evaluation, initial_policy=initial, updates=counter.updates, backend=backend,
+        hparams=hp,
+    )
+    return result, q_network

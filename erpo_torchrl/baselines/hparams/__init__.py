@@ -1,0 +1,1 @@
+"""Hyperparameter files of the baselines (one YAML file per algorithm)."""

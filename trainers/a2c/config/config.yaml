@@ -1,0 +1,38 @@
+# A2C (TorchRL's A2CLoss and A2CTrainer), the baseline of `erpo train ENV_ID --algo a2c`, on a
+# level of an environment family.
+#
+#   python trainers/a2c/train.py env=erpo_frozenlake env.level=2 trainer.total_frames=200000
+#   python trainers/a2c/train.py env=erpo_taxi env.num_envs=4 trainer.n_steps=50
+#
+# Hyperparameters left null take the value of erpo_torchrl/baselines/hparams/a2c.yaml for the
+# env's family; docs/configs.md lists every group, field and command line.
+
+defaults:
+  - env: erpo_frozenlake
+  - logger: csv
+  - trainer: baseline_a2c
+  - _self_
+
+# the baseline makes its env itself from the level and the backend; env.num_envs null: the
+# hyperparameter file's num_envs
+env:
+  _partial_: true
+
+# named as `erpo train --algo a2c` names its runs, e.g. a2c_FrozenLake_L2_seed0
+logger:
+  exp_name: ${erpo_run_name:${env},${trainer.seed},a2c}
+  log_dir: runs
+
+trainer:
+  create_env_fn: ${env}
+  logger: ${logger}
+  seed: 0
+  total_frames: null  # the hyperparameter file's
+
+# torch threads, as erpo train's --num-threads
+num_threads: 1
+
+hydra:
+  job:
+    # every run (and every job of a --multirun sweep) writes into its own directory
+    chdir: true
