@@ -65,20 +65,30 @@ def _train(args: argparse.Namespace) -> int:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
     result.pop("policy")
-    if args.json:
-        print(json.dumps(result))
-    else:
-        ftc = result["frames_to_converge"]
-        print(
-            f"{result['env']}  seed {result['seed']}: "
-            f"{'converged' if result['converged'] else 'NOT converged'} "
-            f"(greedy return {result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, "
-            f"base policy {result['base_return']:.4f}, training policy {result['final_return']:.4f})\n"
-            f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}, "
-            f"{result['updates']} updates, stopped by the {result['stopped_by']}, "
-            f"{result['wall_s']:.1f} s"
-        )
+    _print_result(result, as_json=args.json)
     return 0
+
+
+def _print_result(result: dict, *, as_json: bool) -> None:
+    """The result of a run of `erpo train`, as one JSON line or as two lines for a reader."""
+    if as_json:
+        print(json.dumps(result))
+        return
+    ftc = result["frames_to_converge"]
+    algo = f"  {result['algo']}" if result["algo"] != "erpo" else ""
+    pretrain = result.get("pretrain_frames")
+    stopped_by = result.get("stopped_by")
+    print(
+        f"{result['env']}{algo}  seed {result['seed']}: "
+        f"{'converged' if result['converged'] else 'NOT converged'} "
+        f"(greedy return {result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, "
+        f"base policy {result['base_return']:.4f}, training policy {result['final_return']:.4f})\n"
+        f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}"
+        + (f", frames before the new level {pretrain}" if pretrain is not None else "")
+        + f", {result['updates']} updates"
+        + (f", stopped by the {stopped_by}" if stopped_by is not None else "")
+        + f", {result['wall_s']:.1f} s"
+    )
 
 
 # options of `erpo train` that only ERPO has
@@ -119,20 +129,7 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
         return 2
     result.pop("policy")
     result.pop("initial_policy")
-    if args.json:
-        print(json.dumps(result))
-    else:
-        ftc = result["frames_to_converge"]
-        pretrain = result.get("pretrain_frames")
-        print(
-            f"{result['env']}  {result['algo']}  seed {result['seed']}: "
-            f"{'converged' if result['converged'] else 'NOT converged'} "
-            f"(greedy return {result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, "
-            f"base policy {result['base_return']:.4f}, training policy {result['final_return']:.4f})\n"
-            f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}"
-            + (f", frames before the new level {pretrain}" if pretrain is not None else "")
-            + f", {result['updates']} updates, {result['wall_s']:.1f} s"
-        )
+    _print_result(result, as_json=args.json)
     return 0
 
 
