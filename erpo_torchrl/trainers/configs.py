@@ -267,10 +267,11 @@ def make_erpo_gym_env(
         >>> from erpo_torchrl.trainers.configs import make_erpo_gym_env
         >>> make_erpo_gym_env(env_id="FrozenLake-v1", num_envs=1).has_model
         False
-        >>> make_erpo_gym_env(env_id="CartPole-v1")  # doctest: +ELLIPSIS
-        Traceback (most recent call last):
-        ...
-        ValueError: the gymnasium env 'CartPole-v1' has observation space Box(...), ...
+        >>> try:
+        ...     make_erpo_gym_env(env_id="CartPole-v1")
+        ... except ValueError as err:
+        ...     print(str(err)[:50])
+        the gymnasium env 'CartPole-v1' has observation sp
     """
     if env_id in level_ids():
         if num_envs is None:
