@@ -18,18 +18,16 @@ from torchrl.trainers.algorithms import A2CTrainer
 
 from erpo_torchrl.baselines.common import (
     EnvFactory,
-    Stopwatch,
-    start_evaluation,
     UpdateCounter,
     actor_table,
     check_level_size,
     evaluation_for,
     load_hparams,
     make_actor_critic,
-    make_result,
     positive_float,
     positive_int,
     resolve_env_factory,
+    train_and_report,
     unit_float,
 )
 from erpo_torchrl.envs import get_level, tabular_model
@@ -133,12 +131,8 @@ def train_a2c(
         )
     for hook in hooks:
         hook.register(trainer)
-    initial = start_evaluation(evaluation)
-    clock = Stopwatch()
-    trainer.train()
-    result = make_result(
-        env_id=env_id, algo=algo, seed=seed, frames=trainer.collected_frames, wall_s=clock(),
-        evaluation=evaluation, initial_policy=initial, updates=counter.updates, backend=backend,
-        hparams=hp,
+    result = train_and_report(
+        trainer, evaluation, updates=lambda: counter.updates,
+        env_id=env_id, algo=algo, seed=seed, backend=backend, hparams=hp,
     )
     return result, actor, critic

@@ -338,6 +338,25 @@ def check_level_size(env_id: str, model: TabularModel) -> None:
         )
 
 
+def train_and_report(trainer, evaluation: ExactEvaluation, *, updates, **result_fields) -> dict:
+    """Trains a TorchRL trainer, timed, between an exact evaluation at frame 0
+    (:func:`start_evaluation`) and the final one, and returns :func:`make_result`.
+
+    Args:
+        trainer: the TorchRL trainer, its hooks registered.
+        evaluation: the run's exact evaluation.
+        updates: called after training for the number of updates made.
+        **result_fields: the other keyword arguments of :func:`make_result`.
+    """
+    initial = start_evaluation(evaluation)
+    clock = Stopwatch()
+    trainer.train()
+    return make_result(
+        frames=trainer.collected_frames, wall_s=clock(), evaluation=evaluation,
+        initial_policy=initial, updates=updates(), **result_fields,
+    )
+
+
 def make_result(
     *,
     env_id: str,

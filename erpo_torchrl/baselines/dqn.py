@@ -22,21 +22,19 @@ from torchrl.record.loggers import Logger
 from torchrl.trainers.algorithms import DQNTrainer
 
 from erpo_torchrl.baselines.common import (
-    MLP,
     EnvFactory,
-    Stopwatch,
-    start_evaluation,
+    MLP,
     UpdateCounter,
     check_level_size,
     env_sizes,
     epsilon_greedy_table,
     evaluation_for,
     load_hparams,
-    make_result,
     positive_float,
     positive_int,
     resolve_env_factory,
     tabulate,
+    train_and_report,
     unit_float,
 )
 from erpo_torchrl.envs import get_level, tabular_model
@@ -179,12 +177,8 @@ def train_dqn(
     trainer.register_op("batch_process", _compact_observations)
     for hook in hooks:
         hook.register(trainer)
-    initial = start_evaluation(evaluation)
-    clock = Stopwatch()
-    trainer.train()
-    result = make_result(
-        env_id=env_id, algo=algo, seed=seed, frames=trainer.collected_frames, wall_s=clock(),
-        evaluation=evaluation, initial_policy=initial, updates=counter.updates, backend=backend,
-        hparams=hp,
+    result = train_and_report(
+        trainer, evaluation, updates=lambda: counter.updates,
+        env_id=env_id, algo=algo, seed=seed, backend=backend, hparams=hp,
     )
     return result, q_network

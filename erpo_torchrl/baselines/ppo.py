@@ -22,17 +22,15 @@ from torchrl.trainers.algorithms import PPOTrainer
 from erpo_torchrl.baselines.common import (
     EnvFactory,
     EpochMinibatches,
-    Stopwatch,
-    start_evaluation,
     actor_table,
     check_level_size,
     evaluation_for,
     load_hparams,
     make_actor_critic,
-    make_result,
     positive_float,
     positive_int,
     resolve_env_factory,
+    train_and_report,
     unit_float,
 )
 from erpo_torchrl.envs import get_level, tabular_model
@@ -169,12 +167,8 @@ def train_ppo(
         trainer.register_op("batch_process", partial(_advantages_once, gae))
     for hook in hooks:
         hook.register(trainer)
-    initial = start_evaluation(evaluation)
-    clock = Stopwatch()
-    trainer.train()
-    result = make_result(
-        env_id=env_id, algo=algo, seed=seed, frames=trainer.collected_frames, wall_s=clock(),
-        evaluation=evaluation, initial_policy=initial, updates=minibatches.updates, backend=backend,
-        hparams=hp,
+    result = train_and_report(
+        trainer, evaluation, updates=lambda: minibatches.updates,
+        env_id=env_id, algo=algo, seed=seed, backend=backend, hparams=hp,
     )
     return result, actor, critic

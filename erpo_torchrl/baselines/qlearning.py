@@ -21,15 +21,13 @@ from torchrl.record.loggers import Logger
 from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
 from erpo_torchrl.baselines.common import (
-    Stopwatch,
-    start_evaluation,
     check_level_size,
     epsilon_greedy_table,
     evaluation_for,
     load_hparams,
-    make_result,
     positive_float,
     positive_int,
+    train_and_report,
     unit_float,
 )
 from erpo_torchrl.envs import get_level, tabular_model
@@ -310,12 +308,8 @@ def train_qlearning(
             epsilon_schedule=schedule, logger=logger, progress_bar=progress_bar, seed=seed,
             hooks=[evaluation],
         )
-    initial = start_evaluation(evaluation)
-    clock = Stopwatch()
-    trainer.train()
-    return make_result(
-        env_id=env_id, algo=algo, seed=seed, frames=trainer.collected_frames, wall_s=clock(),
-        evaluation=evaluation, initial_policy=initial, updates=loss.updates, backend=backend,
-        hparams=hp,
+    return train_and_report(
+        trainer, evaluation, updates=lambda: loss.updates,
+        env_id=env_id, algo=algo, seed=seed, backend=backend, hparams=hp,
         pretrain_frames=0 if warm_start else None,
     )
