@@ -157,7 +157,7 @@ class TabularEnv(EnvBase):
         self._make_specs()
         self._generator = torch.Generator(device=device)
         self._set_seed(seed)
-        # Per-copy state; replaced (never written in place) at every step and reset.
+        # Per-copy state, written in place (see _set_copies).
         self._state = torch.zeros(num_envs, dtype=torch.int64, device=device)
         self._steps = torch.zeros(num_envs, 1, dtype=torch.int64, device=device)
 
@@ -209,10 +209,20 @@ class TabularEnv(EnvBase):
             done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(N,), device=device
         )
 
+    def _set_copies(self, state: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """Stores the copies' new state and step count; returns their observation.
+
+        In place: assigning an env attribute goes through ``nn.Module.__setattr__``, which
+        costs more than the copy. ``state`` must be a fresh tensor, which the observation may
+        then be: the internal state never aliases what is handed out.
+        """
+        self._state.copy_(state)
+        self._steps.copy_(steps)
+        return self._observation(state)
+
     def _observation(self, states: torch.Tensor) -> torch.Tensor:
-        # Always a new tensor: the internal state must not alias what is handed out.
         if self.categorical_encoding:
-            return states.clone()
+            return states
         # zeros + scatter_ beats indexing an identity and, unlike one_hot, never syncs on CUDA.
         out = torch.zeros(self.num_envs, self.n_states, dtype=torch.int64, device=states.device)
         return out.scatter_(1, states.unsqueeze(-1), 1)
@@ -253,10 +263,11 @@ class TabularEnv(EnvBase):
             truncated = (steps >= self.max_steps) > terminated
             if partial is not None:
                 truncated &= partial
-        self._state, self._steps = state, steps
-        return TensorDict(
+        # _new_unsafe skips the checks of every entry's shape and device, as TorchRL's own
+        # GymLikeEnv._step does: every tensor here is built with the env's batch size and device
+        return TensorDict._new_unsafe(
             {
-                "observation": self._observation(state),
+                "observation": self._set_copies(state, steps),
                 "reward": reward,
                 "done": terminated | truncated,
                 "terminated": terminated,
@@ -292,6 +303,10 @@ class TabularEnv(EnvBase):
             steps = torch.where(reset, 0, self._steps)
         return self._reset_output(state, steps)
 
+    # The carrier keys a TorchRL collector hands to step_and_maybe_reset when it tracks nothing
+    # of its own: for exactly these, step_mdp's result is the next observation and done flags.
+    _PLAIN_KEYS = frozenset({"observation", "action", "done", "terminated", "truncated"})
+
     def _step_and_maybe_reset(
         self, tensordict: TensorDictBase
     ) -> tuple[TensorDictBase, TensorDictBase]:
@@ -305,27 +320,39 @@ class TabularEnv(EnvBase):
             return super()._step_and_maybe_reset(tensordict)
         if tensordict.device != self.device:
             tensordict = tensordict.to(self.device)
-        tensordict = self.step(tensordict)
-        tensordict_ = self._step_mdp(tensordict)
+        if self.run_type_checks or tensordict.keys() != self._PLAIN_KEYS:
+            # anything else in the tensordict (partial steps, a preset "next", trajectory ids,
+            # policy outputs) goes through EnvBase.step and step_mdp, which know what to keep
+            tensordict = self.step(tensordict)
+            tensordict_ = self._step_mdp(tensordict)
+        else:
+            # EnvBase.step and step_mdp cost twice the step itself here; for the plain keys
+            # their result is known: "next" set on the input, and a root of the next
+            # observation and done flags
+            if tensordict.batch_size != self.batch_size:
+                self._assert_tensordict_shape(tensordict)
+            next_tensordict = self._step(tensordict)
+            tensordict.set("next", next_tensordict)
+            done = next_tensordict.get("done")
+            if done.any():
+                return tensordict, self._reset_done(done)
+            return tensordict, next_tensordict.exclude("reward")
         done = tensordict_.get("done")
         if done.any():
-            state = torch.where(done.squeeze(-1), self._start_states(), self._state)
-            steps = torch.where(done, 0, self._steps)
-            self._state, self._steps = state, steps
             # set() replaces the entries: the tensors of the step just taken stay untouched.
-            tensordict_.set("observation", self._observation(state))
-            flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
-            tensordict_.set("done", flag)
-            tensordict_.set("terminated", flag.clone())
-            tensordict_.set("truncated", flag.clone())
+            tensordict_.update(self._reset_done(done))
         return tensordict, tensordict_
 
+    def _reset_done(self, done: torch.Tensor) -> TensorDictBase:
+        """Resets the copies flagged in ``done`` ``[N, 1]``; returns the root of the next step."""
+        state = torch.where(done.squeeze(-1), self._start_states(), self._state)
+        return self._reset_output(state, torch.where(done, 0, self._steps))
+
     def _reset_output(self, state: torch.Tensor, steps: torch.Tensor) -> TensorDictBase:
-        self._state, self._steps = state, steps
         flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
-        return TensorDict(
+        return TensorDict._new_unsafe(  # as in _step
             {
-                "observation": self._observation(state),
+                "observation": self._set_copies(state, steps),
                 "done": flag,
                 "terminated": flag.clone(),
                 "truncated": flag.clone(),

@@ -105,6 +105,8 @@ class TabularPolicy(TensorDictModuleBase):
         self.register_buffer("pi_star", self._checked_table("pi_star", pi_star, uniform))
         self.register_buffer("pi_new", self._checked_table("pi_new", pi_new, uniform))
         self.register_buffer("w", torch.tensor(self._checked_weight(w)))
+        # (w, pi_new, pi_star, cdf) of the last training table sampled from (see _training_cdf)
+        self._cdf_cache: tuple[torch.Tensor, ...] | None = None
 
     @classmethod
     def from_env(cls, env, **kwargs) -> TabularPolicy:
@@ -165,6 +167,27 @@ class TabularPolicy(TensorDictModuleBase):
         """``[S, A]`` probabilities ``w * pi_star + (1 - w) * pi_new`` that the policy acts with."""
         return self.w * self.pi_star + (1 - self.w) * self.pi_new
 
+    def _training_cdf(self) -> torch.Tensor:
+        """``[S, A]`` cumulative sums along the rows of :meth:`training_policy`, cached.
+
+        The tables change once per update and are sampled from at every step. The cache is
+        checked against the tables' values, not a version counter: in a collector's worker
+        process the tables change in shared memory without an op of the worker's own.
+        """
+        w, pi_new, pi_star = self.w, self.pi_new, self.pi_star
+        cache = self._cdf_cache
+        if not (
+            cache is not None
+            and cache[3].dtype == pi_new.dtype
+            and cache[3].device == pi_new.device
+            and torch.equal(cache[0], w)
+            and torch.equal(cache[1], pi_new)
+            and torch.equal(cache[2], pi_star)
+        ):
+            cdf = self.training_policy().cumsum(-1)
+            cache = self._cdf_cache = (w.clone(), pi_new.clone(), pi_star.clone(), cdf)
+        return cache[3]
+
     def state_index(self, observation: torch.Tensor) -> torch.Tensor:
         """State indices of a batch of observations in this policy's observation encoding."""
         if self.observation_encoding == "one_hot":
@@ -179,14 +202,14 @@ class TabularPolicy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         states = self.state_index(tensordict.get(self.observation_key))
-        probs = self.training_policy()[states]
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
-            actions = probs.argmax(-1)
+            actions = self.training_policy()[states].argmax(-1)
         else:
             # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
-            cdf = probs.cumsum(-1)
-            u = torch.rand(states.shape + (1,), device=probs.device) * cdf[..., -1:]
-            actions = (cdf < u).sum(-1).clamp_max(self.n_actions - 1)
+            # The first entry of the row's cdf >= u is the number of entries below u.
+            cdf = self._training_cdf()[states]
+            u = torch.rand(states.shape + (1,), device=cdf.device) * cdf[..., -1:]
+            actions = torch.searchsorted(cdf, u).squeeze(-1).clamp_max(self.n_actions - 1)
         if self.action_encoding == "one_hot":
             actions = torch.nn.functional.one_hot(actions, self.n_actions)
         tensordict.set(self.action_key, actions)

@@ -40,13 +40,6 @@ _STEP_DTYPES = {
     "done": torch.bool,
     "traj": torch.long,
 }
-# the steps of finished episodes that ERPOLoss hands to its update
-_FINISHED_DTYPES = {
-    "state": torch.long,
-    "action": torch.long,
-    "reward": torch.float64,
-    "episode": torch.long,
-}
 
 
 def episode_returns(
@@ -56,7 +49,8 @@ def episode_returns(
 
     Args:
         episode: ``[M]`` episode index in ``[0, n_episodes)`` of each step, steps of one episode
-            in time order (not necessarily contiguous).
+            in time order (not necessarily contiguous). Index ``n_episodes`` marks a step of no
+            finished episode: it is ignored.
         reward: ``[M]`` reward of each step.
         n_episodes: number of episodes.
         gamma: discount factor.
@@ -65,7 +59,7 @@ def episode_returns(
         ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
     """
     device = episode.device
-    lengths = torch.bincount(episode, minlength=n_episodes)
+    lengths = torch.bincount(episode, minlength=n_episodes + 1)
     first = torch.cumsum(lengths, 0) - lengths
     # only rewarded steps add to a return (few of them in sparse-reward tasks), so only their
     # time index t is needed: their rank among the episode's steps
@@ -73,9 +67,10 @@ def episode_returns(
     ep = episode[rewarded]
     t = (_stable_rank(episode, rewarded) - first[ep]).double()
     discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t)
-    return torch.zeros(n_episodes, dtype=torch.float64, device=device).index_add_(
+    returns = torch.zeros(n_episodes + 1, dtype=torch.float64, device=device).index_add_(
         0, ep, reward[rewarded].double() * discount
     )
+    return returns[:n_episodes]
 
 
 def _stable_rank(key: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
@@ -97,12 +92,11 @@ def _stable_rank(key: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
     return sorted_start[run] + at - start[run]
 
 
-def _presence(keys, n_index, fitness):
+def _presence(keys, bits, n_index, fitness):
     """Sum of fitness and count of episodes containing each index, from the sorted distinct keys
-    ``episode * n_index + index`` (so each episode counts once, and sums run in episode order)."""
-    episode = keys // n_index
-    idx = keys - episode * n_index
-    f = fitness.index_select(0, episode)
+    ``episode << bits | index`` (so each episode counts once, and sums run in episode order)."""
+    idx = keys & ((1 << bits) - 1)
+    f = fitness.index_select(0, keys >> bits)
     total = torch.zeros(n_index, dtype=torch.float64, device=fitness.device).index_add_(0, idx, f)
     count = torch.bincount(idx, minlength=n_index)
     return total, count
@@ -125,7 +119,8 @@ def replicator_update(
 
     Args:
         pi: ``[S, A]`` the policy to update (rows are distributions).
-        states, actions, episodes: ``[M]`` state, action and episode index of every step.
+        states, actions, episodes: ``[M]`` state, action and episode index of every step;
+            episode index ``E`` marks a step of no finished episode, which is ignored.
         fitness: ``[E]`` non-negative fitness of every episode.
         alpha: the replicator gain, > 0.
         counting: ``"unique"`` multiplies each visited pair once per batch; ``"occurrence"``
@@ -141,19 +136,29 @@ def replicator_update(
         The updated ``[S, A]`` table (a new tensor) and the number of ``(s, a)`` pairs updated.
     """
     n_states, n_actions = pi.shape
-    pair = states * n_actions + actions
-    # the distinct (episode, pair) keys, sorted: a sort then a pass dropping repeats (on CPU faster
-    # than torch.unique), of int32 keys where they fit (they sort about twice as fast)
-    keys = episodes * (n_states * n_actions) + pair
-    if fitness.numel() * n_states * n_actions <= torch.iinfo(torch.int32).max:
-        keys = keys.int()
+    n_episodes = fitness.numel()
+    # keys (episode, state, action) packed in bit fields, so that splitting them is a shift and
+    # a mask (a division costs several times more); their order is (episode, state, action)
+    a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
+    pair_span = n_states << a_bits  # pair s * 2^a_bits + a indexes a [S, 2^a_bits] table
+    keys = torch.add(actions, states, alpha=1 << a_bits)
+    keys = torch.add(keys, episodes, alpha=1 << (s_bits + a_bits))
+    if (n_episodes + 1) << (s_bits + a_bits) <= torch.iinfo(torch.int32).max:
+        keys = keys.int()  # int32 keys sort about twice as fast
+    # the distinct keys, sorted: a sort then a pass dropping repeats (on CPU faster than
+    # torch.unique); those of the no-episode index E come last and are cut off
     keys = torch.unique_consecutive(torch.sort(keys).values)
-    sum_sa, n_sa = _presence(keys, n_states * n_actions, fitness)
-    # key // n_actions = episode * n_states + state, still sorted: no second sort
-    sum_s, n_s = _presence(torch.unique_consecutive(keys // n_actions), n_states, fitness)
-    mean_sa = (sum_sa / n_sa.clamp_min(1)).view(n_states, n_actions)
+    limit = torch.tensor(n_episodes << (s_bits + a_bits), dtype=keys.dtype, device=keys.device)
+    keys = keys[: int(torch.searchsorted(keys, limit))]
+    sum_sa, n_sa = _presence(keys, s_bits + a_bits, pair_span, fitness)
+    # the (episode, state) keys, still sorted: no second sort
+    state_keys = torch.unique_consecutive(keys >> a_bits)
+    sum_s, n_s = _presence(state_keys, s_bits, n_states, fitness)
+    sum_sa = sum_sa.view(n_states, 1 << a_bits)[:, :n_actions]
+    n_sa = n_sa.view(n_states, 1 << a_bits)[:, :n_actions]
+    mean_sa = sum_sa / n_sa.clamp_min(1)
     mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
-    visited = (n_sa > 0).view(n_states, n_actions)
+    visited = n_sa > 0
     informative = visited & (mean_s > 0)
 
     # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)], -inf where the ratio is 0
@@ -165,6 +170,7 @@ def replicator_update(
         log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
         updated = visited
     if counting == "occurrence":
+        pair = (states * n_actions + actions)[episodes < n_episodes]
         occurrences = torch.bincount(pair, minlength=n_states * n_actions).view_as(pi)
         log_factor = log_factor * occurrences.to(log_factor.dtype)
 
@@ -342,6 +348,8 @@ class ERPOLoss(LossModule):
         # next episode id per row, used only when the data carries no trajectory ids
         self._row_episode_ids: torch.Tensor | None = None
         self._next_episode_id = 0
+        # done steps among the carried-over ones (episodes that ended while an update waited)
+        self._pending_ends = 0
         # memory for the joined and the finished steps, kept from one batch to the next: fresh
         # megabytes for every batch cost more in page faults than the work done in them
         self._workspace: dict[str, TensorDict] = {}
@@ -392,7 +400,7 @@ class ERPOLoss(LossModule):
         if batch.batch_dims == 0:
             raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
         lead = batch.batch_size
-        done = batch.get(("next", keys.done)).reshape(*lead, -1).any(-1)
+        done = _per_step(batch.get(("next", keys.done)), lead, torch.any)
         if keys.traj_ids in batch.keys(True):
             traj = batch.get(keys.traj_ids).reshape(lead).long()
         else:
@@ -401,7 +409,7 @@ class ERPOLoss(LossModule):
             {
                 "state": policy.state_index(batch.get(keys.observation)).reshape(lead),
                 "action": policy.action_index(batch.get(keys.action)).reshape(lead),
-                "reward": batch.get(("next", keys.reward)).reshape(*lead, -1).sum(-1).double(),
+                "reward": _per_step(batch.get(("next", keys.reward)), lead, torch.sum),
                 "done": done,
                 "traj": traj,
             },
@@ -422,13 +430,16 @@ class ERPOLoss(LossModule):
         if self._row_episode_ids is None or self._row_episode_ids.numel() != n_rows:
             self._row_episode_ids = torch.arange(n_rows, device=rows.device)
             self._next_episode_id = n_rows
-        ends = rows.long()
-        # the k-th episode of a row in this batch (k = 0 continues the row's current one)
-        k = torch.cumsum(ends, -1) - ends
-        n_new = ends.sum(-1)
+        ends = torch.cumsum(rows, -1)
+        n_new = ends[:, -1]
+        # the k-th episode of a row in this batch (k = 0 continues the row's current one): the
+        # ends before each step
+        k = torch.empty_like(ends)
+        k[:, :1] = 0
+        k[:, 1:] = ends[:, :-1]
         first_new = self._next_episode_id + torch.cumsum(n_new, 0) - n_new
         current = self._row_episode_ids.unsqueeze(-1)
-        ids = torch.where(k == 0, current, first_new.unsqueeze(-1) + k - 1)
+        ids = torch.where(k == 0, current, k + (first_new - 1).unsqueeze(-1))
         # a row whose last episode ended goes on with the last id handed out to it
         self._row_episode_ids = torch.where(n_new > 0, first_new + n_new - 1, self._row_episode_ids)
         self._next_episode_id += int(n_new.sum())
@@ -439,11 +450,16 @@ class ERPOLoss(LossModule):
         later.
 
         Returns:
-            The steps of finished episodes (valid until the next call), with the ``"episode"``
-            index of each (episodes numbered in the order of their trajectory ids), and the number
-            of episodes; ``None`` (everything waits) when fewer than ``episodes_per_batch``
-            episodes finished.
+            The steps (valid until the next call) with the ``"episode"`` index of each: finished
+            episodes are numbered ``0, ..., n - 1`` in the order of their trajectory ids, and
+            the steps of unfinished ones read ``n`` (no episode); and the number ``n`` of
+            finished episodes. ``None`` (everything waits) when fewer than
+            ``episodes_per_batch`` episodes finished.
         """
+        if self._pending_ends + int(steps["done"].sum()) < self.episodes_per_batch:
+            # too few episodes end (each ends with one done step): everything waits, unjoined
+            self._carry_over(steps, append=True)
+            return None
         if len(self.pending):
             n = len(self.pending) + steps.shape[0]
             joined = self._scratch("joined", n, _STEP_DTYPES, steps["traj"].device)
@@ -453,29 +469,39 @@ class ERPOLoss(LossModule):
         if n_complete < self.episodes_per_batch:
             self._carry_over(steps)
             return None
-        finished = ended.index_select(0, slot)
-        self._carry_over(_take(steps, (~finished).nonzero().squeeze(1)))
-        keep = finished.nonzero().squeeze(1)
-        # the finished trajectories numbered 0, 1, ... in the order of their ids
+        unfinished = ~ended.index_select(0, slot)
+        self._carry_over(_take(steps, unfinished.nonzero().squeeze(1)))
+        # the finished trajectories numbered 0, 1, ... in the order of their ids; the steps of
+        # the others stay where they are, marked n_complete: no compaction of the finished ones
         episode = (torch.cumsum(ended, 0) - 1).index_select(0, slot)
-        steps = steps.select("state", "action", "reward").set("episode", episode)
-        out = self._scratch("finished", keep.numel(), _FINISHED_DTYPES, episode.device)
-        return _take(steps, keep, out=out), n_complete
+        episode.masked_fill_(unfinished, n_complete)
+        return steps.select("state", "action", "reward").set("episode", episode), n_complete
 
-    def _carry_over(self, waiting: TensorDict) -> None:
-        """Replaces the carried-over steps with ``waiting`` (left as they are on refusal)."""
-        if waiting.shape[0] > self.max_pending_steps:
+    def _carry_over(self, waiting: TensorDict, *, append: bool = False) -> None:
+        """Replaces the carried-over steps with ``waiting``, or appends ``waiting`` to them
+        (left as they are on refusal)."""
+        kept = len(self.pending) if append else 0
+        total = kept + waiting.shape[0]
+        if total > self.max_pending_steps:
             raise RuntimeError(
-                f"{waiting.shape[0]} steps of unfinished episodes exceed max_pending_steps="
+                f"{total} steps of unfinished episodes exceed max_pending_steps="
                 f"{self.max_pending_steps}: episodes this long need a step cap (TimeLimit) or a "
                 "larger max_pending_steps."
             )
-        self.pending.empty()
-        if waiting.shape[0] > self.pending.storage.max_size:
-            grown = 1 << (waiting.shape[0] - 1).bit_length()
+        if total > self.pending.storage.max_size:
+            grown = 1 << (total - 1).bit_length()
+            old = self.pending
             self.pending = self._pending_buffer(min(grown, self.max_pending_steps))
+            if kept:
+                self.pending.extend(old[:])
+        elif not append:
+            self.pending.empty()
         if waiting.shape[0]:
-            self.pending.extend(waiting)
+            # in the storage's dtypes (a float32 reward is kept as float64, exactly)
+            self.pending.extend(
+                TensorDict({k: v.to(_STEP_DTYPES[k]) for k, v in waiting.items()}, waiting.shape)
+            )
+        self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
 
     # ---- the update -------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -607,16 +633,18 @@ def _trajectory_ends(steps: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
     return ended.index_fill_(0, slot[steps["done"]], True), slot
 
 
-def _take(steps: TensorDict, index: torch.Tensor, out: TensorDict | None = None) -> TensorDict:
-    """The steps at ``index``, into ``out`` if given (an index select per entry: cheaper than
-    indexing by a mask)."""
-    if out is None:
-        return TensorDict(
-            {key: value.index_select(0, index) for key, value in steps.items()}, [index.numel()]
-        )
-    for key, value in steps.items():
-        torch.index_select(value, 0, index, out=out.get(key))
-    return out
+def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:
+    """One value per step of a ``lead``-shaped batch from an entry of shape ``lead + (...)``: a
+    view when the entry holds one value per step, else ``reduce`` over its trailing dims."""
+    value = value.reshape(*lead, -1)
+    return value[..., 0] if value.shape[-1] == 1 else reduce(value, -1)
+
+
+def _take(steps: TensorDict, index: torch.Tensor) -> TensorDict:
+    """The steps at ``index`` (an index select per entry: cheaper than indexing by a mask)."""
+    return TensorDict(
+        {key: value.index_select(0, index) for key, value in steps.items()}, [index.numel()]
+    )
 
 
 def _check_range(name, value, *, low=None, high=None, low_open=False, high_open=False) -> None:
