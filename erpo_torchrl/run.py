@@ -302,11 +302,12 @@ def make_erpo_collector(
         collector_cls (type, optional): the TorchRL collector class: ``Collector`` (one
             process, the default for one worker) or a multi-process one such as
             ``MultiSyncCollector`` (the default for more) or ``MultiAsyncCollector``.
-        **kwargs: more keyword arguments of the collector class. ``track_traj_ids`` is
-            ``False`` unless given: ERPOLoss finds episodes from the done flags of each row of a
-            batch, and the collector's trajectory ids would cost about a third of every step.
+        **kwargs: more keyword arguments of the collector class. For ``Collector``,
+            ``track_traj_ids`` is ``False`` unless given: ERPOLoss finds episodes from the done
+            flags of each row of a batch, and the collector's trajectory ids would cost about a
+            third of every step. The multi-process collectors always write trajectory ids (and
+            take no ``track_traj_ids``): ERPOLoss goes by them there.
     """
-    kwargs = {"track_traj_ids": False, **kwargs}
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if collector_cls is None:
@@ -318,7 +319,13 @@ def make_erpo_collector(
                 "multi-process collector (MultiSyncCollector or MultiAsyncCollector) for workers."
             )
         env = env if env is not None else create_env_fn()
-        return make_collector(env, policy, frames_per_batch, **kwargs)
+        return make_collector(env, policy, frames_per_batch, **{"track_traj_ids": False, **kwargs})
+    if kwargs.pop("track_traj_ids", True) is not True:
+        raise ValueError(
+            "track_traj_ids=False applies to Collector only: multi-process collectors always "
+            "write trajectory ids (and the batches of MultiAsyncCollector need them: they come "
+            "from the workers in any order)."
+        )
     if not (
         isinstance(collector_cls, type)
         and issubclass(collector_cls, (MultiSyncCollector, MultiAsyncCollector))

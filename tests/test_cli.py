@@ -31,6 +31,17 @@ def test_train_json_reports_exact_returns(tmp_path):
         abs(result["greedy_return"] - result["optimal_return"]) <= 0.01 * result["optimal_return"])
 
 
+def test_train_with_worker_processes(tmp_path):
+    # a MultiSyncCollector of two workers: its batches carry trajectory ids, which ERPO goes by
+    out = subprocess.run(
+        [sys.executable, "-m", "erpo_torchrl.cli", "train", "erpo/FrozenLake-L1-v0",
+         "--num-workers", "2", "--total-frames", "6000", "--logger", "none", "--json"],
+        capture_output=True, text=True, check=True, timeout=300, cwd=tmp_path,
+    )
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["frames"] >= 6000 and result["updates"] > 0
+
+
 def test_unknown_env_and_bad_values_are_reported(capsys):
     assert main(["train", "erpo/Nope-v0"]) == 2
     assert "unknown environment id 'erpo/Nope-v0'" in capsys.readouterr().err

@@ -105,3 +105,31 @@ def test_stop_at_optimum_must_be_a_bool():
     model, _, policy, _ = small_problem()
     with pytest.raises(ValueError, match="stop_at_optimum must be True or False, got 'yes'"):
         ExactEvaluation(model, policy.training_policy, stop_at_optimum="yes")
+
+
+@pytest.mark.parametrize("collector_cls", ["MultiSyncCollector", "MultiAsyncCollector"])
+def test_multi_process_collectors_keep_their_trajectory_ids(collector_cls):
+    # the batches of MultiAsyncCollector come from the workers in any order: only trajectory ids
+    # tell which episode a step continues; multi-process collectors always write them
+    import torchrl.collectors
+
+    from erpo_torchrl.envs import base_policy
+    from erpo_torchrl.run import EnvMaker, make_erpo_collector
+
+    env_id = "erpo/FrozenLake-L1-v0"
+    maker = EnvMaker.for_level(env_id, num_envs=4)
+    policy = TabularPolicy.from_env(maker(), pi_star=base_policy(env_id), w=0.5)
+    with pytest.raises(ValueError, match="track_traj_ids=False applies to Collector only"):
+        make_erpo_collector(maker, policy, 200, num_workers=2,
+                            collector_cls=getattr(torchrl.collectors, collector_cls),
+                            track_traj_ids=False)
+    collector = make_erpo_collector(maker, policy, 200, num_workers=2,
+                                    collector_cls=getattr(torchrl.collectors, collector_cls))
+    loss = ERPOLoss(policy, episodes_per_batch=1)
+    try:
+        for batch, _ in zip(collector, range(4)):
+            assert ("collector", "traj_ids") in batch.keys(True)
+            loss(batch)
+    finally:
+        collector.shutdown()
+    assert int(loss.updates) >= 1
