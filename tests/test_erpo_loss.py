@@ -323,7 +323,15 @@ def test_carry_over_buffer_is_a_replay_buffer_that_logs_nothing():
     assert records == []
 
 
-def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table():
+@pytest.mark.parametrize("env_id, episodes_per_batch", [
+    ("erpo/FrozenLake-L1-v0", 10),
+    # a reward on every step, and updates that wait over several batches (carried-over steps
+    # that hold finished episodes)
+    ("erpo/CliffWalking-L1-v0", 12),
+])
+def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table(
+    env_id, episodes_per_batch
+):
     # the same collected steps, once with the collector's trajectory ids and once without (the
     # loss then finds the episodes from the done flags of each row): the same updates
     import erpo_torchrl  # noqa: F401
@@ -331,7 +339,6 @@ def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table()
     from erpo_torchrl.envs.tabular_env import make_tabular_env
     from erpo_torchrl.run import make_collector
 
-    env_id = "erpo/FrozenLake-L1-v0"
     env = make_tabular_env(env_id, num_envs=16, categorical_encoding=True, seed=0)
     collector = make_collector(env, TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
                                frames_per_batch=16 * 25)
@@ -339,14 +346,43 @@ def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table()
     collector.shutdown()
     with_ids, without_ids = (
         ERPOLoss(TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
-                 episodes_per_batch=10)
+                 episodes_per_batch=episodes_per_batch)
         for _ in range(2)
     )
     assert len({int(b["collector", "traj_ids"].max()) for b in batches}) > 1
+    waited = 0
     for b in batches:
         a = with_ids(b)
         c = without_ids(b.exclude(("collector", "traj_ids")))
-        assert int(a["episodes"]) == int(c["episodes"]) and int(a["pending_steps"]) == int(c["pending_steps"])
-    assert int(with_ids.updates) > 3
+        assert int(a["episodes"]) == int(c["episodes"])
+        assert int(a["pending_steps"]) == int(c["pending_steps"])
+        assert bool(a["updated"]) == bool(c["updated"])
+        if bool(a["updated"]):
+            for key in ("fitness_mean", "fitness_min", "fitness_max"):
+                torch.testing.assert_close(a[key], c[key], rtol=1e-12, atol=1e-12)
+        waited += not bool(a["updated"])
+    assert int(with_ids.updates) >= 3
+    if env_id.startswith("erpo/CliffWalking"):
+        assert waited > 0
     torch.testing.assert_close(with_ids.actor_network.pi_new, without_ids.actor_network.pi_new,
                                rtol=1e-6, atol=1e-7)
+
+
+def test_a_change_of_batch_layout_with_steps_carried_over_is_refused():
+    loss = ERPOLoss(make_policy())
+    rows = TensorDict({
+        "observation": torch.zeros(2, 3, dtype=torch.long),
+        "action": torch.zeros(2, 3, dtype=torch.long),
+        "next": {"reward": torch.zeros(2, 3, 1), "done": torch.zeros(2, 3, 1, dtype=torch.bool)},
+    }, [2, 3])
+    loss(rows)
+    assert loss.pending_steps == 6
+    with pytest.raises(ValueError, match="this batch has 3 rows of steps, but the 6 carried-over "
+                                         "steps continue 2 rows"):
+        loss(rows.reshape(3, 2))
+    with pytest.raises(ValueError, match="this batch has trajectory ids, but the 6 carried-over "
+                                         "steps continue 2 rows"):
+        loss(batch([0], [0], [1.0], [True], traj_ids=[0]))
+    assert loss.pending_steps == 6  # refused batches leave the carried-over steps as they were
+    loss(rows)
+    assert loss.pending_steps == 12

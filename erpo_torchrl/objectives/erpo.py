@@ -58,17 +58,29 @@ def episode_returns(
     Returns:
         ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
     """
-    device = episode.device
-    lengths = torch.bincount(episode, minlength=n_episodes + 1)
-    first = torch.cumsum(lengths, 0) - lengths
     # only rewarded steps add to a return (few of them in sparse-reward tasks), so only their
     # time index t is needed: their rank among the episode's steps
     rewarded = (reward != 0).nonzero().squeeze(1)
     ep = episode[rewarded]
-    t = (_stable_rank(episode, rewarded) - first[ep]).double()
-    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t)
+    t = _ranks_in_episodes(episode, rewarded, n_episodes)
+    return _discounted_returns(ep, reward[rewarded], t, n_episodes, gamma)
+
+
+def _ranks_in_episodes(episode: torch.Tensor, at: torch.Tensor, n_episodes: int) -> torch.Tensor:
+    """The time index of the steps ``at`` in their episodes (steps of one episode in time order
+    in ``episode``, not necessarily contiguous)."""
+    lengths = torch.bincount(episode, minlength=n_episodes + 1)
+    first = torch.cumsum(lengths, 0) - lengths
+    return _stable_rank(episode, at) - first[episode[at]]
+
+
+def _discounted_returns(episode, reward, t, n_episodes, gamma) -> torch.Tensor:
+    """``[n_episodes]`` sums of ``gamma^t r`` over steps (in this order) of the episodes
+    ``episode`` (the no-episode index ``n_episodes`` ignored)."""
+    device = reward.device
+    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t.double())
     returns = torch.zeros(n_episodes + 1, dtype=torch.float64, device=device).index_add_(
-        0, ep, reward[rewarded].double() * discount
+        0, episode, reward.double() * discount
     )
     return returns[:n_episodes]
 
@@ -135,21 +147,43 @@ def replicator_update(
     Returns:
         The updated ``[S, A]`` table (a new tensor) and the number of ``(s, a)`` pairs updated.
     """
-    n_states, n_actions = pi.shape
-    n_episodes = fitness.numel()
-    # keys (episode, state, action) packed in bit fields, so that splitting them is a shift and
-    # a mask (a division costs several times more); their order is (episode, state, action)
+    keys = _step_keys(states, actions, episodes, pi.shape, fitness.numel())
+    return _replicator_update_on_keys(
+        pi, keys, fitness, alpha=alpha, counting=counting, alpha_scope=alpha_scope,
+        min_prob=min_prob,
+    )
+
+
+def _step_keys(states, actions, episodes, table_shape, n_episodes) -> torch.Tensor:
+    """The key ``(episode, state, action)`` of every step, packed in bit fields (so that
+    splitting a key is a shift and a mask; a division costs several times more) and ordered as
+    that triple; int32 where they fit (they sort about twice as fast)."""
+    n_states, n_actions = table_shape
     a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
-    pair_span = n_states << a_bits  # pair s * 2^a_bits + a indexes a [S, 2^a_bits] table
     keys = torch.add(actions, states, alpha=1 << a_bits)
     keys = torch.add(keys, episodes, alpha=1 << (s_bits + a_bits))
     if (n_episodes + 1) << (s_bits + a_bits) <= torch.iinfo(torch.int32).max:
-        keys = keys.int()  # int32 keys sort about twice as fast
-    # the distinct keys, sorted: a sort then a pass dropping repeats (on CPU faster than
-    # torch.unique); those of the no-episode index E come last and are cut off
-    keys = torch.unique_consecutive(torch.sort(keys).values)
+        keys = keys.int()
+    return keys
+
+
+def _replicator_update_on_keys(
+    pi, keys, fitness, *, alpha, counting, alpha_scope, min_prob
+) -> tuple[torch.Tensor, int]:
+    """:func:`replicator_update` on the steps' keys from :func:`_step_keys` (in any order)."""
+    n_states, n_actions = pi.shape
+    n_episodes = fitness.numel()
+    a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
+    pair_span = n_states << a_bits  # pair s * 2^a_bits + a indexes a [S, 2^a_bits] table
+    # the sorted keys; those of the no-episode index E come last and are cut off
+    keys = torch.sort(keys).values
     limit = torch.tensor(n_episodes << (s_bits + a_bits), dtype=keys.dtype, device=keys.device)
     keys = keys[: int(torch.searchsorted(keys, limit))]
+    if counting == "occurrence":
+        pairs = torch.bincount(keys & ((1 << (s_bits + a_bits)) - 1), minlength=pair_span)
+        occurrences = pairs.view(n_states, 1 << a_bits)[:, :n_actions]
+    # the distinct keys: a pass dropping repeats (a sort then this is faster than torch.unique)
+    keys = torch.unique_consecutive(keys)
     sum_sa, n_sa = _presence(keys, s_bits + a_bits, pair_span, fitness)
     # the (episode, state) keys, still sorted: no second sort
     state_keys = torch.unique_consecutive(keys >> a_bits)
@@ -170,8 +204,6 @@ def replicator_update(
         log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
         updated = visited
     if counting == "occurrence":
-        pair = (states * n_actions + actions)[episodes < n_episodes]
-        occurrences = torch.bincount(pair, minlength=n_states * n_actions).view_as(pi)
         log_factor = log_factor * occurrences.to(log_factor.dtype)
 
     rows = updated.any(-1)
@@ -197,9 +229,10 @@ class ERPOLoss(LossModule):
     are grouped into episodes (with the steps of the same episodes carried over from earlier
     batches), their fitness computed, and ``actor_network.pi_new`` updated in place with the
     replicator rule of Algorithm 1. Steps of episodes not finished yet are kept in a TorchRL
-    :class:`~torchrl.data.ReplayBuffer` (tensor storage), keyed by the collector's trajectory ids,
-    and used once their episode ends: an episode cut at a batch boundary is never dropped and never
-    used half. After each update ``w`` decreases by ``nu`` (not below 0), and :attr:`should_stop`
+    :class:`~torchrl.data.ReplayBuffer` (tensor storage), keyed by the collector's trajectory ids
+    (or, in a batch without them, by the row of consecutive steps they continue), and used once
+    their episode ends: an episode cut at a batch boundary is never dropped and never used
+    half. After each update ``w`` decreases by ``nu`` (not below 0), and :attr:`should_stop`
     says whether the stopping rule is met.
 
     There are no parameters and nothing to differentiate: the returned TensorDict holds metrics
@@ -345,13 +378,14 @@ class ERPOLoss(LossModule):
         self.register_buffer("best_average", torch.tensor(-math.inf, dtype=torch.float64))
         self.register_buffer("stale_updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
-        # next episode id per row, used only when the data carries no trajectory ids
-        self._row_episode_ids: torch.Tensor | None = None
-        self._next_episode_id = 0
         # done steps among the carried-over ones (episodes that ended while an update waited)
         self._pending_ends = 0
-        # memory for the joined and the finished steps, kept from one batch to the next: fresh
-        # megabytes for every batch cost more in page faults than the work done in them
+        # for data without trajectory ids, the number of rows the carried-over steps continue
+        # (their "traj" is then their row); None when they are keyed by trajectory ids
+        self._pending_rows: int | None = None
+        self._pending_appended = False
+        # memory for the joined steps, kept from one batch to the next: fresh megabytes for
+        # every batch cost more in page faults than the work done in them
         self._workspace: dict[str, TensorDict] = {}
 
     @staticmethod
@@ -393,73 +427,118 @@ class ERPOLoss(LossModule):
         return len(self.pending)
 
     # ---- episode assembly -------------------------------------------------------------------
-    def _steps(self, batch: TensorDictBase) -> TensorDict:
-        """The compact per-step view ERPO needs, flattened with each row's steps in time order."""
+    def _steps(self, batch: TensorDictBase, traj: torch.Tensor) -> TensorDict:
+        """The compact per-step view ERPO needs of a batch with trajectory ids, flattened."""
         keys = self.tensor_keys
         policy = self.actor_network
-        if batch.batch_dims == 0:
-            raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
         lead = batch.batch_size
-        done = _per_step(batch.get(("next", keys.done)), lead, torch.any)
-        if keys.traj_ids in batch.keys(True):
-            traj = batch.get(keys.traj_ids).reshape(lead).long()
-        else:
-            traj = self._episode_ids_from_done(done)
         steps = TensorDict(
             {
                 "state": policy.state_index(batch.get(keys.observation)).reshape(lead),
                 "action": policy.action_index(batch.get(keys.action)).reshape(lead),
                 "reward": _per_step(batch.get(("next", keys.reward)), lead, torch.sum),
-                "done": done,
-                "traj": traj,
+                "done": _per_step(batch.get(("next", keys.done)), lead, torch.any),
+                "traj": traj.reshape(lead).long(),
             },
             lead,
         )
         return steps.reshape(-1)
 
-    def _episode_ids_from_done(self, done: torch.Tensor) -> torch.Tensor:
-        """Episode ids for data without trajectory ids: each row of the last dim is a stream of
-        consecutive steps, a new episode starting after every done; a row's unfinished episode
-        continues in the same row of the next batch.
+    def _row_streams(self, batch: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """``(state, action, reward, done)``, each ``[R, T]``, of a batch without trajectory
+        ids: rows of consecutive steps.
 
-        Ids are handed out from one counter, in order of the rows and then of time, so the ids
-        of a batch stay dense (an id table indexes them without sorting).
+        Each row of the last batch dim is one stream (a flat batch is one row): a new episode
+        starts after every done, and a row's unfinished episode goes on in the same row of the
+        next batch, as a TorchRL collector lays out the steps of a batched env.
         """
-        rows = done.reshape(-1, done.shape[-1]) if done.ndim > 1 else done.reshape(1, -1)
-        n_rows = rows.shape[0]
-        if self._row_episode_ids is None or self._row_episode_ids.numel() != n_rows:
-            self._row_episode_ids = torch.arange(n_rows, device=rows.device)
-            self._next_episode_id = n_rows
-        ends = torch.cumsum(rows, -1)
-        n_new = ends[:, -1]
-        # the k-th episode of a row in this batch (k = 0 continues the row's current one): the
-        # ends before each step
-        k = torch.empty_like(ends)
-        k[:, :1] = 0
-        k[:, 1:] = ends[:, :-1]
-        first_new = self._next_episode_id + torch.cumsum(n_new, 0) - n_new
-        current = self._row_episode_ids.unsqueeze(-1)
-        ids = torch.where(k == 0, current, k + (first_new - 1).unsqueeze(-1))
-        # a row whose last episode ended goes on with the last id handed out to it
-        self._row_episode_ids = torch.where(n_new > 0, first_new + n_new - 1, self._row_episode_ids)
-        self._next_episode_id += int(n_new.sum())
-        return ids.reshape(done.shape)
+        keys = self.tensor_keys
+        policy = self.actor_network
+        lead = batch.batch_size
+        shape = (1, lead[0]) if len(lead) == 1 else (math.prod(lead[:-1]), lead[-1])
+        return (
+            policy.state_index(batch.get(keys.observation)).reshape(shape),
+            policy.action_index(batch.get(keys.action)).reshape(shape),
+            _per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(shape),
+            _per_step(batch.get(("next", keys.done)), lead, torch.any).reshape(shape),
+        )
 
-    def _complete_episodes(self, steps: TensorDict) -> tuple[TensorDict, int] | None:
+    def _complete_row_episodes(
+        self, state: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, done: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, int] | None:
+        """:meth:`_complete_episodes` for rows of consecutive steps (no trajectory ids).
+
+        The carried-over steps hold their row as ``"traj"``. The episodes are numbered row by
+        row, then in time order: counts of done flags give every step its episode, so there is
+        no id table, no sort of the batch and no join of the carried-over steps with it.
+        """
+        n_rows, n_time = done.shape
+        if len(self.pending) and self._pending_rows != n_rows:
+            raise ValueError(
+                f"this batch has {n_rows} rows of steps, but the {len(self.pending)} carried-over "
+                "steps continue "
+                + ("episodes keyed by trajectory ids" if self._pending_rows is None
+                   else f"{self._pending_rows} rows")
+                + ": keep the layout of the batches of a run the same."
+            )
+        if self._pending_ends + int(done.sum()) < self.episodes_per_batch:
+            # too few episodes end (each ends with one done step): the batch waits, appended
+            rows = torch.arange(n_rows, device=done.device).repeat_interleave(n_time)
+            waiting = _row_steps(state, action, reward, done, rows)
+            self._carry_over(waiting, append=True, rows=n_rows)
+            return None
+        pending = self.pending[:]
+        if self._pending_appended:
+            # the rows' carried-over steps in row-major time order again
+            pending = _take(pending, torch.sort(pending["traj"], stable=True).indices)
+        episode, pending_episode, n_episodes = _row_episodes(
+            done, pending["traj"], pending["done"] if self._pending_ends else None
+        )
+        episode = episode.reshape(-1)
+        # keys and returns first: the storage the pending view reads is rewritten below
+        table_shape = self.actor_network.pi_new.shape
+        keys = _step_keys(state.reshape(-1), action.reshape(-1), episode, table_shape, n_episodes)
+        if pending.shape[0]:
+            pending_keys = _step_keys(
+                pending["state"], pending["action"], pending_episode, table_shape, n_episodes
+            )
+            keys = torch.cat([pending_keys, keys])
+        returns = _row_returns(done, episode, reward, pending_episode, pending["reward"],
+                               n_episodes, self.gamma)
+        # what waits: the steps after the last done of their row (the batch's tail of the row,
+        # and in a row with no done yet, its carried-over steps too)
+        tails = (episode == n_episodes).nonzero().squeeze(1)
+        waiting = _row_steps(state, action, reward, torch.zeros_like(done), tails // n_time,
+                             at=tails)
+        row_rest = (pending_episode == n_episodes).nonzero().squeeze(1)
+        if row_rest.numel():
+            waiting = _row_major(_take(pending, row_rest), waiting)
+        self._carry_over(waiting, rows=n_rows)
+        return keys, returns, n_episodes
+
+    def _complete_episodes(
+        self, steps: TensorDict
+    ) -> tuple[torch.Tensor, torch.Tensor, int] | None:
         """Joins carried-over steps with new ones and stores the steps of unfinished episodes for
         later.
 
         Returns:
-            The steps (valid until the next call) with the ``"episode"`` index of each: finished
-            episodes are numbered ``0, ..., n - 1`` in the order of their trajectory ids, and
-            the steps of unfinished ones read ``n`` (no episode); and the number ``n`` of
-            finished episodes. ``None`` (everything waits) when fewer than
+            What :meth:`_update` takes: the key of every step (:func:`_step_keys`) and the
+            return of every finished episode, the episodes numbered ``0, ..., n - 1`` in the
+            order of their trajectory ids (steps of unfinished ones read ``n``: no episode), and
+            the number ``n`` of finished episodes. ``None`` (everything waits) when fewer than
             ``episodes_per_batch`` episodes finished.
         """
         if self._pending_ends + int(steps["done"].sum()) < self.episodes_per_batch:
             # too few episodes end (each ends with one done step): everything waits, unjoined
             self._carry_over(steps, append=True)
             return None
+        if len(self.pending) and self._pending_rows is not None:
+            raise ValueError(
+                f"this batch has trajectory ids, but the {len(self.pending)} carried-over steps "
+                f"continue {self._pending_rows} rows of a batch without them: keep the layout of "
+                "the batches of a run the same."
+            )
         if len(self.pending):
             n = len(self.pending) + steps.shape[0]
             joined = self._scratch("joined", n, _STEP_DTYPES, steps["traj"].device)
@@ -475,11 +554,14 @@ class ERPOLoss(LossModule):
         # the others stay where they are, marked n_complete: no compaction of the finished ones
         episode = (torch.cumsum(ended, 0) - 1).index_select(0, slot)
         episode.masked_fill_(unfinished, n_complete)
-        return steps.select("state", "action", "reward").set("episode", episode), n_complete
+        return self._keys_and_returns(steps, episode, n_complete)
 
-    def _carry_over(self, waiting: TensorDict, *, append: bool = False) -> None:
+    def _carry_over(
+        self, waiting: TensorDict, *, append: bool = False, rows: int | None = None
+    ) -> None:
         """Replaces the carried-over steps with ``waiting``, or appends ``waiting`` to them
-        (left as they are on refusal)."""
+        (left as they are on refusal); ``rows`` is the number of rows they continue, ``None``
+        for steps keyed by trajectory ids."""
         kept = len(self.pending) if append else 0
         total = kept + waiting.shape[0]
         if total > self.max_pending_steps:
@@ -502,12 +584,21 @@ class ERPOLoss(LossModule):
                 TensorDict({k: v.to(_STEP_DTYPES[k]) for k, v in waiting.items()}, waiting.shape)
             )
         self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
+        self._pending_rows = rows
+        # appended steps of rows of steps leave the row-major order of the carried-over ones
+        self._pending_appended = append and rows is not None
 
     # ---- the update -------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on a collector batch and returns its metrics."""
+        if tensordict.batch_dims == 0:
+            raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
         with torch.no_grad():
-            finished = self._complete_episodes(self._steps(tensordict))
+            traj = tensordict.get(self.tensor_keys.traj_ids, None)
+            if traj is None:
+                finished = self._complete_row_episodes(*self._row_streams(tensordict))
+            else:
+                finished = self._complete_episodes(self._steps(tensordict, traj))
             if finished is None:
                 w = float(self.actor_network.w)
                 return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
@@ -521,8 +612,23 @@ class ERPOLoss(LossModule):
             >>> # buffer = ReplayBuffer(storage=LazyTensorStorage(...)) filled by a collector
             >>> # metrics = loss.update_from_episodes(buffer[:])
         """
+        if episodes.batch_dims == 0:
+            raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
         with torch.no_grad():
-            steps = self._steps(episodes)
+            traj = episodes.get(self.tensor_keys.traj_ids, None)
+            if traj is None:
+                state, action, reward, done = self._row_streams(episodes)
+                no_rows = done.new_zeros(0, dtype=torch.long)
+                episode, _, n_episodes = _row_episodes(done, no_rows, None)
+                unfinished = int((episode == n_episodes).sum())
+                if unfinished:
+                    raise ValueError(
+                        f"update_from_episodes needs complete episodes; the last {unfinished} "
+                        "steps of some rows have no done step after them."
+                    )
+                steps = _row_steps(state, action, reward, done, no_rows.new_zeros(done.numel()))
+                return self._update(*self._keys_and_returns(steps, episode.reshape(-1), n_episodes))
+            steps = self._steps(episodes, traj)
             ended, slot = _trajectory_ends(steps)
             unfinished = ~ended[slot]
             if unfinished.any():
@@ -532,21 +638,28 @@ class ERPOLoss(LossModule):
                     f"{torch.unique(steps['traj'][unfinished])[:5].tolist()}...)."
                 )
             # every trajectory ended: number them 0, 1, ... in the order of their ids
-            steps.set("episode", (torch.cumsum(ended, 0) - 1)[slot])
-            return self._update(steps, int(ended.sum()))
+            episode = (torch.cumsum(ended, 0) - 1)[slot]
+            return self._update(*self._keys_and_returns(steps, episode, int(ended.sum())))
 
-    def _update(self, steps: TensorDict, n_episodes: int) -> TensorDict:
-        """The update on the steps of complete episodes, their ``"episode"`` in ``[0, n)``."""
+    def _keys_and_returns(
+        self, steps: TensorDict, episode: torch.Tensor, n_episodes: int
+    ) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """What :meth:`_update` takes, from steps in time order with their episode index."""
+        keys = _step_keys(steps["state"], steps["action"], episode,
+                          self.actor_network.pi_new.shape, n_episodes)
+        returns = episode_returns(episode, steps["reward"], n_episodes, self.gamma)
+        return keys, returns, n_episodes
+
+    def _update(self, keys: torch.Tensor, returns: torch.Tensor, n_episodes: int) -> TensorDict:
+        """The update on ``n_episodes`` complete episodes: the key of every step from
+        :func:`_step_keys` (of the no-episode index ``n_episodes`` for steps of unfinished
+        episodes) and the return of every episode."""
         policy = self.actor_network
         w = float(policy.w)
-        episode = steps["episode"]
-        returns = episode_returns(episode, steps["reward"], n_episodes, self.gamma)
         fitness = self._fitness(returns)
-        new_pi, n_pairs = replicator_update(
+        new_pi, n_pairs = _replicator_update_on_keys(
             policy.pi_new,
-            steps["state"],
-            steps["action"],
-            episode,
+            keys,
             fitness,
             alpha=self.alpha,
             counting=self.counting,
@@ -631,6 +744,104 @@ def _trajectory_ends(steps: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
         n_slots = ids.numel()
     ended = torch.zeros(n_slots, dtype=torch.bool, device=traj.device)
     return ended.index_fill_(0, slot[steps["done"]], True), slot
+
+
+def _row_returns(
+    done: torch.Tensor,
+    episode: torch.Tensor,
+    reward: torch.Tensor,
+    pending_episode: torch.Tensor,
+    pending_reward: torch.Tensor,
+    n_episodes: int,
+    gamma: float,
+) -> torch.Tensor:
+    """:func:`episode_returns` of rows of consecutive steps: the carried-over steps (in
+    row-major time order) then the batch's ``[R, T]`` rows, which come after them in time.
+
+    In the batch, a step's time index comes from the layout (steps since the last done before
+    it in its row, plus the episode's carried-over steps), not from a sort of the episodes.
+    """
+    n_time = done.shape[1]
+    episode, reward = episode.reshape(-1), reward.reshape(-1)
+    rewarded = (reward != 0).nonzero().squeeze(1)
+    ep = episode[rewarded]
+    done_at = done.reshape(-1).nonzero().squeeze(1)
+    # the last done before each rewarded step, if in the same row, ends the episode before it
+    before = torch.searchsorted(done_at, rewarded) - 1
+    last = torch.where(before >= 0, done_at[before.clamp_min(0)], -1) if done_at.numel() \
+        else torch.full_like(rewarded, -1)
+    row_start = rewarded - rewarded % n_time
+    t = rewarded - torch.where(last >= row_start, last + 1, row_start)
+    if pending_episode.numel():
+        carried = torch.bincount(pending_episode, minlength=n_episodes + 1)
+        t = t + carried[ep]  # zero but for a row's first episode of the batch
+        at = (pending_reward != 0).nonzero().squeeze(1)
+        # the carried-over contributions first, as in time
+        t = torch.cat([_ranks_in_episodes(pending_episode, at, n_episodes), t])
+        ep = torch.cat([pending_episode[at], ep])
+        rewarded_reward = torch.cat([pending_reward[at], reward[rewarded].double()])
+    else:
+        rewarded_reward = reward[rewarded]
+    return _discounted_returns(ep, rewarded_reward, t, n_episodes, gamma)
+
+
+def _row_episodes(
+    done: torch.Tensor, pending_rows: torch.Tensor, pending_done: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """The episode of every step of rows of consecutive steps, numbered row by row in time order.
+
+    Args:
+        done: ``[R, T]`` done flags of the batch.
+        pending_rows: ``[P]`` rows of the steps carried over from earlier batches, which come
+            before the batch in their rows; in row-major time order.
+        pending_done: ``[P]`` their done flags, or ``None`` when none is set.
+
+    Returns:
+        ``[R, T]`` and ``[P]`` episode indices, and the number ``n`` of finished episodes;
+        steps after the last done of their row read ``n`` (no finished episode).
+    """
+    ends = torch.cumsum(done, -1)
+    n_batch = ends[:, -1]
+    # done flags before each step in its row: the row's episode the step belongs to
+    before = torch.empty_like(ends)
+    before[:, :1] = 0
+    before[:, 1:] = ends[:, :-1]
+    if pending_done is None:
+        n_pending = torch.zeros_like(n_batch)
+        pending_before = torch.zeros_like(pending_rows)
+    else:
+        flags = pending_done.long()
+        n_pending = torch.zeros_like(n_batch).index_add_(0, pending_rows, flags)
+        rows_before = torch.cumsum(n_pending, 0) - n_pending
+        pending_before = torch.cumsum(flags, 0) - flags - rows_before[pending_rows]
+    n_ends = n_pending + n_batch
+    n = int(n_ends.sum())
+    first = torch.cumsum(n_ends, 0) - n_ends  # number of each row's first episode
+    episode = before + (first + n_pending).unsqueeze(-1)
+    episode.masked_fill_(before >= n_batch.unsqueeze(-1), n)
+    pending_episode = pending_before + first[pending_rows]
+    pending_episode.masked_fill_(pending_before >= n_ends[pending_rows], n)
+    return episode, pending_episode, n
+
+
+def _row_steps(state, action, reward, done, traj, at: torch.Tensor | None = None) -> TensorDict:
+    """The carry-over layout of ``[R, T]`` steps (flattened, or their flat positions ``at``),
+    with ``traj`` their row."""
+    entries = {"state": state, "action": action, "reward": reward, "done": done}
+    flat = {key: value.reshape(-1) for key, value in entries.items()}
+    if at is not None:
+        flat = {key: value.index_select(0, at) for key, value in flat.items()}
+    flat["traj"] = traj
+    return TensorDict(flat, [traj.numel()])
+
+
+def _row_major(first: TensorDict, second: TensorDict) -> TensorDict:
+    """The steps of ``first`` then ``second`` (each in row-major time order, rows in ``"traj"``)
+    merged in row-major time order: in each row, its steps of ``first`` come first."""
+    if not first.shape[0]:
+        return second
+    steps = torch.cat([first, second])
+    return _take(steps, torch.sort(steps["traj"], stable=True).indices)
 
 
 def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:

@@ -68,12 +68,17 @@ class ExactEvaluation(TrainerHookBase):
     def evaluate(self, frames: int) -> dict[str, float]:
         """Evaluates the current policy now and records it at ``frames``."""
         table = self.policy_getter().detach().double()
-        if self._last is not None and torch.equal(table, self._last[0]):
-            ret, greedy = self._last[1:]  # batches without an update leave the table as it was
+        last = self._last
+        if last is not None and torch.equal(table, last[0]):
+            ret, greedy = last[2:]  # batches without an update leave the table as it was
         else:
             ret = evaluate_policy(self.model, table)
-            greedy = evaluate_policy(self.model, greedy_policy(table))
-            self._last = (table.clone(), ret, greedy)
+            actions = table.argmax(-1)
+            if last is not None and torch.equal(actions, last[1]):
+                greedy = last[3]  # most updates leave the greedy policy as it was
+            else:
+                greedy = evaluate_policy(self.model, greedy_policy(table))
+            self._last = (table.clone(), actions, ret, greedy)
         if is_converged(greedy, self.optimal_return, self.rel_tol):
             if self.frames_to_converge is None:
                 self.frames_to_converge = frames
