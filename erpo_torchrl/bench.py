@@ -1,7 +1,8 @@
 """Throughput of ERPO's data path, measured side by side in one process.
 
-Four cases run one after the other on the same level, each warmed up and then timed for the
-same wall-clock budget, with frames counted exactly:
+Four cases run on the same level, each warmed up and then timed for the same wall-clock
+budget, with frames counted exactly; the budget is spent in rounds (each case in turn for a
+share of it), so that a change of the machine's speed during the run weighs on every case:
 
 (a) ``raw_gym``: a plain gymnasium loop (``gymnasium.make``, random actions, reset on done), the
     floor any Python-per-step simulator sits on;
@@ -20,9 +21,9 @@ is given the env's device explicitly (see :func:`_random_policy` for why) and bu
 train`` builds ERPO's, without trajectory-id bookkeeping (ERPO finds episodes from the done flags);
 the same settings serve all cases, so the ratios compare simulators, not collector options.
 
-Running them in one process on one machine state is the point: on a small shared machine the
-absolute numbers drift by tens of percent from one minute to the next, while ratios measured
-back to back are far steadier.
+Running them in one process, interleaved, is the point: on a small shared machine the absolute
+numbers drift by tens of percent from one minute to the next, while ratios of cases measured in
+turn are far steadier.
 
 Run it with ``python -m erpo_torchrl.bench [--env ID] [--num-envs N] [--seconds S] [--json]``.
 """
@@ -90,24 +91,23 @@ def _timed(step: Callable[[], int], seconds: float) -> tuple[int, float]:
             return frames, elapsed
 
 
-def _raw_gym(env_id: str, seconds: float, warmup_steps: int, seed: int) -> tuple[int, float]:
+def _raw_gym(env_id: str, warmup_steps: int, seed: int, closing: contextlib.ExitStack):
+    """Case (a)'s step: ``_RAW_CHUNK`` steps of a plain gymnasium loop (warmed up here)."""
     env = gym.make(env_id)
-    try:
-        env.reset(seed=seed)
-        env.action_space.seed(seed)
-        sample, step, reset = env.action_space.sample, env.step, env.reset
+    closing.callback(env.close)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    sample, step, reset = env.action_space.sample, env.step, env.reset
 
-        def chunk(n: int = _RAW_CHUNK) -> int:
-            for _ in range(n):
-                _, _, terminated, truncated, _ = step(sample())
-                if terminated or truncated:
-                    reset()
-            return n
+    def chunk(n: int = _RAW_CHUNK) -> int:
+        for _ in range(n):
+            _, _, terminated, truncated, _ = step(sample())
+            if terminated or truncated:
+                reset()
+        return n
 
-        chunk(warmup_steps)
-        return _timed(chunk, seconds)
-    finally:
-        env.close()
+    chunk(warmup_steps)
+    return chunk
 
 
 def _random_policy(env) -> RandomPolicy:
@@ -121,17 +121,19 @@ def _random_policy(env) -> RandomPolicy:
     return RandomPolicy(env.action_spec, action_key=env.action_key)
 
 
-def _collect(collector: Collector, seconds: float, warmup_batches: int) -> tuple[int, float]:
+def _collect(collector: Collector, warmup_batches: int, closing: contextlib.ExitStack):
+    """A collector case's step: one batch (warmed up here)."""
+    closing.callback(collector.shutdown)
     batches = iter(collector)
     for _ in range(warmup_batches):
         next(batches)
-    return _timed(lambda: next(batches).numel(), seconds)
+    return lambda: next(batches).numel()
 
 
 def _erpo_loop(
     env_id: str,
     *,
-    seconds: float,
+    closing: contextlib.ExitStack,
     warmup_batches: int,
     num_envs: int,
     frames_per_batch: int,
@@ -166,26 +168,25 @@ def _erpo_loop(
         clock["episodes"] += int(metrics["episodes"])
         return batch.numel()
 
-    try:
-        push_weights()
-        batches = iter(collector)
-        for _ in range(warmup_batches):
-            iteration(batches)
-        clock.update(update=0.0, sync=0.0, batches=0, updated=0, episodes=0)
-        frames, elapsed = _timed(lambda: iteration(batches), seconds)
-    finally:
-        collector.shutdown()
-    return {
-        "frames": frames,
-        "seconds": elapsed,
-        "update_seconds": clock["update"],
-        "sync_seconds": clock["sync"],
-        "batches": clock["batches"],
-        "updates": clock["updated"],
-        "episodes": clock["episodes"],
-        "final_w": float(policy.w),
-        "pending_steps": loss.pending_steps,
-    }
+    closing.callback(collector.shutdown)
+    push_weights()
+    batches = iter(collector)
+    for _ in range(warmup_batches):
+        iteration(batches)
+    clock.update(update=0.0, sync=0.0, batches=0, updated=0, episodes=0)
+
+    def report() -> dict:
+        return {
+            "update_seconds": clock["update"],
+            "sync_seconds": clock["sync"],
+            "batches": clock["batches"],
+            "updates": clock["updated"],
+            "episodes": clock["episodes"],
+            "final_w": float(policy.w),
+            "pending_steps": loss.pending_steps,
+        }
+
+    return (lambda: iteration(batches)), report
 
 
 def _check_count(name: str, value, *, minimum: int = 1) -> None:
@@ -202,6 +203,7 @@ def throughput(
     env_id: str = "erpo/FrozenLake-L1-v0",
     *,
     seconds_per_case: float = 3.0,
+    rounds: int = 3,
     num_envs: int = 1024,
     steps_per_batch: int = 100,
     gym_frames_per_batch: int = 200,
@@ -211,7 +213,7 @@ def throughput(
     num_threads: int = 1,
     seed: int = 0,
 ) -> dict:
-    """Measures the frames per second of the four cases of this module, one after the other.
+    """Measures the frames per second of the four cases of this module, in turn.
 
     The torch thread count is set to ``num_threads`` for the run and the global torch random
     state is seeded with ``seed``; both are restored on return. One thread is fastest for these
@@ -223,6 +225,8 @@ def throughput(
 
     Keyword Args:
         seconds_per_case: wall-clock budget of each timed case, after its warm-up.
+        rounds: the budget is spent in this many rounds, each running every case in turn for
+            ``seconds_per_case / rounds``.
         num_envs: copies of the batched ``TabularEnv`` in cases (c) and (d).
         steps_per_batch: steps per copy in one collector batch of cases (c) and (d), so
             ``frames_per_batch = num_envs * steps_per_batch``. Long batches spread the
@@ -271,6 +275,7 @@ def throughput(
         ("steps_per_batch", steps_per_batch),
         ("gym_frames_per_batch", gym_frames_per_batch),
         ("num_threads", num_threads),
+        ("rounds", rounds),
     ):
         _check_count(name, value)
     _check_count("warmup_batches", warmup_batches, minimum=0)
@@ -283,39 +288,48 @@ def throughput(
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             threads = torch.get_num_threads()
-            raw = _raw_gym(env_id, seconds, warmup_batches * gym_frames_per_batch, seed)
-            gym_env = GymEnv(env_id, categorical_action_encoding=categorical_encoding)
-            gym_env.set_seed(seed)
-            collector = make_collector(
-                gym_env, _random_policy(gym_env), gym_frames_per_batch, track_traj_ids=False
-            )
-            try:
-                gym_case = _collect(collector, seconds, warmup_batches)
-            finally:
-                collector.shutdown()
-                gym_env.close()
-            tabular_env = make_tabular_env(
-                env_id, num_envs=num_envs, categorical_encoding=categorical_encoding, seed=seed
-            )
-            collector = make_collector(
-                tabular_env, _random_policy(tabular_env), frames_per_batch, track_traj_ids=False
-            )
-            try:
-                tabular_case = _collect(collector, seconds, warmup_batches)
-            finally:
-                collector.shutdown()
-            erpo = _erpo_loop(
-                env_id,
-                seconds=seconds,
-                warmup_batches=warmup_batches,
-                num_envs=num_envs,
-                frames_per_batch=frames_per_batch,
-                categorical_encoding=categorical_encoding,
-                w=w,
-                seed=seed,
-            )
+            with contextlib.ExitStack() as closing:
+                steps = {"raw_gym": _raw_gym(
+                    env_id, warmup_batches * gym_frames_per_batch, seed, closing
+                )}
+                gym_env = GymEnv(env_id, categorical_action_encoding=categorical_encoding)
+                closing.callback(gym_env.close)
+                gym_env.set_seed(seed)
+                collector = make_collector(
+                    gym_env, _random_policy(gym_env), gym_frames_per_batch, track_traj_ids=False
+                )
+                steps["gym_collector"] = _collect(collector, warmup_batches, closing)
+                tabular_env = make_tabular_env(
+                    env_id, num_envs=num_envs, categorical_encoding=categorical_encoding,
+                    seed=seed,
+                )
+                collector = make_collector(
+                    tabular_env, _random_policy(tabular_env), frames_per_batch,
+                    track_traj_ids=False,
+                )
+                steps["tabular_collector"] = _collect(collector, warmup_batches, closing)
+                steps["erpo_loop"], erpo_report = _erpo_loop(
+                    env_id,
+                    closing=closing,
+                    warmup_batches=warmup_batches,
+                    num_envs=num_envs,
+                    frames_per_batch=frames_per_batch,
+                    categorical_encoding=categorical_encoding,
+                    w=w,
+                    seed=seed,
+                )
+                timed = {name: [0, 0.0] for name in steps}
+                for _ in range(rounds):
+                    for name, step in steps.items():
+                        frames, elapsed = _timed(step, seconds / rounds)
+                        timed[name][0] += frames
+                        timed[name][1] += elapsed
+                erpo = {**erpo_report(), "frames": timed["erpo_loop"][0],
+                        "seconds": timed["erpo_loop"][1]}
     finally:
         torch.set_num_threads(previous_threads)
+    raw, gym_case = timed["raw_gym"], timed["gym_collector"]
+    tabular_case = timed["tabular_collector"]
 
     fps = {
         "raw_gym_fps": raw[0] / raw[1],
@@ -352,6 +366,7 @@ def throughput(
         "torch_threads": threads,
         "settings": {
             "seconds_per_case": seconds,
+            "rounds": rounds,
             "steps_per_batch": steps_per_batch,
             "frames_per_batch": frames_per_batch,
             "gym_frames_per_batch": gym_frames_per_batch,
@@ -393,7 +408,8 @@ def format_report(result: dict) -> str:
     ]
     width = max(len(label) for label, _ in rows)
     lines = [
-        f"Throughput on {result['env']}: {s['seconds_per_case']:g} s per case, "
+        f"Throughput on {result['env']}: {s['seconds_per_case']:g} s per case in "
+        f"{s['rounds']} rounds, "
         f"torch threads {result['torch_threads']}, {encoding} encoding, "
         f"{s['frames_per_batch']} frames per batch ({s['steps_per_batch']} steps x {n} copies)",
         "",
@@ -460,6 +476,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m erpo_torchrl.benc
     parser.add_argument("--num-envs", type=int, default=1024, help="copies of the batched env")
     parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per case")
     parser.add_argument(
+        "--rounds", type=int, default=3, help="the seconds are spent in rounds of every case"
+    )
+    parser.add_argument(
         "--steps-per-batch", type=int, default=100, help="steps per copy in one collector batch"
     )
     parser.add_argument(
@@ -473,6 +492,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m erpo_torchrl.benc
             result = throughput(
                 args.env,
                 seconds_per_case=args.seconds,
+                rounds=args.rounds,
                 num_envs=args.num_envs,
                 steps_per_batch=args.steps_per_batch,
                 categorical_encoding=not args.one_hot,

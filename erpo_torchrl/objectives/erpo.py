@@ -161,10 +161,9 @@ def _step_keys(states, actions, episodes, table_shape, n_episodes) -> torch.Tens
     n_states, n_actions = table_shape
     a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
     keys = torch.add(actions, states, alpha=1 << a_bits)
-    keys = torch.add(keys, episodes, alpha=1 << (s_bits + a_bits))
     if (n_episodes + 1) << (s_bits + a_bits) <= torch.iinfo(torch.int32).max:
-        keys = keys.int()
-    return keys
+        keys, episodes = keys.int(), episodes.int()  # no-ops for int32 episodes
+    return torch.add(keys, episodes, alpha=1 << (s_bits + a_bits))
 
 
 def _replicator_update_on_keys(
@@ -383,7 +382,6 @@ class ERPOLoss(LossModule):
         # for data without trajectory ids, the number of rows the carried-over steps continue
         # (their "traj" is then their row); None when they are keyed by trajectory ids
         self._pending_rows: int | None = None
-        self._pending_appended = False
         # memory for the joined steps, kept from one batch to the next: fresh megabytes for
         # every batch cost more in page faults than the work done in them
         self._workspace: dict[str, TensorDict] = {}
@@ -488,8 +486,9 @@ class ERPOLoss(LossModule):
             self._carry_over(waiting, append=True, rows=n_rows)
             return None
         pending = self.pending[:]
-        if self._pending_appended:
-            # the rows' carried-over steps in row-major time order again
+        if self._pending_ends:
+            # batches appended while the update waited: their episodes are numbered from counts
+            # of done flags along each row, so the rows' steps go in row-major time order
             pending = _take(pending, torch.sort(pending["traj"], stable=True).indices)
         episode, pending_episode, n_episodes = _row_episodes(
             done, pending["traj"], pending["done"] if self._pending_ends else None
@@ -512,7 +511,8 @@ class ERPOLoss(LossModule):
                              at=tails)
         row_rest = (pending_episode == n_episodes).nonzero().squeeze(1)
         if row_rest.numel():
-            waiting = _row_major(_take(pending, row_rest), waiting)
+            # in each row its carried-over steps first: the rows' steps stay in time order
+            waiting = torch.cat([_take(pending, row_rest), waiting])
         self._carry_over(waiting, rows=n_rows)
         return keys, returns, n_episodes
 
@@ -585,8 +585,6 @@ class ERPOLoss(LossModule):
             )
         self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
         self._pending_rows = rows
-        # appended steps of rows of steps leave the row-major order of the carried-over ones
-        self._pending_appended = append and rows is not None
 
     # ---- the update -------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -793,14 +791,17 @@ def _row_episodes(
     Args:
         done: ``[R, T]`` done flags of the batch.
         pending_rows: ``[P]`` rows of the steps carried over from earlier batches, which come
-            before the batch in their rows; in row-major time order.
+            before the batch in their rows; in time order within each row (and in row-major
+            order if some of their done flags are set).
         pending_done: ``[P]`` their done flags, or ``None`` when none is set.
 
     Returns:
         ``[R, T]`` and ``[P]`` episode indices, and the number ``n`` of finished episodes;
         steps after the last done of their row read ``n`` (no finished episode).
     """
-    ends = torch.cumsum(done, -1)
+    # int32 counts where they fit: half the memory traffic of int64
+    small = done.numel() + pending_rows.numel() <= torch.iinfo(torch.int32).max
+    ends = torch.cumsum(done, -1, dtype=torch.int32 if small else torch.int64)
     n_batch = ends[:, -1]
     # done flags before each step in its row: the row's episode the step belongs to
     before = torch.empty_like(ends)
@@ -810,7 +811,7 @@ def _row_episodes(
         n_pending = torch.zeros_like(n_batch)
         pending_before = torch.zeros_like(pending_rows)
     else:
-        flags = pending_done.long()
+        flags = pending_done.to(n_batch.dtype)
         n_pending = torch.zeros_like(n_batch).index_add_(0, pending_rows, flags)
         rows_before = torch.cumsum(n_pending, 0) - n_pending
         pending_before = torch.cumsum(flags, 0) - flags - rows_before[pending_rows]
@@ -833,15 +834,6 @@ def _row_steps(state, action, reward, done, traj, at: torch.Tensor | None = None
         flat = {key: value.index_select(0, at) for key, value in flat.items()}
     flat["traj"] = traj
     return TensorDict(flat, [traj.numel()])
-
-
-def _row_major(first: TensorDict, second: TensorDict) -> TensorDict:
-    """The steps of ``first`` then ``second`` (each in row-major time order, rows in ``"traj"``)
-    merged in row-major time order: in each row, its steps of ``first`` come first."""
-    if not first.shape[0]:
-        return second
-    steps = torch.cat([first, second])
-    return _take(steps, torch.sort(steps["traj"], stable=True).indices)
 
 
 def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:
