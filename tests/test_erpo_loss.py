@@ -386,3 +386,26 @@ def test_a_change_of_batch_layout_with_steps_carried_over_is_refused():
     assert loss.pending_steps == 6  # refused batches leave the carried-over steps as they were
     loss(rows)
     assert loss.pending_steps == 12
+
+
+def test_carried_over_steps_are_written_as_the_replay_buffer_would():
+    # the loss writes its buffer's storage by slices; the buffer stays as extend leaves it
+    loss = ERPOLoss(make_policy(), episodes_per_batch=5)
+    rows = TensorDict({
+        "observation": torch.tensor([[0, 1, 2], [2, 1, 0]]),
+        "action": torch.tensor([[1, 0, 1], [0, 0, 1]]),
+        "next": {"reward": torch.zeros(2, 3, 1), "done": torch.tensor([[False, True, False],
+                                                                      [False, False, False]])
+                 .unsqueeze(-1)},
+    }, [2, 3])
+    loss(rows)
+    loss(rows)  # appended: two ends so far, fewer than five
+    assert loss.pending_steps == 12 and len(loss.pending) == 12
+    stored = loss.pending[:]
+    assert stored["state"].tolist() == [0, 1, 2, 2, 1, 0] * 2
+    assert stored["traj"].tolist() == [0, 0, 0, 1, 1, 1] * 2
+    assert stored["done"].sum() == 2 and stored["reward"].dtype == torch.float64
+    extra = stored[:1].clone()
+    loss.pending.extend(extra)  # an extend after the loss's writes appends at the end
+    assert len(loss.pending) == 13
+    torch.testing.assert_close(loss.pending[:][12:], extra)

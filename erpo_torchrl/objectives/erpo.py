@@ -490,7 +490,7 @@ class ERPOLoss(LossModule):
             # batches appended while the update waited: their episodes are numbered from counts
             # of done flags along each row, so the rows' steps go in row-major time order
             pending = _take(pending, torch.sort(pending["traj"], stable=True).indices)
-        episode, pending_episode, n_episodes = _row_episodes(
+        episode, pending_episode, n_episodes, unfinished = _row_episodes(
             done, pending["traj"], pending["done"] if self._pending_ends else None
         )
         episode = episode.reshape(-1)
@@ -506,9 +506,8 @@ class ERPOLoss(LossModule):
                                n_episodes, self.gamma)
         # what waits: the steps after the last done of their row (the batch's tail of the row,
         # and in a row with no done yet, its carried-over steps too)
-        tails = (episode == n_episodes).nonzero().squeeze(1)
-        waiting = _row_steps(state, action, reward, torch.zeros_like(done), tails // n_time,
-                             at=tails)
+        tails = unfinished.reshape(-1).nonzero().squeeze(1)
+        waiting = _row_steps(state, action, reward, None, tails // n_time, at=tails)
         row_rest = (pending_episode == n_episodes).nonzero().squeeze(1)
         if row_rest.numel():
             # in each row its carried-over steps first: the rows' steps stay in time order
@@ -575,16 +574,28 @@ class ERPOLoss(LossModule):
             old = self.pending
             self.pending = self._pending_buffer(min(grown, self.max_pending_steps))
             if kept:
-                self.pending.extend(old[:])
+                self._store(old[:], 0)
         elif not append:
             self.pending.empty()
         if waiting.shape[0]:
             # in the storage's dtypes (a float32 reward is kept as float64, exactly)
-            self.pending.extend(
-                TensorDict({k: v.to(_STEP_DTYPES[k]) for k, v in waiting.items()}, waiting.shape)
+            self._store(
+                TensorDict({k: v.to(_STEP_DTYPES[k]) for k, v in waiting.items()}, waiting.shape),
+                kept,
             )
         self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
         self._pending_rows = rows
+
+    def _store(self, steps: TensorDict, start: int) -> None:
+        """Writes ``steps`` to the carry-over buffer after its first ``start`` steps, as its
+        ``extend`` would (the buffer's length, then its writer's cursor, move past them) but as
+        one slice of its tensor storage: ``extend`` writes through an index tensor, several
+        times slower."""
+        end = start + steps.shape[0]
+        self.pending.storage.set(slice(start, end), steps)
+        writer = self.pending.writer
+        cursor = end % self.pending.storage.max_size
+        writer.load_state_dict({**writer.state_dict(), "_cursor": cursor})
 
     # ---- the update -------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -617,8 +628,8 @@ class ERPOLoss(LossModule):
             if traj is None:
                 state, action, reward, done = self._row_streams(episodes)
                 no_rows = done.new_zeros(0, dtype=torch.long)
-                episode, _, n_episodes = _row_episodes(done, no_rows, None)
-                unfinished = int((episode == n_episodes).sum())
+                episode, _, n_episodes, unfinished = _row_episodes(done, no_rows, None)
+                unfinished = int(unfinished.sum())
                 if unfinished:
                     raise ValueError(
                         f"update_from_episodes needs complete episodes; the last {unfinished} "
@@ -785,7 +796,7 @@ def _row_returns(
 
 def _row_episodes(
     done: torch.Tensor, pending_rows: torch.Tensor, pending_done: torch.Tensor | None
-) -> tuple[torch.Tensor, torch.Tensor, int]:
+) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
     """The episode of every step of rows of consecutive steps, numbered row by row in time order.
 
     Args:
@@ -796,8 +807,9 @@ def _row_episodes(
         pending_done: ``[P]`` their done flags, or ``None`` when none is set.
 
     Returns:
-        ``[R, T]`` and ``[P]`` episode indices, and the number ``n`` of finished episodes;
-        steps after the last done of their row read ``n`` (no finished episode).
+        ``[R, T]`` and ``[P]`` episode indices, the number ``n`` of finished episodes (steps
+        after the last done of their row read ``n``: no finished episode), and the ``[R, T]``
+        mask of the batch's steps after the last done of their row.
     """
     # int32 counts where they fit: half the memory traffic of int64
     small = done.numel() + pending_rows.numel() <= torch.iinfo(torch.int32).max
@@ -819,19 +831,22 @@ def _row_episodes(
     n = int(n_ends.sum())
     first = torch.cumsum(n_ends, 0) - n_ends  # number of each row's first episode
     episode = before + (first + n_pending).unsqueeze(-1)
-    episode.masked_fill_(before >= n_batch.unsqueeze(-1), n)
+    unfinished = before >= n_batch.unsqueeze(-1)
+    episode.masked_fill_(unfinished, n)
     pending_episode = pending_before + first[pending_rows]
     pending_episode.masked_fill_(pending_before >= n_ends[pending_rows], n)
-    return episode, pending_episode, n
+    return episode, pending_episode, n, unfinished
 
 
 def _row_steps(state, action, reward, done, traj, at: torch.Tensor | None = None) -> TensorDict:
     """The carry-over layout of ``[R, T]`` steps (flattened, or their flat positions ``at``),
-    with ``traj`` their row."""
-    entries = {"state": state, "action": action, "reward": reward, "done": done}
+    with ``traj`` their row; ``done=None`` for steps that are not done."""
+    entries = {"state": state, "action": action, "reward": reward}
     flat = {key: value.reshape(-1) for key, value in entries.items()}
     if at is not None:
         flat = {key: value.index_select(0, at) for key, value in flat.items()}
+    not_done = traj.new_zeros(traj.shape, dtype=torch.bool)
+    flat["done"] = done.reshape(-1) if done is not None else not_done
     flat["traj"] = traj
     return TensorDict(flat, [traj.numel()])
 
