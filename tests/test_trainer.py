@@ -133,3 +133,22 @@ def test_multi_process_collectors_keep_their_trajectory_ids(collector_cls):
     finally:
         collector.shutdown()
     assert int(loss.updates) >= 1
+
+
+def test_a_collector_with_its_own_copy_of_the_policy_receives_every_update():
+    # the collector's policy is another module than the objective's: the trainer pushes the
+    # table after every batch (a collector sharing the objective's module needs no push)
+    import copy
+
+    torch.manual_seed(0)
+    _, make_env, policy, loss = small_problem(stopping="never")
+    own = copy.deepcopy(policy)
+    collector = Collector(make_env, own, frames_per_batch=50, total_frames=-1)
+    assert collector.policy is own
+    start = policy.pi_new.clone()
+    trainer = ERPOTrainer(collector=collector, total_frames=15_000, loss_module=loss,
+                          progress_bar=False, seed=0)
+    trainer.train()
+    assert not torch.equal(policy.pi_new, start) and float(policy.w) < 0.2
+    torch.testing.assert_close(own.pi_new, policy.pi_new)
+    torch.testing.assert_close(own.w, policy.w)

@@ -382,6 +382,8 @@ class ERPOLoss(LossModule):
         # for data without trajectory ids, the number of rows the carried-over steps continue
         # (their "traj" is then their row); None when they are keyed by trajectory ids
         self._pending_rows: int | None = None
+        # (table, its version, its mean row entropy) when last measured
+        self._entropy: tuple | None = None
         # memory for the joined steps, kept from one batch to the next: fresh megabytes for
         # every batch cost more in page faults than the work done in them
         self._workspace: dict[str, TensorDict] = {}
@@ -578,11 +580,11 @@ class ERPOLoss(LossModule):
         elif not append:
             self.pending.empty()
         if waiting.shape[0]:
-            # in the storage's dtypes (a float32 reward is kept as float64, exactly)
-            self._store(
-                TensorDict({k: v.to(_STEP_DTYPES[k]) for k, v in waiting.items()}, waiting.shape),
-                kept,
-            )
+            # in the storage's dtypes: a float32 reward is kept as float64, exactly (the other
+            # entries already have theirs); a shallow copy leaves the caller's steps as they are
+            if waiting["reward"].dtype != torch.float64:
+                waiting = waiting.clone(False).set("reward", waiting["reward"].double())
+            self._store(waiting, kept)
         self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
         self._pending_rows = rows
 
@@ -715,7 +717,11 @@ class ERPOLoss(LossModule):
 
     def _metrics(self, returns, n_episodes, change, w, *, updated, n_pairs=0) -> TensorDict:
         pi = self.actor_network.pi_new
-        entropy = -(pi * torch.log(pi.clamp_min(1e-12))).sum(-1).mean()
+        # computed again only when the table changed (its version counts in-place writes)
+        cached = self._entropy
+        if cached is None or cached[0] is not pi or cached[1] != pi._version:
+            self._entropy = (pi, pi._version, -(pi * torch.log(pi.clamp_min(1e-12))).sum(-1).mean())
+        entropy = self._entropy[2]
         empty = returns.numel() == 0
         return TensorDict(
             {

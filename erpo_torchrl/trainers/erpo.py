@@ -38,7 +38,8 @@ class ERPOTrainer(Trainer):
     :class:`ERPOOptimizationStepper`), then the policy's table (``pi_star``, ``pi_new``, ``w``)
     is pushed to the collector with TorchRL's :class:`~torchrl.trainers.UpdateWeights` (also
     once before the first batch, so that workers in other processes start from the trainer's
-    table). Training ends on the objective's stopping rule or when ``total_frames`` are
+    table). A collector in this process that runs the objective's own policy module sees every
+    update as it happens: nothing is pushed to it. Training ends on the objective's stopping rule or when ``total_frames`` are
     collected.
 
     Keyword Args:
@@ -120,7 +121,9 @@ class ERPOTrainer(Trainer):
             save_trainer_interval=save_trainer_interval,
         )
         schemes = getattr(collector, "_weight_sync_schemes", None)
-        if schemes:
+        if getattr(collector, "policy", None) is loss_module.actor_network and not schemes:
+            update_weights = None  # the collector acts with the very table the objective updates
+        elif schemes:
             update_weights = UpdateWeights(
                 collector,
                 1,
@@ -133,9 +136,10 @@ class ERPOTrainer(Trainer):
                 1,
                 policy_weights_getter=partial(TensorDict.from_module, loss_module.actor_network),
             )
-        self.register_op("post_steps", update_weights)
-        # workers in other processes hold a copy of the policy: start them from our table
-        self.register_op("setup", update_weights)
+        if update_weights is not None:
+            self.register_op("post_steps", update_weights)
+            # workers in other processes hold a copy of the policy: start them from our table
+            self.register_op("setup", update_weights)
         self.register_op("pre_steps_log", self._log_batch_reward)
         for hook in hooks or ():
             hook.register(self)
