@@ -371,6 +371,7 @@ class ERPOLoss(LossModule):
         self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
         # steps of episodes not finished yet, in time order per episode
         self.pending = self._pending_buffer(min(max_pending_steps, 1 << 16))
+        self._pending_device = torch.device("cpu")
         # stopping-rule state, as buffers so that checkpoints carry it
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("recent_returns", torch.zeros(window, dtype=torch.float64))
@@ -389,12 +390,14 @@ class ERPOLoss(LossModule):
         self._workspace: dict[str, TensorDict] = {}
 
     @staticmethod
-    def _pending_buffer(capacity: int) -> ReplayBuffer:
-        """An empty carry-over buffer of ``capacity`` steps, its tensor storage allocated here (a
-        lazy storage allocates on its first write, and logs it)."""
+    def _pending_buffer(capacity: int, device: torch.device | str = "cpu") -> ReplayBuffer:
+        """An empty carry-over buffer of ``capacity`` steps on ``device``, its tensor storage
+        allocated here (a lazy storage allocates on its first write, and logs it)."""
         storage = TensorDict(
-            {key: torch.empty(capacity, dtype=dtype) for key, dtype in _STEP_DTYPES.items()},
+            {key: torch.empty(capacity, dtype=dtype, device=device)
+             for key, dtype in _STEP_DTYPES.items()},
             [capacity],
+            device=device,
         )
         buffer = ReplayBuffer(storage=TensorStorage(storage), batch_size=1)
         buffer.empty()  # a storage built on given tensors counts them as written
@@ -571,12 +574,15 @@ class ERPOLoss(LossModule):
                 f"{self.max_pending_steps}: episodes this long need a step cap (TimeLimit) or a "
                 "larger max_pending_steps."
             )
-        if total > self.pending.storage.max_size:
-            grown = 1 << (total - 1).bit_length()
+        device = waiting["state"].device
+        if total > self.pending.storage.max_size or device != self._pending_device:
+            # a larger buffer, or one where the batches are (the steps join them there)
+            grown = 1 << (max(total, self.pending.storage.max_size) - 1).bit_length()
             old = self.pending
-            self.pending = self._pending_buffer(min(grown, self.max_pending_steps))
+            self.pending = self._pending_buffer(min(grown, self.max_pending_steps), device)
+            self._pending_device = device
             if kept:
-                self._store(old[:], 0)
+                self._store(old[:].to(device), 0)
         elif not append:
             self.pending.empty()
         if waiting.shape[0]:
