@@ -371,7 +371,6 @@ class ERPOLoss(LossModule):
         self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
         # steps of episodes not finished yet, in time order per episode
         self.pending = self._pending_buffer(min(max_pending_steps, 1 << 16))
-        self._pending_device = torch.device("cpu")
         # stopping-rule state, as buffers so that checkpoints carry it
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("recent_returns", torch.zeros(window, dtype=torch.float64))
@@ -399,7 +398,7 @@ class ERPOLoss(LossModule):
             [capacity],
             device=device,
         )
-        buffer = ReplayBuffer(storage=TensorStorage(storage), batch_size=1)
+        buffer = ReplayBuffer(storage=TensorStorage(storage, device=device), batch_size=1)
         buffer.empty()  # a storage built on given tensors counts them as written
         return buffer
 
@@ -432,42 +431,52 @@ class ERPOLoss(LossModule):
     # ---- episode assembly -------------------------------------------------------------------
     def _steps(self, batch: TensorDictBase, traj: torch.Tensor) -> TensorDict:
         """The compact per-step view ERPO needs of a batch with trajectory ids, flattened."""
-        keys = self.tensor_keys
-        policy = self.actor_network
-        lead = batch.batch_size
-        steps = TensorDict(
-            {
-                "state": policy.state_index(batch.get(keys.observation)).reshape(lead),
-                "action": policy.action_index(batch.get(keys.action)).reshape(lead),
-                "reward": _per_step(batch.get(("next", keys.reward)), lead, torch.sum),
-                "done": _per_step(batch.get(("next", keys.done)), lead, torch.any),
-                "traj": traj.reshape(lead).long(),
-            },
-            lead,
-        )
-        return steps.reshape(-1)
+        return self._row_streams(batch).reshape(-1).set("traj", traj.reshape(-1).long())
 
-    def _row_streams(self, batch: TensorDictBase) -> tuple[torch.Tensor, ...]:
-        """``(state, action, reward, done)``, each ``[R, T]``, of a batch without trajectory
-        ids: rows of consecutive steps.
+    def _row_streams(self, batch: TensorDictBase) -> TensorDict:
+        """The ``state``, ``action``, ``reward`` and ``done`` of every step of a batch, as
+        ``[R, T]`` rows of consecutive steps (views where the batch allows).
 
-        Each row of the last batch dim is one stream (a flat batch is one row): a new episode
-        starts after every done, and a row's unfinished episode goes on in the same row of the
-        next batch, as a TorchRL collector lays out the steps of a batched env.
+        Each row of the last batch dim is one stream (a flat batch is one row): without
+        trajectory ids, a new episode starts after every done, and a row's unfinished episode
+        goes on in the same row of the next batch, as a TorchRL collector lays out the steps of
+        a batched env.
         """
         keys = self.tensor_keys
         policy = self.actor_network
         lead = batch.batch_size
         shape = (1, lead[0]) if len(lead) == 1 else (math.prod(lead[:-1]), lead[-1])
-        return (
-            policy.state_index(batch.get(keys.observation)).reshape(shape),
-            policy.action_index(batch.get(keys.action)).reshape(shape),
-            _per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(shape),
-            _per_step(batch.get(("next", keys.done)), lead, torch.any).reshape(shape),
+        reward = _per_step(batch.get(("next", keys.reward)), lead, torch.sum)
+        done = _per_step(batch.get(("next", keys.done)), lead, torch.any)
+        return TensorDict(
+            {
+                "state": policy.state_index(batch.get(keys.observation)).reshape(shape),
+                "action": policy.action_index(batch.get(keys.action)).reshape(shape),
+                "reward": reward.reshape(shape),
+                "done": done.reshape(shape),
+            },
+            shape,
+        )
+
+    def _check_layout(self, rows: int | None) -> None:
+        """Refuses a batch of another layout than the one the carried-over steps continue:
+        ``rows`` rows of consecutive steps, or (``None``) steps keyed by trajectory ids."""
+        if not len(self.pending) or self._pending_rows == rows:
+            return
+        if self._pending_rows is None:
+            theirs = "episodes keyed by trajectory ids"
+        else:
+            theirs = f"{self._pending_rows} rows"
+            if rows is None:
+                theirs += " of a batch without them"
+        this = "trajectory ids" if rows is None else f"{rows} rows of steps"
+        raise ValueError(
+            f"this batch has {this}, but the {len(self.pending)} carried-over steps continue "
+            f"{theirs}: keep the layout of the batches of a run the same."
         )
 
     def _complete_row_episodes(
-        self, state: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, done: torch.Tensor
+        self, streams: TensorDict
     ) -> tuple[torch.Tensor, torch.Tensor, int] | None:
         """:meth:`_complete_episodes` for rows of consecutive steps (no trajectory ids).
 
@@ -475,20 +484,14 @@ class ERPOLoss(LossModule):
         row, then in time order: counts of done flags give every step its episode, so there is
         no id table, no sort of the batch and no join of the carried-over steps with it.
         """
-        n_rows, n_time = done.shape
-        if len(self.pending) and self._pending_rows != n_rows:
-            raise ValueError(
-                f"this batch has {n_rows} rows of steps, but the {len(self.pending)} carried-over "
-                "steps continue "
-                + ("episodes keyed by trajectory ids" if self._pending_rows is None
-                   else f"{self._pending_rows} rows")
-                + ": keep the layout of the batches of a run the same."
-            )
+        n_rows, n_time = streams.shape
+        self._check_layout(n_rows)
+        done = streams["done"]
+        flat = streams.reshape(-1)
         if self._pending_ends + int(done.sum()) < self.episodes_per_batch:
             # too few episodes end (each ends with one done step): the batch waits, appended
             rows = torch.arange(n_rows, device=done.device).repeat_interleave(n_time)
-            waiting = _row_steps(state, action, reward, done, rows)
-            self._carry_over(waiting, append=True, rows=n_rows)
+            self._carry_over(flat.set("traj", rows), append=True, rows=n_rows)
             return None
         pending = self.pending[:]
         if self._pending_ends:
@@ -501,18 +504,18 @@ class ERPOLoss(LossModule):
         episode = episode.reshape(-1)
         # keys and returns first: the storage the pending view reads is rewritten below
         table_shape = self.actor_network.pi_new.shape
-        keys = _step_keys(state.reshape(-1), action.reshape(-1), episode, table_shape, n_episodes)
+        keys = _step_keys(flat["state"], flat["action"], episode, table_shape, n_episodes)
         if pending.shape[0]:
             pending_keys = _step_keys(
                 pending["state"], pending["action"], pending_episode, table_shape, n_episodes
             )
             keys = torch.cat([pending_keys, keys])
-        returns = _row_returns(done, episode, reward, pending_episode, pending["reward"],
+        returns = _row_returns(done, episode, flat["reward"], pending_episode, pending["reward"],
                                n_episodes, self.gamma)
         # what waits: the steps after the last done of their row (the batch's tail of the row,
         # and in a row with no done yet, its carried-over steps too)
         tails = unfinished.reshape(-1).nonzero().squeeze(1)
-        waiting = _row_steps(state, action, reward, None, tails // n_time, at=tails)
+        waiting = _take(flat, tails).set("traj", tails // n_time)
         row_rest = (pending_episode == n_episodes).nonzero().squeeze(1)
         if row_rest.numel():
             # in each row its carried-over steps first: the rows' steps stay in time order
@@ -537,12 +540,7 @@ class ERPOLoss(LossModule):
             # too few episodes end (each ends with one done step): everything waits, unjoined
             self._carry_over(steps, append=True)
             return None
-        if len(self.pending) and self._pending_rows is not None:
-            raise ValueError(
-                f"this batch has trajectory ids, but the {len(self.pending)} carried-over steps "
-                f"continue {self._pending_rows} rows of a batch without them: keep the layout of "
-                "the batches of a run the same."
-            )
+        self._check_layout(None)
         if len(self.pending):
             n = len(self.pending) + steps.shape[0]
             joined = self._scratch("joined", n, _STEP_DTYPES, steps["traj"].device)
@@ -575,12 +573,11 @@ class ERPOLoss(LossModule):
                 "larger max_pending_steps."
             )
         device = waiting["state"].device
-        if total > self.pending.storage.max_size or device != self._pending_device:
+        if total > self.pending.storage.max_size or device != self.pending.storage.device:
             # a larger buffer, or one where the batches are (the steps join them there)
             grown = 1 << (max(total, self.pending.storage.max_size) - 1).bit_length()
             old = self.pending
             self.pending = self._pending_buffer(min(grown, self.max_pending_steps), device)
-            self._pending_device = device
             if kept:
                 self._store(old[:].to(device), 0)
         elif not append:
@@ -613,7 +610,7 @@ class ERPOLoss(LossModule):
         with torch.no_grad():
             traj = tensordict.get(self.tensor_keys.traj_ids, None)
             if traj is None:
-                finished = self._complete_row_episodes(*self._row_streams(tensordict))
+                finished = self._complete_row_episodes(self._row_streams(tensordict))
             else:
                 finished = self._complete_episodes(self._steps(tensordict, traj))
             if finished is None:
@@ -634,8 +631,9 @@ class ERPOLoss(LossModule):
         with torch.no_grad():
             traj = episodes.get(self.tensor_keys.traj_ids, None)
             if traj is None:
-                state, action, reward, done = self._row_streams(episodes)
-                no_rows = done.new_zeros(0, dtype=torch.long)
+                streams = self._row_streams(episodes)
+                done = streams["done"]
+                no_rows = torch.zeros(0, dtype=torch.long, device=done.device)
                 episode, _, n_episodes, unfinished = _row_episodes(done, no_rows, None)
                 unfinished = int(unfinished.sum())
                 if unfinished:
@@ -643,7 +641,7 @@ class ERPOLoss(LossModule):
                         f"update_from_episodes needs complete episodes; the last {unfinished} "
                         "steps of some rows have no done step after them."
                     )
-                steps = _row_steps(state, action, reward, done, no_rows.new_zeros(done.numel()))
+                steps = streams.reshape(-1)
                 return self._update(*self._keys_and_returns(steps, episode.reshape(-1), n_episodes))
             steps = self._steps(episodes, traj)
             ended, slot = _trajectory_ends(steps)
@@ -848,19 +846,6 @@ def _row_episodes(
     pending_episode = pending_before + first[pending_rows]
     pending_episode.masked_fill_(pending_before >= n_ends[pending_rows], n)
     return episode, pending_episode, n, unfinished
-
-
-def _row_steps(state, action, reward, done, traj, at: torch.Tensor | None = None) -> TensorDict:
-    """The carry-over layout of ``[R, T]`` steps (flattened, or their flat positions ``at``),
-    with ``traj`` their row; ``done=None`` for steps that are not done."""
-    entries = {"state": state, "action": action, "reward": reward}
-    flat = {key: value.reshape(-1) for key, value in entries.items()}
-    if at is not None:
-        flat = {key: value.index_select(0, at) for key, value in flat.items()}
-    not_done = traj.new_zeros(traj.shape, dtype=torch.bool)
-    flat["done"] = done.reshape(-1) if done is not None else not_done
-    flat["traj"] = traj
-    return TensorDict(flat, [traj.numel()])
 
 
 def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:

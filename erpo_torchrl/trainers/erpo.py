@@ -39,8 +39,8 @@ class ERPOTrainer(Trainer):
     is pushed to the collector with TorchRL's :class:`~torchrl.trainers.UpdateWeights` (also
     once before the first batch, so that workers in other processes start from the trainer's
     table). A collector in this process that runs the objective's own policy module sees every
-    update as it happens: nothing is pushed to it. Training ends on the objective's stopping rule or when ``total_frames`` are
-    collected.
+    update as it happens: nothing is pushed to it. Training ends on the objective's stopping
+    rule or when ``total_frames`` are collected.
 
     Keyword Args:
         collector (BaseCollector): a TorchRL collector running the objective's ``actor_network``
