@@ -45,6 +45,28 @@ def test_policy_evaluation_matches_hand_values_and_respects_the_cap():
     assert evaluate_policy(capped, stay) == pytest.approx(0.1 + 0.5 * 0.1)  # two steps only
 
 
+@pytest.mark.parametrize("n_states", [6, 200])  # backups in blocks of 8, and one at a time
+def test_policy_evaluation_equals_the_sum_of_its_horizon_steps(n_states):
+    g = torch.Generator().manual_seed(n_states)
+    P = torch.rand(n_states, 3, n_states, generator=g, dtype=torch.float64) ** 4
+    P = P / P.sum(-1, keepdim=True)
+    R = torch.randn(n_states, 3, n_states, generator=g, dtype=torch.float64)
+    T = torch.rand(n_states, 3, n_states, generator=g) < 0.05
+    start = torch.softmax(torch.randn(n_states, generator=g, dtype=torch.float64), 0)
+    pi = torch.rand(n_states, 3, generator=g, dtype=torch.float64)
+    pi = pi / pi.sum(-1, keepdim=True)
+    for horizon in [*range(1, 20), 64, 101]:
+        model = TabularModel(P, R, T, start, 0.97, horizon)
+        # sum over t < horizon of the expected reward at step t, from the start distribution
+        reward = (pi.unsqueeze(-1) * P * R).sum((1, 2))
+        moves = torch.einsum("sa,sat->st", pi, P * ~T)
+        expected, d = 0.0, start.clone()
+        for t in range(horizon):
+            expected += 0.97**t * float(d @ reward)
+            d = d @ moves
+        assert evaluate_policy(model, pi, tol=0.0) == pytest.approx(expected, rel=1e-12, abs=1e-12)
+
+
 def test_deterministic_frozenlake_optimum_is_gamma_to_the_path_length():
     model = TabularModel.from_toy_text(gym.make("FrozenLake-v1", is_slippery=False), gamma=0.99)
     assert model.max_steps == 100 and model.n_states == 16

@@ -194,10 +194,11 @@ def _replicator_update_on_keys(
     visited = n_sa > 0
     informative = visited & (mean_s > 0)
 
-    # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)], -inf where the ratio is 0
-    log_factor = torch.zeros_like(mean_sa)
-    ratio = torch.where(informative, mean_sa / mean_s.clamp_min(1e-300), torch.ones_like(mean_sa))
-    log_factor = torch.where(informative, math.log(alpha) + torch.log(ratio), log_factor)
+    # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)] where updated (-inf where the ratio
+    # is 0), else 0
+    log_factor = torch.where(
+        informative, math.log(alpha) + torch.log(mean_sa / mean_s.clamp_min(1e-300)), 0.0
+    )
     updated = informative
     if alpha_scope == "visited":
         log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
@@ -206,9 +207,8 @@ def _replicator_update_on_keys(
         log_factor = log_factor * occurrences.to(log_factor.dtype)
 
     rows = updated.any(-1)
-    log_pi = torch.log(pi.double()).masked_fill(pi == 0, -math.inf) + torch.where(
-        updated, log_factor, torch.zeros_like(log_factor)
-    )
+    old = pi.double()
+    log_pi = torch.log(old) + log_factor  # log 0 = -inf: a zero entry stays zero
     # normalise in log space: factors ** occurrences overflow a float64 otherwise
     log_norm = torch.logsumexp(log_pi, -1, keepdim=True)
     new_rows = torch.exp(log_pi - log_norm)
@@ -217,7 +217,7 @@ def _replicator_update_on_keys(
         new_rows = new_rows / new_rows.sum(-1, keepdim=True)
     # a row whose mass would vanish (every entry 0) keeps its old values
     keep = ~rows | ~torch.isfinite(log_norm.squeeze(-1))
-    out = torch.where(keep.unsqueeze(-1), pi.double(), new_rows).to(pi.dtype)
+    out = torch.where(keep.unsqueeze(-1), old, new_rows).to(pi.dtype)
     return out, int(updated[~keep].sum())
 
 
@@ -726,12 +726,18 @@ class ERPOLoss(LossModule):
         if cached is None or cached[0] is not pi or cached[1] != pi._version:
             self._entropy = (pi, pi._version, -(pi * torch.log(pi.clamp_min(1e-12))).sum(-1).mean())
         entropy = self._entropy[2]
-        empty = returns.numel() == 0
-        return TensorDict(
+        if returns.numel():
+            low, high = torch.aminmax(returns)
+            mean = returns.mean()
+        else:
+            mean, low, high = (torch.tensor(math.nan) for _ in range(3))
+        # every entry is a scalar built here: the checks of a TensorDict's constructor would
+        # cost more than the metrics themselves on a small batch
+        return TensorDict._new_unsafe(
             {
-                "fitness_mean": returns.mean() if not empty else torch.tensor(math.nan),
-                "fitness_min": returns.min() if not empty else torch.tensor(math.nan),
-                "fitness_max": returns.max() if not empty else torch.tensor(math.nan),
+                "fitness_mean": mean,
+                "fitness_min": low,
+                "fitness_max": high,
                 "episodes": torch.tensor(n_episodes),
                 "pairs_updated": torch.tensor(n_pairs),
                 "w": torch.tensor(w),
@@ -740,7 +746,7 @@ class ERPOLoss(LossModule):
                 "updated": torch.tensor(updated),
                 "pending_steps": torch.tensor(len(self.pending)),
             },
-            [],
+            batch_size=torch.Size([]),
         )
 
 
@@ -791,16 +797,17 @@ def _row_returns(
         else torch.full_like(rewarded, -1)
     row_start = rewarded - rewarded % n_time
     t = rewarded - torch.where(last >= row_start, last + 1, row_start)
+    rewarded_reward = reward[rewarded]
     if pending_episode.numel():
-        carried = torch.bincount(pending_episode, minlength=n_episodes + 1)
-        t = t + carried[ep]  # zero but for a row's first episode of the batch
+        if rewarded.numel():
+            carried = torch.bincount(pending_episode, minlength=n_episodes + 1)
+            t = t + carried[ep]  # zero but for a row's first episode of the batch
         at = (pending_reward != 0).nonzero().squeeze(1)
-        # the carried-over contributions first, as in time
-        t = torch.cat([_ranks_in_episodes(pending_episode, at, n_episodes), t])
-        ep = torch.cat([pending_episode[at], ep])
-        rewarded_reward = torch.cat([pending_reward[at], reward[rewarded].double()])
-    else:
-        rewarded_reward = reward[rewarded]
+        if at.numel():  # none where rewards come only with the end of an episode
+            # the carried-over contributions first, as in time
+            t = torch.cat([_ranks_in_episodes(pending_episode, at, n_episodes), t])
+            ep = torch.cat([pending_episode[at], ep])
+            rewarded_reward = torch.cat([pending_reward[at], rewarded_reward.double()])
     return _discounted_returns(ep, rewarded_reward, t, n_episodes, gamma)
 
 

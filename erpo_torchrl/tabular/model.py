@@ -222,12 +222,24 @@ def evaluate_policy(
     P_pi = torch.einsum("sa,sat->st", pi, model.continuation())
     horizon = _horizon(model, horizon)
     limit = horizon if horizon is not None else 1_000_000
+    # On small models a backup costs little more than its call: there, the backups go
+    # _BLOCK at a time, V <- b + M V with M = (gamma P)^_BLOCK and b the return of _BLOCK
+    # steps, built by squaring (the squarings cost S^3 each, hence small models only).
+    block = _BLOCK if model.n_states <= _BLOCK_MAX_STATES else 1
+    M, b = model.gamma * P_pi, r_pi
+    for _ in range(block.bit_length() - 1):
+        b = torch.addmv(b, M, b)
+        M = M @ M
     V = torch.zeros(model.n_states, dtype=pi.dtype)
-    for it in range(1, limit + 1):
-        V_next = torch.addmv(r_pi, P_pi, V, alpha=model.gamma)
+    done = 0
+    while done < limit:
+        if limit - done < block:  # the last backups, one at a time
+            M, b, block = model.gamma * P_pi, r_pi, 1
+        V_next = torch.addmv(b, M, V)
+        done += block
         # the change is read every few backups only: reading it costs as much as a backup, and
         # a backup past convergence changes nothing
-        if it % _CHECK_EVERY == 0 and (V_next - V).abs().max().item() <= tol:
+        if done % _CHECK_EVERY == 0 and (V_next - V).abs().max().item() <= tol:
             V = V_next
             break
         V = V_next
@@ -236,3 +248,8 @@ def evaluate_policy(
 
 # backups between two convergence checks of evaluate_policy
 _CHECK_EVERY = 8
+# backups per step of evaluate_policy (a power of two dividing _CHECK_EVERY), on models of at
+# most _BLOCK_MAX_STATES states (measured: half the time on the 100-state FrozenLake levels, a
+# quarter on CliffWalking; a 500-state Taxi table would cost more in squarings than it saves)
+_BLOCK = 8
+_BLOCK_MAX_STATES = 128
