@@ -154,16 +154,24 @@ def replicator_update(
     )
 
 
-def _step_keys(states, actions, episodes, table_shape, n_episodes) -> torch.Tensor:
+def _step_keys(states, actions, episodes, table_shape, n_episodes, out=None) -> torch.Tensor:
     """The key ``(episode, state, action)`` of every step, packed in bit fields (so that
     splitting a key is a shift and a mask; a division costs several times more) and ordered as
-    that triple; int32 where they fit (they sort about twice as fast)."""
+    that triple; int32 where they fit (:func:`_key_dtype`), written to ``out`` if given."""
     n_states, n_actions = table_shape
     a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
-    keys = torch.add(actions, states, alpha=1 << a_bits)
-    if (n_episodes + 1) << (s_bits + a_bits) <= torch.iinfo(torch.int32).max:
-        keys, episodes = keys.int(), episodes.int()  # no-ops for int32 episodes
-    return torch.add(keys, episodes, alpha=1 << (s_bits + a_bits))
+    if out is None:
+        out = torch.empty(states.shape, dtype=_key_dtype(table_shape, n_episodes),
+                          device=states.device)
+    # two passes, the first straight from the int64 indices into the key's dtype
+    torch.add(actions, states, alpha=1 << a_bits, out=out)
+    return out.add_(episodes, alpha=1 << (s_bits + a_bits))
+
+
+def _key_dtype(table_shape, n_episodes) -> torch.dtype:
+    """int32 where the keys of :func:`_step_keys` fit (they sort about twice as fast)."""
+    bits = sum((n - 1).bit_length() for n in table_shape)
+    return torch.int32 if (n_episodes + 1) << bits <= torch.iinfo(torch.int32).max else torch.int64
 
 
 def _replicator_update_on_keys(
@@ -405,7 +413,12 @@ class ERPOLoss(LossModule):
     def _scratch(self, name: str, n: int, dtypes: dict, device: torch.device) -> TensorDict:
         """``n`` steps of the entries ``dtypes`` in the workspace ``name`` (grown as needed)."""
         buffer = self._workspace.get(name)
-        if buffer is None or buffer.shape[0] < n or buffer.device != device:
+        if (
+            buffer is None
+            or buffer.shape[0] < n
+            or buffer.device != device
+            or any(buffer.get(key).dtype != d for key, d in dtypes.items())
+        ):
             size = 1 << max(n - 1, 0).bit_length()
             buffer = TensorDict(
                 {key: torch.empty(size, dtype=d, device=device) for key, d in dtypes.items()},
@@ -504,12 +517,16 @@ class ERPOLoss(LossModule):
         episode = episode.reshape(-1)
         # keys and returns first: the storage the pending view reads is rewritten below
         table_shape = self.actor_network.pi_new.shape
-        keys = _step_keys(flat["state"], flat["action"], episode, table_shape, n_episodes)
-        if pending.shape[0]:
-            pending_keys = _step_keys(
-                pending["state"], pending["action"], pending_episode, table_shape, n_episodes
-            )
-            keys = torch.cat([pending_keys, keys])
+        n_pending = pending.shape[0]
+        # the carried-over steps' keys, then the batch's, written in place into one buffer
+        keys = self._scratch(
+            "keys", n_pending + episode.numel(), {"key": _key_dtype(table_shape, n_episodes)},
+            done.device,
+        )["key"]
+        _step_keys(pending["state"], pending["action"], pending_episode, table_shape,
+                   n_episodes, out=keys[:n_pending])
+        _step_keys(flat["state"], flat["action"], episode, table_shape, n_episodes,
+                   out=keys[n_pending:])
         returns = _row_returns(done, episode, flat["reward"], pending_episode, pending["reward"],
                                n_episodes, self.gamma)
         # what waits: the steps after the last done of their row (the batch's tail of the row,
@@ -830,12 +847,10 @@ def _row_episodes(
     """
     # int32 counts where they fit: half the memory traffic of int64
     small = done.numel() + pending_rows.numel() <= torch.iinfo(torch.int32).max
-    ends = torch.cumsum(done, -1, dtype=torch.int32 if small else torch.int64)
-    n_batch = ends[:, -1]
     # done flags before each step in its row: the row's episode the step belongs to
-    before = torch.empty_like(ends)
-    before[:, :1] = 0
-    before[:, 1:] = ends[:, :-1]
+    before = torch.cumsum(done, -1, dtype=torch.int32 if small else torch.int64)
+    n_batch = before[:, -1].clone()
+    before.sub_(done.view(torch.uint8))  # a bool tensor takes no part in a subtraction
     if pending_done is None:
         n_pending = torch.zeros_like(n_batch)
         pending_before = torch.zeros_like(pending_rows)
@@ -847,9 +862,8 @@ def _row_episodes(
     n_ends = n_pending + n_batch
     n = int(n_ends.sum())
     first = torch.cumsum(n_ends, 0) - n_ends  # number of each row's first episode
-    episode = before + (first + n_pending).unsqueeze(-1)
     unfinished = before >= n_batch.unsqueeze(-1)
-    episode.masked_fill_(unfinished, n)
+    episode = before.add_((first + n_pending).unsqueeze(-1)).masked_fill_(unfinished, n)
     pending_episode = pending_before + first[pending_rows]
     pending_episode.masked_fill_(pending_before >= n_ends[pending_rows], n)
     return episode, pending_episode, n, unfinished
