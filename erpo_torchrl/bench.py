@@ -204,21 +204,23 @@ def throughput(
     *,
     seconds_per_case: float = 3.0,
     rounds: int = 3,
-    num_envs: int = 1024,
-    steps_per_batch: int = 100,
+    num_envs: int = 1536,
+    steps_per_batch: int = 400,
     gym_frames_per_batch: int = 200,
     categorical_encoding: bool = True,
     warmup_batches: int = 2,
     w: float = 0.2,
-    num_threads: int = 1,
+    num_threads: int | None = None,
     seed: int = 0,
 ) -> dict:
     """Measures the frames per second of the four cases of this module, in turn.
 
-    The torch thread count is set to ``num_threads`` for the run and the global torch random
-    state is seeded with ``seed``; both are restored on return. One thread is fastest for these
-    small tensors: on the project's 2-core machine, two threads made the tabular collector about
-    3x and the ERPO loop about 20x slower (the threads synchronise on every small op).
+    The torch thread count is set to ``num_threads`` for the run (``None`` keeps torch's own,
+    the machine's cores unless set otherwise) and the global torch random state is seeded with
+    ``seed``; both are restored on return. The collectors' per-step tensors are too small for
+    torch to split among threads, so the thread count weighs on the ERPO update only: on the
+    project's 2-core machine, two threads made the update of a 614,400-frame batch about 30%
+    faster (``docs/performance.md``).
 
     Args:
         env_id: a registered level (its gymnasium id).
@@ -241,7 +243,7 @@ def throughput(
             each timed case; case (a) warms up with ``warmup_batches * gym_frames_per_batch``
             steps.
         w: initial weight of the base policy in case (d)'s training policy.
-        num_threads: torch intra-op threads during the run.
+        num_threads: torch intra-op threads during the run; ``None``: torch's own count.
         seed: seeds the envs and torch's global generator (the policies' sampling).
 
     Returns:
@@ -274,16 +276,17 @@ def throughput(
         ("num_envs", num_envs),
         ("steps_per_batch", steps_per_batch),
         ("gym_frames_per_batch", gym_frames_per_batch),
-        ("num_threads", num_threads),
         ("rounds", rounds),
     ):
         _check_count(name, value)
+    if num_threads is not None:
+        _check_count("num_threads", num_threads)
     _check_count("warmup_batches", warmup_batches, minimum=0)
     frames_per_batch = num_envs * steps_per_batch
     seconds = float(seconds_per_case)
 
     previous_threads = torch.get_num_threads()
-    torch.set_num_threads(num_threads)
+    torch.set_num_threads(previous_threads if num_threads is None else num_threads)
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -473,13 +476,17 @@ def main(argv: list[str] | None = None, prog: str = "python -m erpo_torchrl.benc
         "under TorchRL collectors, and ERPO's full loop, measured in one run.",
     )
     parser.add_argument("--env", default="erpo/FrozenLake-L1-v0", help="a registered level id")
-    parser.add_argument("--num-envs", type=int, default=1024, help="copies of the batched env")
+    parser.add_argument("--num-envs", type=int, default=1536, help="copies of the batched env")
     parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per case")
     parser.add_argument(
         "--rounds", type=int, default=3, help="the seconds are spent in rounds of every case"
     )
     parser.add_argument(
-        "--steps-per-batch", type=int, default=100, help="steps per copy in one collector batch"
+        "--steps-per-batch", type=int, default=400, help="steps per copy in one collector batch"
+    )
+    parser.add_argument(
+        "--num-threads", type=int, default=None,
+        help=f"torch threads (default: torch's own, {torch.get_num_threads()} here)",
     )
     parser.add_argument(
         "--one-hot", action="store_true", help="one-hot observations and actions (slower)"
@@ -496,6 +503,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m erpo_torchrl.benc
                 num_envs=args.num_envs,
                 steps_per_batch=args.steps_per_batch,
                 categorical_encoding=not args.one_hot,
+                num_threads=args.num_threads,
                 seed=args.seed,
             )
     except KeyError as err:

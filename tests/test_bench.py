@@ -12,7 +12,7 @@ ENV = "erpo/FrozenLake-L1-v0"
 RATES = ("raw_gym_fps", "gym_collector_fps", "tabular_collector_fps", "erpo_loop_fps")
 CASES = ("raw_gym", "gym_collector", "tabular_collector", "erpo_loop")
 # Tiny budgets: these tests check what the benchmark reports, not how fast anything is.
-TINY = dict(seconds_per_case=0.2, num_envs=64, steps_per_batch=20, warmup_batches=1)
+TINY = dict(seconds_per_case=0.2, num_envs=64, steps_per_batch=20, warmup_batches=1, num_threads=1)
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def result():
     return throughput(ENV, **TINY)
 
 
-def _check_consistent(result: dict, num_envs: int, steps_per_batch: int) -> None:
+def _check_consistent(result: dict, num_envs: int, steps_per_batch: int, threads: int) -> None:
     assert result["env"] == ENV and result["num_envs"] == num_envs
     for name in RATES:
         assert math.isfinite(result[name]) and result[name] > 0, name
@@ -43,12 +43,12 @@ def _check_consistent(result: dict, num_envs: int, steps_per_batch: int) -> None
     assert result["frames"]["tabular_collector"] % frames_per_batch == 0
     assert result["frames"]["erpo_loop"] == result["erpo_batches"] * frames_per_batch
     assert result["frames"]["gym_collector"] % result["settings"]["gym_frames_per_batch"] == 0
-    assert result["torch_threads"] == 1
+    assert result["torch_threads"] == threads
     assert set(result["targets"]) == set(TARGETS) == set(result["targets_met"])
 
 
 def test_throughput_reports_every_case_with_consistent_ratios(result):
-    _check_consistent(result, num_envs=64, steps_per_batch=20)
+    _check_consistent(result, num_envs=64, steps_per_batch=20, threads=1)
     assert result["settings"]["categorical_encoding"] is True
     assert result["settings"]["seconds_per_case"] == 0.2
 
@@ -77,13 +77,24 @@ def test_thread_count_and_random_state_are_restored():
 
 
 def test_main_json_is_the_last_line(capsys):
+    threads = torch.get_num_threads()
     assert main(["--json", "--env", ENV, "--num-envs", "32", "--seconds", "0.1",
                  "--steps-per-batch", "10"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert any(line.startswith("speedup (c)/(b)") for line in out)  # the table comes first
     result = json.loads(out[-1])
-    _check_consistent(result, num_envs=32, steps_per_batch=10)
+    _check_consistent(result, num_envs=32, steps_per_batch=10, threads=threads)  # torch's own
     assert result["settings"]["seconds_per_case"] == 0.1
+
+
+def test_main_runs_with_the_threads_asked_for_and_restores_them(capsys):
+    threads = torch.get_num_threads()
+    asked = 1 if threads > 1 else 2
+    assert main(["--json", "--num-envs", "8", "--seconds", "0.05", "--steps-per-batch", "10",
+                 "--num-threads", str(asked)]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    _check_consistent(result, num_envs=8, steps_per_batch=10, threads=asked)
+    assert torch.get_num_threads() == threads
 
 
 def test_main_without_json_prints_only_the_table(capsys):
@@ -100,6 +111,7 @@ def test_main_without_json_prints_only_the_table(capsys):
         (["--env", "erpo/Nope-v0"], "unknown environment id 'erpo/Nope-v0'"),
         (["--num-envs", "0"], "num_envs must be an integer >= 1, got 0"),
         (["--seconds", "-1"], "seconds_per_case must be a positive number, got -1.0"),
+        (["--num-threads", "0"], "num_threads must be an integer >= 1, got 0"),
     ],
 )
 def test_main_reports_bad_arguments(capsys, argv, message):
