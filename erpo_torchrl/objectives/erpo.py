@@ -511,7 +511,7 @@ class ERPOLoss(LossModule):
             # batches appended while the update waited: their episodes are numbered from counts
             # of done flags along each row, so the rows' steps go in row-major time order
             pending = _take(pending, torch.sort(pending["traj"], stable=True).indices)
-        episode, pending_episode, n_episodes, unfinished = _row_episodes(
+        episode, pending_episode, n_episodes, tails = _row_episodes(
             done, pending["traj"], pending["done"] if self._pending_ends else None
         )
         episode = episode.reshape(-1)
@@ -531,7 +531,6 @@ class ERPOLoss(LossModule):
                                n_episodes, self.gamma)
         # what waits: the steps after the last done of their row (the batch's tail of the row,
         # and in a row with no done yet, its carried-over steps too)
-        tails = unfinished.reshape(-1).nonzero().squeeze(1)
         waiting = _take(flat, tails).set("traj", tails // n_time)
         row_rest = (pending_episode == n_episodes).nonzero().squeeze(1)
         if row_rest.numel():
@@ -651,8 +650,8 @@ class ERPOLoss(LossModule):
                 streams = self._row_streams(episodes)
                 done = streams["done"]
                 no_rows = torch.zeros(0, dtype=torch.long, device=done.device)
-                episode, _, n_episodes, unfinished = _row_episodes(done, no_rows, None)
-                unfinished = int(unfinished.sum())
+                episode, _, n_episodes, tails = _row_episodes(done, no_rows, None)
+                unfinished = tails.numel()
                 if unfinished:
                     raise ValueError(
                         f"update_from_episodes needs complete episodes; the last {unfinished} "
@@ -842,8 +841,8 @@ def _row_episodes(
 
     Returns:
         ``[R, T]`` and ``[P]`` episode indices, the number ``n`` of finished episodes (steps
-        after the last done of their row read ``n``: no finished episode), and the ``[R, T]``
-        mask of the batch's steps after the last done of their row.
+        after the last done of their row read ``n``: no finished episode), and the flat indices
+        (``r * T + t``, row-major) of the batch's steps after the last done of their row.
     """
     # int32 counts where they fit: half the memory traffic of int64
     small = done.numel() + pending_rows.numel() <= torch.iinfo(torch.int32).max
@@ -861,12 +860,31 @@ def _row_episodes(
         pending_before = torch.cumsum(flags, 0) - flags - rows_before[pending_rows]
     n_ends = n_pending + n_batch
     n = int(n_ends.sum())
-    first = torch.cumsum(n_ends, 0) - n_ends  # number of each row's first episode
-    unfinished = before >= n_batch.unsqueeze(-1)
-    episode = before.add_((first + n_pending).unsqueeze(-1)).masked_fill_(unfinished, n)
+    # number of each row's first episode (in the counts' dtype: a wider one would have every
+    # step's count converted to it)
+    first = torch.cumsum(n_ends, 0, dtype=n_ends.dtype) - n_ends
+    # a row's count of earlier done flags reaches its total just after its last done: the rows'
+    # unfinished tails, found by a search per row instead of a pass over every step
+    tails = _row_suffixes(torch.searchsorted(before, n_batch.unsqueeze(-1)).squeeze(-1),
+                          done.shape[1])
+    episode = before.add_((first + n_pending).unsqueeze(-1))
+    episode.view(-1).index_fill_(0, tails, n)
     pending_episode = pending_before + first[pending_rows]
     pending_episode.masked_fill_(pending_before >= n_ends[pending_rows], n)
-    return episode, pending_episode, n, unfinished
+    return episode, pending_episode, n, tails
+
+
+def _row_suffixes(start: torch.Tensor, n_time: int) -> torch.Tensor:
+    """The flat indices ``r * n_time + t`` of the steps ``t >= start[r]`` of every row,
+    row-major."""
+    lengths = n_time - start
+    total = int(lengths.sum())
+    # each suffix's first flat index less the suffixes before it, over its length, plus a count
+    shift = torch.arange(start.numel(), device=start.device) * n_time + start
+    shift -= torch.cumsum(lengths, 0) - lengths
+    return torch.repeat_interleave(shift, lengths, output_size=total) + torch.arange(
+        total, device=start.device
+    )
 
 
 def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:
