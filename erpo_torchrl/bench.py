@@ -219,8 +219,8 @@ def throughput(
     the machine's cores unless set otherwise) and the global torch random state is seeded with
     ``seed``; both are restored on return. The collectors' per-step tensors are too small for
     torch to split among threads, so the thread count weighs on the ERPO update only: on the
-    project's 2-core machine, two threads made the update of a 614,400-frame batch about 30%
-    faster (``docs/performance.md``).
+    project's 2-core machine, two threads made the update of a 614,400-frame batch about a third
+    faster when replayed alone, less inside the loop (``docs/performance.md``).
 
     Args:
         env_id: a registered level (its gymnasium id).
