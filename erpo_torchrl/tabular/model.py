@@ -231,15 +231,15 @@ def evaluate_policy(
         b = torch.addmv(b, M, b)
         M = M @ M
     V = torch.zeros(model.n_states, dtype=pi.dtype)
-    done = 0
-    while done < limit:
-        if limit - done < block:  # the last backups, one at a time
+    backups = 0
+    while backups < limit:
+        if limit - backups < block:  # the last backups, one at a time
             M, b, block = model.gamma * P_pi, r_pi, 1
         V_next = torch.addmv(b, M, V)
-        done += block
+        backups += block
         # the change is read every few backups only: reading it costs as much as a backup, and
         # a backup past convergence changes nothing
-        if done % _CHECK_EVERY == 0 and (V_next - V).abs().max().item() <= tol:
+        if backups % _CHECK_EVERY == 0 and (V_next - V).abs().max().item() <= tol:
             V = V_next
             break
         V = V_next
