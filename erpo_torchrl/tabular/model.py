@@ -224,8 +224,9 @@ def evaluate_policy(
     limit = horizon if horizon is not None else 1_000_000
     # On small models a backup costs little more than its call: there, the backups go
     # _BLOCK at a time, V <- b + M V with M = (gamma P)^_BLOCK and b the return of _BLOCK
-    # steps, built by squaring (the squarings cost S^3 each, hence small models only).
-    block = _BLOCK if model.n_states <= _BLOCK_MAX_STATES else 1
+    # steps, built by squaring (the squarings cost S^3 each: small models only, and horizons of
+    # a block or more).
+    block = _BLOCK if model.n_states <= _BLOCK_MAX_STATES and limit >= _BLOCK else 1
     M, b = model.gamma * P_pi, r_pi
     for _ in range(block.bit_length() - 1):
         b = torch.addmv(b, M, b)
