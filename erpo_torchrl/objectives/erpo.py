@@ -7,8 +7,8 @@ replicator factor and renormalises::
 
 where ``f`` is the (transformed) discounted return of an episode, ``tau_{s,a}`` the batch's
 episodes that contain the pair ``(s, a)`` and ``tau_s`` those that contain ``s``. No gradient is
-involved: :class:`ERPOLoss` applies the update in place under ``torch.no_grad`` and returns
-metrics only. ``docs/algorithm.md`` states every option and why its default is what it is.
+involved: :class:`ERPOLoss` applies the update in place under ``torch.inference_mode`` and
+returns metrics only. ``docs/algorithm.md`` states every option and why its default is what it is.
 """
 
 from __future__ import annotations
@@ -400,13 +400,16 @@ class ERPOLoss(LossModule):
     def _pending_buffer(capacity: int, device: torch.device | str = "cpu") -> ReplayBuffer:
         """An empty carry-over buffer of ``capacity`` steps on ``device``, its tensor storage
         allocated here (a lazy storage allocates on its first write, and logs it)."""
-        storage = TensorDict(
-            {key: torch.empty(capacity, dtype=dtype, device=device)
-             for key, dtype in _STEP_DTYPES.items()},
-            [capacity],
-            device=device,
-        )
-        buffer = ReplayBuffer(storage=TensorStorage(storage, device=device), batch_size=1)
+        # ordinary tensors even when grown inside forward's inference mode: a user's own
+        # writes to the buffer, outside that mode, must stay possible
+        with torch.inference_mode(False):
+            storage = TensorDict(
+                {key: torch.empty(capacity, dtype=dtype, device=device)
+                 for key, dtype in _STEP_DTYPES.items()},
+                [capacity],
+                device=device,
+            )
+            buffer = ReplayBuffer(storage=TensorStorage(storage, device=device), batch_size=1)
         buffer.empty()  # a storage built on given tensors counts them as written
         return buffer
 
@@ -420,11 +423,12 @@ class ERPOLoss(LossModule):
             or any(buffer.get(key).dtype != d for key, d in dtypes.items())
         ):
             size = 1 << max(n - 1, 0).bit_length()
-            buffer = TensorDict(
-                {key: torch.empty(size, dtype=d, device=device) for key, d in dtypes.items()},
-                [size],
-                device=device,
-            )
+            with torch.inference_mode(False):  # as the carry-over buffer (_pending_buffer)
+                buffer = TensorDict(
+                    {key: torch.empty(size, dtype=d, device=device) for key, d in dtypes.items()},
+                    [size],
+                    device=device,
+                )
             self._workspace[name] = buffer
         return buffer[:n]
 
@@ -623,7 +627,7 @@ class ERPOLoss(LossModule):
         """Runs one ERPO update on a collector batch and returns its metrics."""
         if tensordict.batch_dims == 0:
             raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
-        with torch.no_grad():
+        with torch.inference_mode():
             traj = tensordict.get(self.tensor_keys.traj_ids, None)
             if traj is None:
                 finished = self._complete_row_episodes(self._row_streams(tensordict))
@@ -644,7 +648,7 @@ class ERPOLoss(LossModule):
         """
         if episodes.batch_dims == 0:
             raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
-        with torch.no_grad():
+        with torch.inference_mode():
             traj = episodes.get(self.tensor_keys.traj_ids, None)
             if traj is None:
                 streams = self._row_streams(episodes)

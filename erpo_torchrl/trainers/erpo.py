@@ -6,6 +6,7 @@ import pathlib
 from functools import partial
 from typing import Any
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import BaseCollector
@@ -143,6 +144,18 @@ class ERPOTrainer(Trainer):
         self.register_op("pre_steps_log", self._log_batch_reward)
         for hook in hooks or ():
             hook.register(self)
+
+    def train(self) -> None:
+        """TorchRL's training loop, run under ``torch.inference_mode``.
+
+        Nothing in an ERPO run needs autograd, and outside it every one of the many small
+        tensor operations of a step (the collector's, the env's, the policy's) and of an update
+        costs less: a FrozenLake run takes about a seventh less time. The tensors a batch holds
+        are then inference tensors; the policy's table, the objective's buffers and the
+        collector's own stay ordinary tensors.
+        """
+        with torch.inference_mode():
+            super().train()
 
     @staticmethod
     def _log_batch_reward(batch: TensorDictBase) -> dict[str, float]:
