@@ -169,10 +169,11 @@ class TabularEnv(EnvBase):
         rewards = model.rewards.detach().to("cpu", torch.float64).reshape(S * A, S)[rows, index]
         terminated = model.terminated.detach().to("cpu").reshape(S * A, S)[rows, index]
         self.n_outcomes = index.shape[-1]
-        # Flat [S * A * K] tables: one gather at (s * A + a) * K + k reads an outcome.
+        # [S * A * K] tables: one gather at (s * A + a) * K + k reads an outcome (the reward
+        # and the flag in the [N, 1] shape of their specs).
         self._next_state = index.reshape(-1)
-        self._reward = rewards.reshape(-1).to(torch.float32)
-        self._terminated = terminated.reshape(-1)
+        self._reward = rewards.reshape(-1, 1).to(torch.float32)
+        self._terminated = terminated.reshape(-1, 1)
         # float32 thresholds against float32 uniforms bias a draw by at most ~1e-7.
         self._thresholds = thresholds.to(torch.float32)
         start_index, start_thresholds = _outcome_table(
@@ -216,9 +217,12 @@ class TabularEnv(EnvBase):
         costs more than the copy. ``state`` must be a fresh tensor, which the observation may
         then be: the internal state never aliases what is handed out.
         """
+        self._store_copies(state, steps)
+        return self._observation(state)
+
+    def _store_copies(self, state: torch.Tensor, steps: torch.Tensor) -> None:
         self._state.copy_(state)
         self._steps.copy_(steps)
-        return self._observation(state)
 
     def _observation(self, states: torch.Tensor) -> torch.Tensor:
         if self.categorical_encoding:
@@ -232,10 +236,9 @@ class TabularEnv(EnvBase):
         u = torch.rand(self.num_envs, 1, device=self.device, generator=self._generator)
         return (u >= thresholds).sum(-1)
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self.action_key)
-        if not self.categorical_encoding:
-            action = action.argmax(-1)
+    def _transition(self, action: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(state, steps, reward, terminated, truncated)`` after every copy takes ``action``
+        ``[N]`` (indices); stores nothing."""
         # Every op here runs on all copies at once; at a few microseconds each, their number is
         # what a step costs, so the index arithmetic is fused where torch allows.
         row = torch.add(action, self._state, alpha=self.n_actions)
@@ -245,9 +248,24 @@ class TabularEnv(EnvBase):
         else:
             cell = row
         state = self._next_state.index_select(0, cell)
-        reward = self._reward.index_select(0, cell).unsqueeze(-1)
-        terminated = self._terminated.index_select(0, cell).unsqueeze(-1)
+        reward = self._reward.index_select(0, cell)
+        terminated = self._terminated.index_select(0, cell)
         steps = self._steps + 1
+        if self.max_steps is None:
+            truncated = torch.zeros_like(terminated)
+        else:
+            # For bools, a > b is a & ~b: at the cap and not terminating.
+            truncated = (steps >= self.max_steps) > terminated
+        return state, steps, reward, terminated, truncated
+
+    def _action_index(self, tensordict: TensorDictBase) -> torch.Tensor:
+        action = tensordict.get(self.action_key)
+        return action if self.categorical_encoding else action.argmax(-1)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        state, steps, reward, terminated, truncated = self._transition(
+            self._action_index(tensordict)
+        )
         partial = tensordict.get("_step", None)
         if partial is not None:
             # TorchRL's partial steps: copies outside the mask stay where they are.
@@ -256,18 +274,17 @@ class TabularEnv(EnvBase):
             steps = torch.where(partial, steps, self._steps)
             reward = reward * partial
             terminated = terminated & partial
-        if self.max_steps is None:
-            truncated = torch.zeros_like(terminated)
-        else:
-            # For bools, a > b is a & ~b: at the cap and not terminating.
-            truncated = (steps >= self.max_steps) > terminated
-            if partial is not None:
-                truncated &= partial
+            truncated = truncated & partial
+        return self._step_output(
+            self._set_copies(state, steps), reward, terminated, truncated
+        )
+
+    def _step_output(self, observation, reward, terminated, truncated) -> TensorDictBase:
         # _new_unsafe skips the checks of every entry's shape and device, as TorchRL's own
         # GymLikeEnv._step does: every tensor here is built with the env's batch size and device
         return TensorDict._new_unsafe(
             {
-                "observation": self._set_copies(state, steps),
+                "observation": observation,
                 "reward": reward,
                 "done": terminated | truncated,
                 "terminated": terminated,
@@ -320,7 +337,7 @@ class TabularEnv(EnvBase):
             return super()._step_and_maybe_reset(tensordict)
         if tensordict.device != self.device:
             tensordict = tensordict.to(self.device)
-        if self.run_type_checks or tensordict.keys() != self._PLAIN_KEYS:
+        if self.run_type_checks or set(tensordict.keys()) != self._PLAIN_KEYS:
             # anything else in the tensordict (partial steps, a preset "next", trajectory ids,
             # policy outputs) goes through EnvBase.step and step_mdp, which know what to keep
             tensordict = self.step(tensordict)
@@ -331,11 +348,20 @@ class TabularEnv(EnvBase):
             # observation and done flags
             if tensordict.batch_size != self.batch_size:
                 self._assert_tensordict_shape(tensordict)
-            next_tensordict = self._step(tensordict)
+            state, steps, reward, terminated, truncated = self._transition(
+                self._action_index(tensordict)
+            )
+            # state is fresh: it may be the observation handed out, never the stored state
+            next_tensordict = self._step_output(
+                self._observation(state), reward, terminated, truncated
+            )
             tensordict.set("next", next_tensordict)
             done = next_tensordict.get("done")
             if done.any():
-                return tensordict, self._reset_done(done)
+                # the copies' state is stored once, after their reset
+                state = torch.where(done.squeeze(-1), self._start_states(), state)
+                return tensordict, self._reset_output(state, steps.masked_fill(done, 0))
+            self._store_copies(state, steps)
             return tensordict, next_tensordict.exclude("reward")
         done = tensordict_.get("done")
         if done.any():
@@ -346,7 +372,7 @@ class TabularEnv(EnvBase):
     def _reset_done(self, done: torch.Tensor) -> TensorDictBase:
         """Resets the copies flagged in ``done`` ``[N, 1]``; returns the root of the next step."""
         state = torch.where(done.squeeze(-1), self._start_states(), self._state)
-        return self._reset_output(state, torch.where(done, 0, self._steps))
+        return self._reset_output(state, self._steps.masked_fill(done, 0))
 
     def _reset_output(self, state: torch.Tensor, steps: torch.Tensor) -> TensorDictBase:
         flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)

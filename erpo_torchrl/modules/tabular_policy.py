@@ -174,7 +174,8 @@ class TabularPolicy(TensorDictModuleBase):
         checked against the tables' values, not a version counter: in a collector's worker
         process the tables change in shared memory without an op of the worker's own.
         """
-        w, pi_new, pi_star = self.w, self.pi_new, self.pi_star
+        buffers = self._buffers  # read directly: nn.Module's attribute lookup costs more here
+        w, pi_new, pi_star = buffers["w"], buffers["pi_new"], buffers["pi_star"]
         cache = self._cdf_cache
         if not (
             cache is not None
@@ -208,7 +209,8 @@ class TabularPolicy(TensorDictModuleBase):
             # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
             # The first entry of the row's cdf >= u is the number of entries below u.
             cdf = self._training_cdf()[states]
-            u = torch.rand(states.shape + (1,), device=cdf.device) * cdf[..., -1:]
+            # sizes unpacked: torch's factories parse a torch.Size slower than plain ints
+            u = torch.rand(*states.shape, 1, device=cdf.device) * cdf[..., -1:]
             actions = torch.searchsorted(cdf, u).squeeze(-1).clamp_max(self.n_actions - 1)
         if self.action_encoding == "one_hot":
             actions = torch.nn.functional.one_hot(actions, self.n_actions)
