@@ -430,7 +430,11 @@ class ERPOLoss(LossModule):
                     device=device,
                 )
             self._workspace[name] = buffer
-        return buffer[:n]
+        return TensorDict._new_unsafe(  # buffer[:n], without TensorDict indexing's checks
+            {key: value[:n] for key, value in buffer.items()},
+            batch_size=torch.Size([n]),
+            device=buffer.device,
+        )
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """ERPO has no value estimator: nothing to forward."""
@@ -448,7 +452,7 @@ class ERPOLoss(LossModule):
     # ---- episode assembly -------------------------------------------------------------------
     def _steps(self, batch: TensorDictBase, traj: torch.Tensor) -> TensorDict:
         """The compact per-step view ERPO needs of a batch with trajectory ids, flattened."""
-        return self._row_streams(batch).reshape(-1).set("traj", traj.reshape(-1).long())
+        return _flat(self._row_streams(batch)).set("traj", traj.reshape(-1).long())
 
     def _row_streams(self, batch: TensorDictBase) -> TensorDict:
         """The ``state``, ``action``, ``reward`` and ``done`` of every step of a batch, as
@@ -465,14 +469,16 @@ class ERPOLoss(LossModule):
         shape = (1, lead[0]) if len(lead) == 1 else (math.prod(lead[:-1]), lead[-1])
         reward = _per_step(batch.get(("next", keys.reward)), lead, torch.sum)
         done = _per_step(batch.get(("next", keys.done)), lead, torch.any)
-        return TensorDict(
+        # unchecked: every entry is one of the batch's, reshaped to the same [R, T]
+        return TensorDict._new_unsafe(
             {
                 "state": policy.state_index(batch.get(keys.observation)).reshape(shape),
                 "action": policy.action_index(batch.get(keys.action)).reshape(shape),
                 "reward": reward.reshape(shape),
                 "done": done.reshape(shape),
             },
-            shape,
+            batch_size=torch.Size(shape),
+            device=batch.device,
         )
 
     def _check_layout(self, rows: int | None) -> None:
@@ -504,7 +510,7 @@ class ERPOLoss(LossModule):
         n_rows, n_time = streams.shape
         self._check_layout(n_rows)
         done = streams["done"]
-        flat = streams.reshape(-1)
+        flat = _flat(streams)
         if self._pending_ends + int(done.sum()) < self.episodes_per_batch:
             # too few episodes end (each ends with one done step): the batch waits, appended
             rows = torch.arange(n_rows, device=done.device).repeat_interleave(n_time)
@@ -603,10 +609,7 @@ class ERPOLoss(LossModule):
         elif not append:
             self.pending.empty()
         if waiting.shape[0]:
-            # in the storage's dtypes: a float32 reward is kept as float64, exactly (the other
-            # entries already have theirs); a shallow copy leaves the caller's steps as they are
-            if waiting["reward"].dtype != torch.float64:
-                waiting = waiting.clone(False).set("reward", waiting["reward"].double())
+            # written in the storage's dtypes (a float32 reward is kept as float64, exactly)
             self._store(waiting, kept)
         self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
         self._pending_rows = rows
@@ -661,7 +664,7 @@ class ERPOLoss(LossModule):
                         f"update_from_episodes needs complete episodes; the last {unfinished} "
                         "steps of some rows have no done step after them."
                     )
-                steps = streams.reshape(-1)
+                steps = _flat(streams)
                 return self._update(*self._keys_and_returns(steps, episode.reshape(-1), n_episodes))
             steps = self._steps(episodes, traj)
             ended, slot = _trajectory_ends(steps)
@@ -900,8 +903,20 @@ def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:
 
 def _take(steps: TensorDict, index: torch.Tensor) -> TensorDict:
     """The steps at ``index`` (an index select per entry: cheaper than indexing by a mask)."""
-    return TensorDict(
-        {key: value.index_select(0, index) for key, value in steps.items()}, [index.numel()]
+    return TensorDict._new_unsafe(
+        {key: value.index_select(0, index) for key, value in steps.items()},
+        batch_size=torch.Size([index.numel()]),
+        device=steps.device,
+    )
+
+
+def _flat(steps: TensorDict) -> TensorDict:
+    """``[R, T]`` steps as ``[R * T]``, row-major (views): TensorDict.reshape, without its
+    checks of every entry."""
+    return TensorDict._new_unsafe(
+        {key: value.reshape(-1) for key, value in steps.items()},
+        batch_size=torch.Size([steps.numel()]),
+        device=steps.device,
     )
 
 
