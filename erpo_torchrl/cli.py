@@ -60,6 +60,7 @@ def _train(args: argparse.Namespace) -> int:
             num_workers=args.num_workers,
             checkpoint_path=args.checkpoint,
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
+            collector_cls=_collector_classes()[args.collector],
         )
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
@@ -67,6 +68,14 @@ def _train(args: argparse.Namespace) -> int:
     result.pop("policy")
     _print_result(result, as_json=args.json)
     return 0
+
+
+def _collector_classes() -> dict:
+    from torchrl.collectors import Collector
+
+    from erpo_torchrl.collectors import TabularCollector
+
+    return {None: None, "tabular": TabularCollector, "torchrl": Collector}
 
 
 def _print_result(result: dict, *, as_json: bool) -> None:
@@ -94,7 +103,7 @@ def _print_result(result: dict, *, as_json: bool) -> None:
 # options of `erpo train` that only ERPO has
 _ERPO_ONLY = ("frames_per_batch", "episodes_per_batch", "w", "alpha", "nu", "epsilon", "counting",
               "fitness_transform", "alpha_scope", "min_prob", "stopping", "checkpoint",
-              "stop_at_optimum")
+              "stop_at_optimum", "collector")
 
 
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
@@ -285,6 +294,12 @@ def build_parser() -> argparse.ArgumentParser:
         "judged on the model): wall_s is then the time to reach the optimum",
     )
     train.add_argument("--num-workers", type=int, default=1, help="collector processes")
+    train.add_argument(
+        "--collector",
+        choices=("tabular", "torchrl"),
+        help="one-process collector: tabular, TorchRL's Collector with the steps of the tabular "
+        "backend fused (default); torchrl, TorchRL's Collector itself (the same batches)",
+    )
     _add_threads_option(train)
     train.add_argument(
         "--logger",

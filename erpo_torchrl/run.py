@@ -27,6 +27,7 @@ from torchrl.collectors import (
 from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 
+from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy, get_level, level_ids, register_layout, tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
@@ -259,15 +260,18 @@ def make_loss(policy: TabularPolicy, *, config: ERPOConfig, gamma: float | None 
     return ERPOLoss(policy, **kwargs)
 
 
-def make_collector(env: EnvBase, policy, frames_per_batch: int, **kwargs) -> Collector:
-    """A TorchRL ``Collector`` running ``policy`` on ``env`` without end (the trainer counts).
+def make_collector(
+    env: EnvBase, policy, frames_per_batch: int, *, cls: type[Collector] = Collector, **kwargs
+) -> Collector:
+    """A TorchRL ``Collector`` (or subclass ``cls``) running ``policy`` on ``env`` without end
+    (the trainer counts).
 
     The collector lives on the env's device: otherwise it keeps a device-less carrier and casts
     every step's data to the env's device. A tabular policy needs no env transform, so none is
     registered (which also keeps the collector from wrapping the env and warning about it).
-    ``kwargs`` go to ``Collector`` as they are.
+    ``kwargs`` go to the collector as they are.
     """
-    return Collector(
+    return cls(
         env,
         policy,
         frames_per_batch=frames_per_batch,
@@ -299,9 +303,11 @@ def make_erpo_collector(
         num_workers (int): worker processes; 1 collects in this process. Default: 1.
         env (EnvBase, optional): an env already made by ``create_env_fn``, used by a
             one-process collector instead of a new one.
-        collector_cls (type, optional): the TorchRL collector class: ``Collector`` (one
-            process, the default for one worker) or a multi-process one such as
-            ``MultiSyncCollector`` (the default for more) or ``MultiAsyncCollector``.
+        collector_cls (type, optional): the collector class: one collecting in this process,
+            :class:`~erpo_torchrl.collectors.TabularCollector` (the default for one worker:
+            TorchRL's ``Collector``, with the steps of a ``TabularEnv`` fused) or TorchRL's
+            ``Collector`` itself, or a multi-process one such as ``MultiSyncCollector`` (the
+            default for more) or ``MultiAsyncCollector``.
         **kwargs: more keyword arguments of the collector class. For ``Collector``,
             ``track_traj_ids`` is ``False`` unless given: ERPOLoss finds episodes from the done
             flags of each row of a batch, and the collector's trajectory ids would cost about a
@@ -311,15 +317,18 @@ def make_erpo_collector(
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if collector_cls is None:
-        collector_cls = Collector if num_workers == 1 else MultiSyncCollector
-    if collector_cls is Collector:
+        collector_cls = TabularCollector if num_workers == 1 else MultiSyncCollector
+    if isinstance(collector_cls, type) and issubclass(collector_cls, Collector):
         if num_workers != 1:
             raise ValueError(
-                f"Collector collects in this process, got num_workers={num_workers}: use a "
+                f"{collector_cls.__name__} collects in this process, got "
+                f"num_workers={num_workers}: use a "
                 "multi-process collector (MultiSyncCollector or MultiAsyncCollector) for workers."
             )
         env = env if env is not None else create_env_fn()
-        return make_collector(env, policy, frames_per_batch, **{"track_traj_ids": False, **kwargs})
+        return make_collector(
+            env, policy, frames_per_batch, cls=collector_cls, **{"track_traj_ids": False, **kwargs}
+        )
     if kwargs.pop("track_traj_ids", True) is not True:
         raise ValueError(
             "track_traj_ids=False applies to Collector only: multi-process collectors always "
@@ -332,7 +341,8 @@ def make_erpo_collector(
         and not issubclass(collector_cls, AsyncCollector)
     ):
         raise ValueError(
-            "collector_cls must be Collector, MultiSyncCollector or MultiAsyncCollector, got "
+            "collector_cls must be TabularCollector, Collector, MultiSyncCollector or "
+            "MultiAsyncCollector, got "
             f"{getattr(collector_cls, '__name__', collector_cls)!r}."
         )
     kwargs = {"auto_register_policy_transforms": False, **kwargs}
@@ -584,11 +594,14 @@ def adapt(
     num_workers: int = 1,
     checkpoint_path: str | Path | None = None,
     progress_bar: bool = False,
+    collector_cls: type[BaseCollector] | None = None,
 ) -> dict:
     """Adapts the base policy of ``env_id``'s family (value iteration on level 0) to ``env_id``.
 
-    Collection runs through TorchRL's ``Collector`` (``MultiSyncCollector`` with
-    ``num_workers > 1``) over ``config.num_envs`` copies of the level: the batched
+    Collection runs through a TorchRL collector (:class:`~erpo_torchrl.collectors.TabularCollector`,
+    TorchRL's ``Collector`` with the tabular backend's steps fused, or ``collector_cls``;
+    ``MultiSyncCollector`` with ``num_workers > 1``) over ``config.num_envs`` copies of the
+    level: the batched
     :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
     (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
@@ -622,5 +635,6 @@ def adapt(
         num_workers=num_workers,
         checkpoint_path=checkpoint_path,
         progress_bar=progress_bar,
+        collector_cls=collector_cls,
     )
     return run.train()

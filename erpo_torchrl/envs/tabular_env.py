@@ -279,14 +279,16 @@ class TabularEnv(EnvBase):
             self._set_copies(state, steps), reward, terminated, truncated
         )
 
-    def _step_output(self, observation, reward, terminated, truncated) -> TensorDictBase:
+    def _step_output(
+        self, observation, reward, terminated, truncated, done=None
+    ) -> TensorDictBase:
         # _new_unsafe skips the checks of every entry's shape and device, as TorchRL's own
         # GymLikeEnv._step does: every tensor here is built with the env's batch size and device
         return TensorDict._new_unsafe(
             {
                 "observation": observation,
                 "reward": reward,
-                "done": terminated | truncated,
+                "done": terminated | truncated if done is None else done,
                 "terminated": terminated,
                 "truncated": truncated,
             },
@@ -348,26 +350,38 @@ class TabularEnv(EnvBase):
             # observation and done flags
             if tensordict.batch_size != self.batch_size:
                 self._assert_tensordict_shape(tensordict)
-            state, steps, reward, terminated, truncated = self._transition(
+            reached, reward, terminated, truncated, done, state = self._advance(
                 self._action_index(tensordict)
             )
-            # state is fresh: it may be the observation handed out, never the stored state
-            next_tensordict = self._step_output(
-                self._observation(state), reward, terminated, truncated
+            observation = self._observation(reached)
+            tensordict.set(
+                "next", self._step_output(observation, reward, terminated, truncated, done)
             )
-            tensordict.set("next", next_tensordict)
-            done = next_tensordict.get("done")
-            if done.any():
-                # the copies' state is stored once, after their reset
-                state = torch.where(done.squeeze(-1), self._start_states(), state)
-                return tensordict, self._reset_output(state, steps.masked_fill(done, 0))
-            self._store_copies(state, steps)
-            return tensordict, next_tensordict.exclude("reward")
+            if state is not reached:
+                observation = self._observation(state)
+            return tensordict, self._root(observation)
         done = tensordict_.get("done")
         if done.any():
             # set() replaces the entries: the tensors of the step just taken stay untouched.
             tensordict_.update(self._reset_done(done))
         return tensordict, tensordict_
+
+    def _advance(self, action: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Steps every copy with ``action`` ``[N]`` (indices), then restarts the finished ones.
+
+        Returns ``(reached, reward, terminated, truncated, done, state)``: the states the step
+        reached, its reward and flags (``[N, 1]``), and the copies' states now (``reached``
+        itself when no copy finished). Both state tensors are fresh: they may be handed out,
+        and the stored state is a copy of ``state``, written once per step.
+        """
+        reached, steps, reward, terminated, truncated = self._transition(action)
+        done = terminated | truncated
+        state = reached
+        if done.any():
+            state = torch.where(done.squeeze(-1), self._start_states(), reached)
+            steps = steps.masked_fill(done, 0)
+        self._store_copies(state, steps)
+        return reached, reward, terminated, truncated, done, state
 
     def _reset_done(self, done: torch.Tensor) -> TensorDictBase:
         """Resets the copies flagged in ``done`` ``[N, 1]``; returns the root of the next step."""
@@ -375,10 +389,15 @@ class TabularEnv(EnvBase):
         return self._reset_output(state, self._steps.masked_fill(done, 0))
 
     def _reset_output(self, state: torch.Tensor, steps: torch.Tensor) -> TensorDictBase:
+        return self._root(self._set_copies(state, steps))
+
+    def _root(self, observation: torch.Tensor) -> TensorDictBase:
+        """The root of a step: the observation, and done flags cleared (finished copies have
+        been restarted)."""
         flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
-        return TensorDict._new_unsafe(  # as in _step
+        return TensorDict._new_unsafe(  # as in _step_output
             {
-                "observation": self._set_copies(state, steps),
+                "observation": observation,
                 "done": flag,
                 "terminated": flag.clone(),
                 "truncated": flag.clone(),

@@ -201,17 +201,20 @@ class TabularPolicy(TensorDictModuleBase):
             return action.argmax(-1)
         return action.long()
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        states = self.state_index(tensordict.get(self.observation_key))
+    def act(self, states: torch.Tensor) -> torch.Tensor:
+        """Action indices for a batch of state indices: drawn from the training policy, or its
+        most probable action under ``ExplorationType.DETERMINISTIC`` or ``MODE``."""
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
-            actions = self.training_policy()[states].argmax(-1)
-        else:
-            # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
-            # The first entry of the row's cdf >= u is the number of entries below u.
-            cdf = self._training_cdf()[states]
-            # sizes unpacked: torch's factories parse a torch.Size slower than plain ints
-            u = torch.rand(*states.shape, 1, device=cdf.device) * cdf[..., -1:]
-            actions = torch.searchsorted(cdf, u).squeeze(-1).clamp_max(self.n_actions - 1)
+            return self.training_policy()[states].argmax(-1)
+        # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
+        # The first entry of the row's cdf >= u is the number of entries below u.
+        cdf = self._training_cdf()[states]
+        # sizes unpacked: torch's factories parse a torch.Size slower than plain ints
+        u = torch.rand(*states.shape, 1, device=cdf.device) * cdf[..., -1:]
+        return torch.searchsorted(cdf, u).squeeze(-1).clamp_max(self.n_actions - 1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = self.act(self.state_index(tensordict.get(self.observation_key)))
         if self.action_encoding == "one_hot":
             actions = torch.nn.functional.one_hot(actions, self.n_actions)
         tensordict.set(self.action_key, actions)
