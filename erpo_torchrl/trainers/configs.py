@@ -60,7 +60,7 @@ import torch
 from hydra.core.config_store import ConfigStore
 from hydra.utils import get_class, instantiate, to_absolute_path
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
-from torchrl.collectors import BaseCollector
+from torchrl.collectors import BaseCollector, Collector
 from torchrl.record.loggers import Logger
 
 # registers TorchRL's configs (trainer: ppo, dqn, a2c, ...; collector; logger; ...)
@@ -71,6 +71,7 @@ from torchrl.trainers.algorithms.configs.objectives import LossConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
 from erpo_torchrl.baselines import train_baseline
+from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.baselines.common import load_hparams
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import get_level, level_ids, register_layout
@@ -423,8 +424,10 @@ class ERPOTrainerConfig(TrainerConfig):
         actor_network: the policy node (``${model}``), a :class:`TabularPolicyConfig`.
         loss_module: the objective node (``${loss}``), an :class:`ERPOLossConfig`.
         collector: a TorchRL collector node instantiated as a partial (``collector: sync``,
-            ``multi_sync`` or ``multi_async``, with ``_partial_: true``). Its class,
-            ``num_workers`` and ``frames_per_batch`` (``None``: the family's default) are read;
+            ``multi_sync`` or ``multi_async``, with ``_partial_: true``). Its class (``sync``'s
+            ``Collector`` runs as :class:`~erpo_torchrl.collectors.TabularCollector`, as in
+            ``erpo train``: the same batches, fused on the tabular backend), ``num_workers`` and
+            ``frames_per_batch`` (``None``: the family's default) are read;
             every other field that differs from TorchRL's default goes to the collector.
             ``create_env_fn`` must be the trainer's env or unset, ``policy`` unset (the
             collector runs the trainer's policy), and ``total_frames`` is ignored (the trainer
@@ -569,6 +572,8 @@ def make_erpo_run(
     collector_cls, num_workers, frames_per_batch, collector_kwargs = _collector_settings(
         collector, env
     )
+    if collector_cls is Collector:
+        collector_cls = TabularCollector  # erpo train's collector: the same batches, fused
     config = _defaults(env).replace(
         total_frames=total_frames,
         eval_interval=eval_interval,
