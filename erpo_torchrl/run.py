@@ -601,8 +601,7 @@ def adapt(
     Collection runs through a TorchRL collector (:class:`~erpo_torchrl.collectors.TabularCollector`,
     TorchRL's ``Collector`` with the tabular backend's steps fused, or ``collector_cls``;
     ``MultiSyncCollector`` with ``num_workers > 1``) over ``config.num_envs`` copies of the
-    level: the batched
-    :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
+    level: the batched :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
     (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
     The run is :func:`build_run` on :meth:`EnvMaker.for_level`, then :meth:`ERPORun.train`.

@@ -1,4 +1,4 @@
-"""TabularCollector: the batches of TorchRL's Collector, fused where it can, Collector's elsewhere."""
+"""TabularCollector yields the batches of TorchRL's Collector, fused where it can."""
 
 import dataclasses
 

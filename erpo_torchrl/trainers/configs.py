@@ -71,8 +71,8 @@ from torchrl.trainers.algorithms.configs.objectives import LossConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
 from erpo_torchrl.baselines import train_baseline
-from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.baselines.common import load_hparams
+from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import get_level, level_ids, register_layout
 from erpo_torchrl.modules import TabularPolicy

@@ -150,9 +150,8 @@ class ERPOTrainer(Trainer):
 
         Nothing in an ERPO run needs autograd, and outside it every one of the many small
         tensor operations of a step (the collector's, the env's, the policy's) and of an update
-        costs less: a FrozenLake run takes about a seventh less time. The tensors a batch holds
-        are then inference tensors; the policy's table, the objective's buffers and the
-        collector's own stay ordinary tensors.
+        costs less. The tensors a batch holds are then inference tensors; the policy's table and
+        the objective's buffers stay ordinary tensors.
         """
         with torch.inference_mode():
             super().train()
