@@ -321,6 +321,10 @@ def test_carry_over_buffer_is_a_replay_buffer_that_logs_nothing():
     assert isinstance(loss.pending, ReplayBuffer) and loss.pending_steps == 2 * n
     assert loss.pending.storage.max_size == 200_000
     assert records == []
+    # grown inside the update's inference mode, the buffer still holds ordinary tensors: a
+    # user's own write to it, outside that mode, works
+    loss.pending.extend(loss.pending[:][:1].clone())
+    assert loss.pending_steps == 2 * n + 1
 
 
 @pytest.mark.parametrize("env_id, episodes_per_batch", [

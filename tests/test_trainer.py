@@ -53,6 +53,23 @@ def test_erpo_adapts_the_base_policy_to_the_optimum_of_a_small_changed_lake():
     torch.testing.assert_close(collector_policy.pi_new, policy.pi_new)
 
 
+def test_training_runs_under_inference_mode_and_leaves_ordinary_tensors_behind():
+    torch.manual_seed(0)
+    model, make_env, policy, loss = small_problem(stopping="never")
+    collector = Collector(make_env, policy, frames_per_batch=50, total_frames=-1)
+    seen = []
+    trainer = ERPOTrainer(collector=collector, total_frames=500, loss_module=loss,
+                          progress_bar=False, seed=0)
+    trainer.register_op("pre_steps_log",
+                        lambda batch: seen.append(torch.is_inference_mode_enabled()))
+    trainer.train()
+    assert seen and all(seen)
+    assert not torch.is_inference_mode_enabled()
+    for table in (policy.pi_new, policy.pi_star, policy.w, loss.updates):
+        assert not table.is_inference()
+    policy.pi_new.mul_(1.0)  # the user's own in-place edits of the table still work
+
+
 def test_logs_and_checkpoint_round_trip(tmp_path):
     torch.manual_seed(0)
     model, make_env, policy, loss = small_problem()
