@@ -20,9 +20,8 @@ from erpo_torchrl.modules.tabular_policy import TabularPolicy
 
 __all__ = ["TabularCollector"]
 
-# The entries of a batch the fused rollout writes, in the order TabularEnv._advance returns
-# them after the step's observation and action; the root done flags are always cleared (a
-# finished copy has been restarted before the next step).
+# The entries of a batch the fused rollout writes, in the order it records them per step; the
+# root done flags are always cleared (a finished copy has been restarted before the next step).
 _STEP_KEYS = (
     "observation",
     "action",

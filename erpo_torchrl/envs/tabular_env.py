@@ -378,15 +378,21 @@ class TabularEnv(EnvBase):
         done = terminated | truncated
         state = reached
         if done.any():
-            state = torch.where(done.squeeze(-1), self._start_states(), reached)
-            steps = steps.masked_fill(done, 0)
+            state, steps = self._restarted(done, reached, steps)
         self._store_copies(state, steps)
         return reached, reward, terminated, truncated, done, state
 
+    def _restarted(self, done, state, steps) -> tuple[torch.Tensor, torch.Tensor]:
+        """``state`` and ``steps`` with the copies flagged in ``done`` ``[N, 1]`` at a fresh
+        start state and step 0 (new tensors)."""
+        return (
+            torch.where(done.squeeze(-1), self._start_states(), state),
+            steps.masked_fill(done, 0),
+        )
+
     def _reset_done(self, done: torch.Tensor) -> TensorDictBase:
         """Resets the copies flagged in ``done`` ``[N, 1]``; returns the root of the next step."""
-        state = torch.where(done.squeeze(-1), self._start_states(), self._state)
-        return self._reset_output(state, self._steps.masked_fill(done, 0))
+        return self._reset_output(*self._restarted(done, self._state, self._steps))
 
     def _reset_output(self, state: torch.Tensor, steps: torch.Tensor) -> TensorDictBase:
         return self._root(self._set_copies(state, steps))
