@@ -19,7 +19,7 @@ _BASELINES = (
 
 
 def _train(args: argparse.Namespace) -> int:
-    from erpo_torchrl.configs import default_config
+    from erpo_torchrl.configs import default_config, preset
     from erpo_torchrl.envs import get_level, register_layout
     from erpo_torchrl.run import adapt, make_logger
 
@@ -31,7 +31,12 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     if args.algo != "erpo":
         return _train_baseline(args, env_id, spec)
-    config = default_config(spec.family).replace(
+    try:
+        chosen = preset(args.preset) if args.preset is not None else {}
+    except ValueError as err:
+        print(f"erpo train: {err}", file=sys.stderr)
+        return 2
+    config = default_config(spec.family).replace(**chosen).replace(
         total_frames=args.total_frames,
         num_envs=args.num_envs,
         frames_per_batch=args.frames_per_batch,
@@ -46,6 +51,14 @@ def _train(args: argparse.Namespace) -> int:
         min_prob=args.min_prob,
         stopping=args.stopping,
         stop_at_optimum=args.stop_at_optimum,
+        credit=args.credit,
+        selection=args.selection,
+        eta=args.eta,
+        sweeps=args.sweeps,
+        exploration=args.exploration,
+        optimism=args.optimism,
+        prior=args.prior,
+        confidence=args.confidence,
     )
     level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
     name = f"erpo_{spec.family}_{level}_seed{args.seed}"
@@ -103,7 +116,8 @@ def _print_result(result: dict, *, as_json: bool) -> None:
 # options of `erpo train` that only ERPO has
 _ERPO_ONLY = ("frames_per_batch", "episodes_per_batch", "w", "alpha", "nu", "epsilon", "counting",
               "fitness_transform", "alpha_scope", "min_prob", "stopping", "checkpoint",
-              "stop_at_optimum", "collector")
+              "credit", "selection", "eta", "sweeps", "exploration", "optimism", "prior",
+              "confidence", "preset", "stop_at_optimum", "collector")
 
 
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
@@ -173,9 +187,14 @@ def _sweep(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    results = sweep(
-        args.env_ids, seeds, variants, run=partial(adapt, backend=args.backend), base=base, on_result=show
-    )
+    try:
+        results = sweep(
+            args.env_ids, seeds, variants, run=partial(adapt, backend=args.backend), base=base,
+            on_result=show, algos=args.algo or (), jobs=args.jobs,
+        )
+    except ValueError as err:
+        print(f"erpo sweep: {err}", file=sys.stderr)
+        return 2
     rows = summarise(results)
     if args.json:
         print(json.dumps({"runs": results, "summary": rows}))
@@ -286,6 +305,18 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--alpha-scope", choices=("informative", "visited"))
     train.add_argument("--min-prob", type=float)
     train.add_argument("--stopping", choices=("patience", "paper", "never"))
+    train.add_argument("--preset", help="named setting: model (the default), episode (the "
+                       "paper's rule with whole-episode returns), paper (its literal reading)")
+    train.add_argument("--credit", choices=("episode", "model"),
+                       help="fitness of a pair: episode returns, or values on the transition model")
+    train.add_argument("--selection", choices=("ratio", "exponential"))
+    train.add_argument("--eta", type=float, help="selection strength of --selection exponential")
+    train.add_argument("--exploration", type=float,
+                       help="exploration floor c/sqrt(1 + visits of the state) (--credit model)")
+    train.add_argument("--optimism", type=float, help="share of the behaviour given to R-max exploration")
+    train.add_argument("--prior", type=float, help="weight of the base policy in the starting table")
+    train.add_argument("--confidence", type=float, help="select on Q - c * standard error")
+    train.add_argument("--sweeps", type=int, help="policy-evaluation sweeps per update (--credit model)")
     train.add_argument(
         "--stop-at-optimum",
         action="store_const",
@@ -330,6 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
         "'' is the defaults",
     )
     sweep.add_argument("--set", help="overrides applied to every variant, e.g. 'total_frames=1e5'")
+    sweep.add_argument("--algo", action="append", choices=_BASELINES,
+                       help="a baseline run on the same levels and seeds with the family's frame "
+                       "budget, e.g. qlearning, qlearning-b; repeatable")
+    sweep.add_argument("--jobs", type=int, default=1,
+                       help="worker processes, one torch thread each (default 1)")
     sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular")
     sweep.add_argument("--json", action="store_true")
     _add_threads_option(sweep)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-__all__ = ["PAPER_VALUES", "ERPOConfig", "default_config"]
+__all__ = ["PAPER_VALUES", "PRESETS", "ERPOConfig", "default_config"]
 
 
 @dataclass
@@ -38,6 +38,15 @@ class ERPOConfig:
     stop_at_optimum: bool = False
     window: int = 20
     patience: int = 100
+    # credit="model" and what only it reads (docs/algorithm.md): the defaults for every family
+    credit: str = "model"
+    selection: str = "exponential"
+    eta: float = 2.0
+    sweeps: int = 20
+    confidence: float = 2.0
+    optimism: float = 0.5
+    exploration: float = 0.3
+    prior: float = 0.9
 
     def loss_kwargs(self) -> dict:
         """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss` (all but the
@@ -55,6 +64,14 @@ class ERPOConfig:
             "window",
             "patience",
             "episodes_per_batch",
+            "credit",
+            "selection",
+            "eta",
+            "sweeps",
+            "exploration",
+            "optimism",
+            "prior",
+            "confidence",
         )
         return {name: getattr(self, name) for name in names}
 
@@ -74,14 +91,37 @@ PAPER_VALUES: dict[str, dict] = {
     "WallsLava": dict(episodes_per_batch=30, w=0.5, epsilon=0.01, alpha=2.0, nu=0.01),
 }
 PAPER_VALUES["FrozenLakeSlippery"] = PAPER_VALUES["FrozenLake"]
+# The frame budget of each family: twice the paper's ERPO column (FrozenLake 1.25e5,
+# CliffWalking 9e4, Taxi 1e5, DistributionShift 1e4, WallsLava 1e5 timesteps); 2e6 on the
+# slippery lake. Only the budget and the evaluation interval (larger where an exact evaluation
+# costs more than a batch) differ per family beyond the paper's appendix values.
 _FAMILY_DEFAULTS: dict[str, dict] = {
-    "FrozenLake": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
-    "FrozenLakeSlippery": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01),
-    "CliffWalking": dict(PAPER_VALUES["CliffWalking"], eval_interval=10),  # not tuned yet
-    "Taxi": dict(PAPER_VALUES["Taxi"], eval_interval=10),  # not tuned yet
-    "DistributionShift": dict(PAPER_VALUES["DistributionShift"]),  # not tuned yet
-    "WallsLava": dict(PAPER_VALUES["WallsLava"]),  # not tuned yet
+    "FrozenLake": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01, total_frames=250_000),
+    "FrozenLakeSlippery": dict(PAPER_VALUES["FrozenLake"], w=0.3, nu=0.01,
+                               total_frames=2_000_000),
+    "CliffWalking": dict(PAPER_VALUES["CliffWalking"], eval_interval=10, total_frames=180_000),
+    "Taxi": dict(PAPER_VALUES["Taxi"], eval_interval=10, total_frames=200_000),
+    "DistributionShift": dict(PAPER_VALUES["DistributionShift"], total_frames=20_000),
+    "WallsLava": dict(PAPER_VALUES["WallsLava"], total_frames=200_000),
 }
+
+# Named settings of the objective (``erpo train --preset``, ``preset=`` in a sweep variant),
+# applied over a family's defaults. "model" is the default; "episode" is the paper's rule with
+# this project's answers to its open points (the default before credit="model"); "paper" is its
+# literal reading.
+PRESETS: dict[str, dict] = {
+    "model": {},
+    "episode": dict(credit="episode"),
+    "paper": dict(credit="episode", counting="occurrence", alpha_scope="visited", min_prob=0.0,
+                  stopping="paper"),
+}
+
+
+def preset(name: str) -> dict:
+    """The option values of the preset ``name`` (see :data:`PRESETS`)."""
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {', '.join(PRESETS)}, got {name!r}.")
+    return dict(PRESETS[name])
 
 
 def default_config(family: str) -> ERPOConfig:

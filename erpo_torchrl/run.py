@@ -436,11 +436,12 @@ class ERPORun:
                 "optimal_return": evaluation.optimal_return,
                 "base_return": evaluate_policy(self.model, self.pi_star),
                 "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
+                "min_greedy_return": evaluation.min_greedy_return,
             }
         else:
             exact = dict.fromkeys(
                 ("frames_to_converge", "final_return", "greedy_return", "optimal_return",
-                 "base_return", "converged")
+                 "base_return", "converged", "min_greedy_return")
             )
         return {
             "env": self.env_id,
@@ -454,6 +455,7 @@ class ERPORun:
             "optimal_return": exact["optimal_return"],
             "base_return": exact["base_return"],
             "converged": exact["converged"],
+            "min_greedy_return": exact["min_greedy_return"],
             "updates": int(loss.updates),
             "stopped_by": _stopped_by(trainer, loss),
             "gamma": self.spec.gamma if self.spec is not None else loss.gamma,

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import statistics
 from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
 
-from erpo_torchrl.configs import ERPOConfig, default_config
+from erpo_torchrl.configs import ERPOConfig, default_config, preset
 from erpo_torchrl.envs import get_level
 
 __all__ = ["parse_seeds", "parse_variant", "summarise", "sweep"]
@@ -35,9 +37,12 @@ def parse_variant(text: str) -> dict:
     variant = {}
     for item in filter(None, (part.strip() for part in text.split(","))):
         key, sep, value = item.partition("=")
+        if sep and key == "preset":
+            variant.update(preset(value))
+            continue
         if not sep or key not in fields:
             raise ValueError(
-                f"a variant is key=value pairs of {', '.join(fields)}; got {item!r}."
+                f"a variant is key=value pairs of preset, {', '.join(fields)}; got {item!r}."
             )
         variant[key] = casts[fields[key]](value)
     return variant
@@ -59,26 +64,67 @@ def sweep(
     run: Callable[..., dict],
     base: dict | None = None,
     on_result: Callable[[dict], None] | None = None,
+    algos: Iterable[str] = (),
+    jobs: int = 1,
 ) -> list[dict]:
-    """Runs ``run(env_id, seed=..., config=...)`` for every variant, level and seed.
+    """Runs ``run(env_id, seed=..., config=...)`` for every variant, level and seed, and each
+    baseline of ``algos`` (:func:`erpo_torchrl.baselines.train_baseline`) on the same levels and
+    seeds with the family's ERPO frame budget.
 
-    Each variant's overrides apply over the family's default configuration and ``base``.
-    Returns the results, each with its ``variant`` added (and without the policy object).
+    Each variant's overrides apply over the family's default configuration and ``base``. With
+    ``jobs > 1`` the runs go to that many worker processes (one torch thread each); results
+    come back in the order of the runs. Returns the results, each with its ``variant`` added
+    (``{"algo": name}`` for a baseline) and without the policy objects.
     """
-    results = []
-    for variant in variants:
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}.")
+    cells = []
+    for variant in list(variants) + [{"algo": algo} for algo in algos]:
         for env_id in env_ids:
             config: ERPOConfig = default_config(get_level(env_id).family).replace(
                 **(base or {})
-            ).replace(**variant)
+            )
+            if "algo" not in variant:
+                config = config.replace(**variant)
             for seed in seeds:
-                result = run(env_id, seed=seed, config=config)
-                result.pop("policy", None)
-                result["variant"] = dict(variant)
-                results.append(result)
-                if on_result is not None:
-                    on_result(result)
+                cells.append((run, env_id, seed, config, dict(variant)))
+    results = []
+    if jobs == 1:
+        outcomes = map(_run_cell, cells)
+    else:
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_one_thread)
+        outcomes = pool.map(_run_cell, cells)
+    try:
+        for result in outcomes:
+            results.append(result)
+            if on_result is not None:
+                on_result(result)
+    finally:
+        if jobs > 1:
+            pool.shutdown(cancel_futures=True)
     return results
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _run_cell(cell) -> dict:
+    run, env_id, seed, config, variant = cell
+    if "algo" in variant:
+        from erpo_torchrl.baselines import train_baseline
+
+        result = train_baseline(env_id, variant["algo"], seed=seed,
+                                hparams={"total_frames": config.total_frames})
+        result.pop("initial_policy", None)
+    else:
+        result = run(env_id, seed=seed, config=config)
+    result.pop("policy", None)
+    result["variant"] = variant
+    return result
 
 
 def summarise(results: list[dict]) -> list[dict]:

@@ -1,13 +1,22 @@
-"""ERPOLoss: episode assembly across batches, fitness transforms, schedule, stopping, validation."""
+"""ERPOLoss with the paper's episode credit: episode assembly across batches, fitness transforms,
+schedule, stopping, validation. (The default, value credit on the transition model, is tested in
+test_model_credit.py.)"""
+
+from functools import partial
 
 import pytest
 import torch
 from tensordict import TensorDict
 
 from erpo_torchrl.modules import TabularPolicy
-from erpo_torchrl.objectives import ERPOLoss, replicator_update
+from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.objectives import replicator_update
 
 from helpers import batch
+
+
+# the paper's rule: whole-episode returns as the fitness (credit="episode")
+EpisodeCreditLoss = partial(ERPOLoss, credit="episode")
 
 
 def make_policy(n_states=3, n_actions=2, **kwargs):
@@ -18,7 +27,7 @@ def make_policy(n_states=3, n_actions=2, **kwargs):
 
 
 def test_loss_has_no_trainable_parameters_and_returns_metrics_only():
-    loss = ERPOLoss(make_policy())
+    loss = EpisodeCreditLoss(make_policy())
     assert list(loss.parameters()) == []
     out = loss(batch([0, 1], [0, 1], [0.0, 1.0], [False, True], traj_ids=[0, 0]))
     assert not any(key.startswith("loss") for key in out.keys())
@@ -30,7 +39,7 @@ def test_loss_has_no_trainable_parameters_and_returns_metrics_only():
 
 def test_cut_episode_is_carried_over_and_counted_once():
     policy = make_policy()
-    loss = ERPOLoss(policy, alpha=1.0, fitness_transform="none", min_prob=0.0, gamma=0.5)
+    loss = EpisodeCreditLoss(policy, alpha=1.0, fitness_transform="none", min_prob=0.0, gamma=0.5)
     # batch 1: episode 7 ends (state 0, action 0, reward 0), episode 8 is cut after one step
     first = loss(batch([0, 1], [0, 1], [0.0, 0.0], [True, False], traj_ids=[7, 8]))
     assert int(first["episodes"]) == 1
@@ -56,8 +65,8 @@ def test_batch_in_n_by_t_layout_equals_its_flat_version():
                  "terminated": dones.unsqueeze(-1), "truncated": torch.zeros_like(dones).unsqueeze(-1)},
     }, [2, 3])
     a, b = make_policy(), make_policy()
-    ERPOLoss(a, alpha=2.0)(td)
-    ERPOLoss(b, alpha=2.0)(td.reshape(-1))
+    EpisodeCreditLoss(a, alpha=2.0)(td)
+    EpisodeCreditLoss(b, alpha=2.0)(td.reshape(-1))
     torch.testing.assert_close(a.pi_new, b.pi_new)
     assert not torch.equal(a.pi_new, make_policy().pi_new)
 
@@ -73,7 +82,7 @@ def test_without_trajectory_ids_rows_continue_across_batches():
         "next": {"reward": torch.tensor([[[1.0]], [[0.0]]]),
                  "done": torch.tensor([[[True]], [[False]]])},
     }, [2, 1])
-    loss = ERPOLoss(make_policy(), fitness_transform="none", gamma=1.0)
+    loss = EpisodeCreditLoss(make_policy(), fitness_transform="none", gamma=1.0)
     assert int(loss(td1)["episodes"]) == 1  # row 1 ended; row 0 continues
     out = loss(td2)
     assert int(out["episodes"]) == 1 and float(out["fitness_max"]) == 1.0
@@ -81,7 +90,7 @@ def test_without_trajectory_ids_rows_continue_across_batches():
 
 
 def test_update_waits_for_episodes_per_batch():
-    loss = ERPOLoss(make_policy(), episodes_per_batch=2)
+    loss = EpisodeCreditLoss(make_policy(), episodes_per_batch=2)
     out = loss(batch([0], [0], [1.0], [True], traj_ids=[0]))
     assert int(out["episodes"]) == 0 and not bool(out["updated"])
     assert loss.pending_steps == 1 and float(loss.actor_network.w) == 0.0
@@ -91,7 +100,7 @@ def test_update_waits_for_episodes_per_batch():
 
 def test_update_equals_the_functional_rule_on_the_training_batch():
     policy = make_policy()
-    loss = ERPOLoss(policy, alpha=2.0, fitness_transform="none", min_prob=0.0, gamma=1.0)
+    loss = EpisodeCreditLoss(policy, alpha=2.0, fitness_transform="none", min_prob=0.0, gamma=1.0)
     loss(batch([0, 1, 0, 2], [0, 1, 1, 0], [0.0, 3.0, 1.0, 0.0], [False, True, True, True],
                traj_ids=[0, 0, 1, 2]))
     expected, _ = replicator_update(
@@ -104,17 +113,17 @@ def test_update_equals_the_functional_rule_on_the_training_batch():
 def test_negative_rewards_are_shifted_and_refused_untransformed():
     data = batch([0, 0], [0, 1], [-1.0, -3.0], [True, True], traj_ids=[0, 1])
     policy = make_policy()
-    out = ERPOLoss(policy, alpha=1.0, min_prob=0.0)(data)  # shift: fitness [2, 0]
+    out = EpisodeCreditLoss(policy, alpha=1.0, min_prob=0.0)(data)  # shift: fitness [2, 0]
     assert float(out["fitness_min"]) == -3.0
     torch.testing.assert_close(policy.pi_new[0], torch.tensor([1.0, 0.0]))
     with pytest.raises(ValueError, match=r"non-negative returns.*-3"):
-        ERPOLoss(make_policy(), fitness_transform="none")(data)
+        EpisodeCreditLoss(make_policy(), fitness_transform="none")(data)
 
 
 @pytest.mark.parametrize("rewards", [[0.0, 0.0, 0.0], [-2.0, -2.0, -2.0], [-5.0, 0.0, -100.0]])
 def test_rows_stay_distributions_under_zero_and_negative_fitness(rewards):
     policy = make_policy()
-    loss = ERPOLoss(policy, alpha=3.0)
+    loss = EpisodeCreditLoss(policy, alpha=3.0)
     for _ in range(3):
         loss(batch([0, 1, 2], [0, 1, 1], rewards, [True, True, True], traj_ids=[0, 1, 2]))
         loss.pending.empty()
@@ -124,7 +133,7 @@ def test_rows_stay_distributions_under_zero_and_negative_fitness(rewards):
 
 def test_w_decreases_by_nu_and_stops_at_zero():
     policy = make_policy(w=0.12)
-    loss = ERPOLoss(policy, nu=0.05)
+    loss = EpisodeCreditLoss(policy, nu=0.05)
     seen = []
     for i in range(4):
         loss(batch([0], [0], [1.0], [True], traj_ids=[i]))
@@ -133,7 +142,7 @@ def test_w_decreases_by_nu_and_stops_at_zero():
 
 
 def test_paper_stopping_rule_stops_when_w_is_low_and_returns_stall():
-    loss = ERPOLoss(make_policy(w=0.1), nu=0.05, epsilon=0.01, stopping="paper", delta=0.0)
+    loss = EpisodeCreditLoss(make_policy(w=0.1), nu=0.05, epsilon=0.01, stopping="paper", delta=0.0)
     stops = []
     for i, r in enumerate([0.0, 1.0, 1.0, 1.0]):
         loss(batch([0], [0], [r], [True], traj_ids=[i]))
@@ -146,20 +155,20 @@ def test_patience_rule_waits_for_a_stale_moving_average():
     def informative(i):  # one success and one failure: the update changes the table
         return batch([0, 0], [0, 1], [1.0, 0.0], [True, True], traj_ids=[2 * i, 2 * i + 1])
 
-    loss = ERPOLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
+    loss = EpisodeCreditLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
     stops = []
     for i in range(6):
         loss(informative(i))
         stops.append(loss.should_stop)
     assert stops == [False, False, False, True, True, True]
-    never = ERPOLoss(make_policy(w=0.0), stopping="never")
+    never = EpisodeCreditLoss(make_policy(w=0.0), stopping="never")
     for i in range(6):
         never(informative(i))
     assert not never.should_stop
 
 
 def test_patience_rule_keeps_searching_while_batches_teach_nothing():
-    loss = ERPOLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
+    loss = EpisodeCreditLoss(make_policy(w=0.0), stopping="patience", window=2, patience=3, delta=0.0)
     for i in range(20):  # no episode is fitter than another: nothing to learn, nothing stalls
         loss(batch([0, 0], [0, 1], [0.0, 0.0], [True, True], traj_ids=[2 * i, 2 * i + 1]))
     assert not loss.should_stop and int(loss.stale_updates) == 0
@@ -167,7 +176,7 @@ def test_patience_rule_keeps_searching_while_batches_teach_nothing():
 
 def test_update_from_stored_episodes():
     policy = make_policy()
-    loss = ERPOLoss(policy, alpha=1.0, min_prob=0.0)
+    loss = EpisodeCreditLoss(policy, alpha=1.0, min_prob=0.0)
     out = loss.update_from_episodes(
         batch([0, 0], [0, 1], [1.0, 0.0], [True, True], traj_ids=[3, 4])
     )
@@ -196,7 +205,7 @@ def test_update_from_stored_episodes():
 )
 def test_bad_hyperparameters_are_refused_with_the_value_and_the_range(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        ERPOLoss(make_policy(), **kwargs)
+        EpisodeCreditLoss(make_policy(), **kwargs)
 
 
 @pytest.mark.parametrize("w", [-0.1, 1.5])
@@ -208,7 +217,7 @@ def test_w_outside_the_unit_interval_is_refused(w):
 def test_keys_are_configurable():
     policy = TabularPolicy(2, 2, observation_encoding="categorical", action_encoding="categorical",
                            observation_key="obs", action_key="act")
-    loss = ERPOLoss(policy, alpha=1.0, min_prob=0.0)
+    loss = EpisodeCreditLoss(policy, alpha=1.0, min_prob=0.0)
     loss.set_keys(observation="obs", action="act", traj_ids="episode")
     td = batch([0, 0], [0, 1], [1.0, 0.0], [True, True])
     td.rename_key_("observation", "obs")
@@ -219,7 +228,7 @@ def test_keys_are_configurable():
 
 
 def test_carry_over_buffer_grows_and_refuses_beyond_its_limit():
-    loss = ERPOLoss(make_policy(), max_pending_steps=200_000)
+    loss = EpisodeCreditLoss(make_policy(), max_pending_steps=200_000)
     n = 120_000  # more unfinished steps than the initial capacity
     steps = batch([0] * n, [0] * n, [0.0] * n, [False] * n, traj_ids=list(range(n)))
     loss(steps)
@@ -286,8 +295,8 @@ def test_dense_and_sparse_trajectory_ids_give_the_same_updates():
         ([1, 2, 0], [1, 1, 0], [0.0, 0.0, 0.0], [False, False, True], [1, 3, 4]),
         ([2, 0, 1], [0, 0, 1], [1.0, 1.0, 0.0], [True, True, False], [1, 3, 5]),
     ]
-    dense = ERPOLoss(make_policy(), alpha=2.0, min_prob=0.0, gamma=0.5)
-    sparse = ERPOLoss(make_policy(), alpha=2.0, min_prob=0.0, gamma=0.5)
+    dense = EpisodeCreditLoss(make_policy(), alpha=2.0, min_prob=0.0, gamma=0.5)
+    sparse = EpisodeCreditLoss(make_policy(), alpha=2.0, min_prob=0.0, gamma=0.5)
     for states, actions, rewards, dones, ids in batches:
         a = dense(batch(states, actions, rewards, dones, traj_ids=ids))
         b = sparse(batch(states, actions, rewards, dones, traj_ids=[i * 10**12 for i in ids]))
@@ -312,7 +321,7 @@ def test_carry_over_buffer_is_a_replay_buffer_that_logs_nothing():
     logger = logging.getLogger("torchrl")
     logger.addHandler(handler)
     try:
-        loss = ERPOLoss(make_policy(), max_pending_steps=200_000)
+        loss = EpisodeCreditLoss(make_policy(), max_pending_steps=200_000)
         n = 70_000  # more than the initial capacity: the buffer grows once
         for _ in range(2):
             loss(batch([0] * n, [0] * n, [0.0] * n, [False] * n, traj_ids=list(range(n))))
@@ -349,7 +358,7 @@ def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table(
     batches = [b.clone() for b, _ in zip(collector, range(12))]
     collector.shutdown()
     with_ids, without_ids = (
-        ERPOLoss(TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
+        EpisodeCreditLoss(TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
                  episodes_per_batch=episodes_per_batch)
         for _ in range(2)
     )
@@ -373,7 +382,7 @@ def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table(
 
 
 def test_a_change_of_batch_layout_with_steps_carried_over_is_refused():
-    loss = ERPOLoss(make_policy())
+    loss = EpisodeCreditLoss(make_policy())
     rows = TensorDict({
         "observation": torch.zeros(2, 3, dtype=torch.long),
         "action": torch.zeros(2, 3, dtype=torch.long),
@@ -394,7 +403,7 @@ def test_a_change_of_batch_layout_with_steps_carried_over_is_refused():
 
 def test_carried_over_steps_are_written_as_the_replay_buffer_would():
     # the loss writes its buffer's storage by slices; the buffer stays as extend leaves it
-    loss = ERPOLoss(make_policy(), episodes_per_batch=5)
+    loss = EpisodeCreditLoss(make_policy(), episodes_per_batch=5)
     rows = TensorDict({
         "observation": torch.tensor([[0, 1, 2], [2, 1, 0]]),
         "action": torch.tensor([[1, 0, 1], [0, 0, 1]]),

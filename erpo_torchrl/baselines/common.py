@@ -394,6 +394,7 @@ def make_result(
         "optimal_return": evaluation.optimal_return,
         "base_return": evaluate_policy(model, base_policy(env_id)),
         "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
+        "min_greedy_return": evaluation.min_greedy_return,
         "updates": int(updates),
         "stopped_by": "frame budget",
         "gamma": spec.gamma,

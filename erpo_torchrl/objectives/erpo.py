@@ -24,6 +24,13 @@ from torchrl.data import ReplayBuffer, TensorStorage
 from torchrl.objectives import LossModule
 
 from erpo_torchrl.modules.tabular_policy import TabularPolicy
+from erpo_torchrl.objectives.selection import (
+    behaviour_policy,
+    confident_values,
+    exponential_update,
+    ratio_update,
+)
+from erpo_torchrl.objectives.transition_model import TransitionModel
 
 __all__ = ["ERPOLoss", "episode_returns", "replicator_update"]
 
@@ -31,6 +38,8 @@ Counting = Literal["unique", "occurrence"]
 FitnessTransform = Literal["shift", "none"]
 AlphaScope = Literal["informative", "visited"]
 StoppingRule = Literal["patience", "paper", "never"]
+Credit = Literal["episode", "model"]
+Selection = Literal["ratio", "exponential"]
 
 # the per-step view ERPOLoss builds from a batch (ERPOLoss._steps), also the carry-over layout
 _STEP_DTYPES = {
@@ -344,6 +353,14 @@ class ERPOLoss(LossModule):
         patience: int = 100,
         episodes_per_batch: int = 1,
         max_pending_steps: int = 10_000_000,
+        credit: Credit = "model",
+        selection: Selection = "exponential",
+        eta: float = 2.0,
+        sweeps: int = 20,
+        confidence: float = 2.0,
+        optimism: float = 0.5,
+        exploration: float = 0.3,
+        prior: float = 0.9,
     ) -> None:
         if not isinstance(actor_network, TabularPolicy):
             raise TypeError(
@@ -358,6 +375,16 @@ class ERPOLoss(LossModule):
         _check_choice("fitness_transform", fitness_transform, ("shift", "none"))
         _check_choice("alpha_scope", alpha_scope, ("informative", "visited"))
         _check_choice("stopping", stopping, ("patience", "paper", "never"))
+        _check_choice("credit", credit, ("episode", "model"))
+        _check_choice("selection", selection, ("ratio", "exponential"))
+        _check_range("eta", eta, low=0.0, low_open=True)
+        _check_range("exploration", exploration, low=0.0)
+        _check_range("optimism", optimism, low=0.0, high=1.0)
+        self.optimism = float(optimism)
+        _check_range("prior", prior, low=0.0, high=1.0, high_open=True)
+        self.prior = float(prior)
+        _check_range("confidence", confidence, low=0.0)
+        self.confidence = float(confidence)
         _check_range(
             "min_prob", min_prob, low=0.0, high=1.0 / actor_network.n_actions, high_open=True
         )
@@ -366,6 +393,7 @@ class ERPOLoss(LossModule):
             ("patience", patience),
             ("episodes_per_batch", episodes_per_batch),
             ("max_pending_steps", max_pending_steps),
+            ("sweeps", sweeps),
         ):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}.")
@@ -377,6 +405,16 @@ class ERPOLoss(LossModule):
         self.alpha_scope, self.min_prob = alpha_scope, float(min_prob)
         self.stopping, self.window, self.patience = stopping, window, patience
         self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
+        self.credit, self.selection, self.eta, self.sweeps = credit, selection, float(eta), sweeps
+        if credit == "model":
+            n_states, n_actions = actor_network.pi_new.shape
+            self.transitions = TransitionModel(n_states, n_actions)
+            self.register_buffer("state_values", torch.zeros(n_states, dtype=torch.float64))
+            # the policy being improved, before the exploration floor is added for sampling
+            start = prior * actor_network.pi_star + (1 - prior) * actor_network.pi_new
+            self.register_buffer("preference", start.detach().clone())
+            self.register_buffer("optimistic_state_values", torch.zeros(n_states, dtype=torch.float64))
+        self.exploration = float(exploration)
         # steps of episodes not finished yet, in time order per episode
         self.pending = self._pending_buffer(min(max_pending_steps, 1 << 16))
         # stopping-rule state, as buffers so that checkpoints carry it
@@ -631,6 +669,8 @@ class ERPOLoss(LossModule):
         if tensordict.batch_dims == 0:
             raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
         with torch.inference_mode():
+            if self.credit == "model":
+                return self._model_update(tensordict)
             traj = tensordict.get(self.tensor_keys.traj_ids, None)
             if traj is None:
                 finished = self._complete_row_episodes(self._row_streams(tensordict))
@@ -640,6 +680,63 @@ class ERPOLoss(LossModule):
                 w = float(self.actor_network.w)
                 return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
             return self._update(*finished)
+
+    def _model_update(self, batch: TensorDictBase) -> TensorDictBase:
+        """``credit="model"``: the batch's transitions join the empirical model; the improved
+        table's action values on it are the fitness of a replicator step on that table
+        (:attr:`preference`); the collector then samples from it with exploration added
+        (``optimism``, ``exploration``). No episode needs to end."""
+        keys, policy, model = self.tensor_keys, self.actor_network, self.transitions
+        lead = batch.batch_size
+        if batch.get(("next", keys.observation), None) is None:
+            raise KeyError(
+                f"credit='model' needs the next observation of every step, "
+                f"{('next', keys.observation)!r}, which this batch lacks (TorchRL collectors "
+                "write it); credit='episode' needs only rewards and done flags."
+            )
+        with torch.inference_mode(False):  # the model's buffers stay ordinary tensors
+            model.add(
+                states=policy.state_index(batch.get(keys.observation)).reshape(-1),
+                actions=policy.action_index(batch.get(keys.action)).reshape(-1),
+                rewards=_per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(-1),
+                next_states=policy.state_index(batch.get(("next", keys.observation))).reshape(-1),
+                terminated=_per_step(batch.get(("next", keys.terminated)), lead, torch.any)
+                .reshape(-1),
+            )
+        w, target = float(policy.w), self.preference
+        q, known, v = model.action_values(target, self.state_values, gamma=self.gamma,
+                                          sweeps=self.sweeps)
+        self.state_values.copy_(v)
+        selected = q
+        if self.confidence > 0:
+            errors = model.standard_errors(q, v, gamma=self.gamma)
+            selected = confident_values(q, errors, target, confidence=self.confidence)
+        if self.selection == "exponential":
+            new_target, n_pairs = exponential_update(target, selected, known, eta=self.eta,
+                                                     min_prob=self.min_prob)
+        else:
+            new_target, n_pairs = ratio_update(target, selected, known, alpha=self.alpha,
+                                               min_prob=self.min_prob)
+        target.copy_(new_target)
+        explore = None
+        if self.optimism > 0:
+            q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
+                                                   gamma=self.gamma, sweeps=self.sweeps)
+            self.optimistic_state_values.copy_(v_opt)
+            explore = q_opt.argmax(-1)
+        floor = self.min_prob
+        if self.exploration > 0:
+            visits = model.state_visits().unsqueeze(-1)
+            floor = (self.exploration / (1.0 + visits).sqrt()).clamp(self.min_prob,
+                                                                      1.0 / target.shape[-1])
+        new_pi = behaviour_policy(target, explore=explore, optimism=self.optimism, floor=floor)
+        change = (new_pi - policy.pi_new).abs().sum(-1).max().item()
+        policy.pi_new.copy_(new_pi)
+        policy.set_weight(max(w - self.nu, 0.0))
+        self.updates += 1
+        self._step_stopping_rule(v[known.any(-1)].mean().item(), informative=n_pairs > 0)
+        n_done = int(_per_step(batch.get(("next", keys.done)), lead, torch.any).sum())
+        return self._metrics(q[known], n_done, change, w, updated=True, n_pairs=n_pairs)
 
     def update_from_episodes(self, episodes: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on stored, complete episodes (a logged dataset, a replay buffer's

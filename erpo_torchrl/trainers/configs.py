@@ -366,6 +366,14 @@ class ERPOLossConfig(LossConfig):
     window: int | None = None
     patience: int | None = None
     episodes_per_batch: int | None = None
+    credit: str | None = None
+    selection: str | None = None
+    eta: float | None = None
+    sweeps: int | None = None
+    confidence: float | None = None
+    optimism: float | None = None
+    exploration: float | None = None
+    prior: float | None = None
     _partial_: bool = True
     _target_: str = f"{_MODULE}.make_erpo_loss"
 

@@ -88,6 +88,12 @@ class ExactEvaluation(TrainerHookBase):
         self.history.append(record)
         return record
 
+    @property
+    def min_greedy_return(self) -> float | None:
+        """The lowest greedy return of every evaluation so far (``None`` before the first): on a
+        level where the base policy is still optimal, the harm a run did on its way."""
+        return min((r["greedy_return"] for r in self.history), default=None)
+
     def __call__(self, batch: Any = None) -> dict[str, float] | None:
         self._calls += 1
         if self._calls % self.interval:

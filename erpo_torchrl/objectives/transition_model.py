@@ -1,0 +1,208 @@
+"""The fitness of ERPO's ``credit="model"``: action values of the training policy, estimated on an
+empirical model of every transition seen so far.
+
+The paper's fitness of a pair ``(s, a)`` is the mean return of the batch's episodes that contain
+it: a Monte-Carlo estimate of how well the population does after playing ``a`` in ``s``. The same
+quantity, ``Q^pi(s, a)`` of the policy ``pi`` being played, can be estimated with much less
+variance from the transitions themselves: count every observed ``(s, a, s')``, average its rewards
+and how often it ended the episode, and evaluate ``pi`` on that empirical model (a few sweeps of
+the Bellman expectation backup per update, started from the last update's values). Every batch is
+reused, credit reaches a pair through the values of the states after it instead of a whole
+episode's luck, and an episode need not end for its steps to count.
+
+Pairs never tried have no estimate: they take the value ``V(s)`` of their state (no selection
+pressure either way); a state never acted from is worth 0.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["TransitionModel"]
+
+
+class TransitionModel(nn.Module):
+    """Running counts of observed transitions of a finite MDP, and policy evaluation on them.
+
+    The distinct transitions ``(s, a, s')`` are kept as sorted keys ``(s * A + a) * S + s'``
+    with their count, the sum of their rewards and the number of times they ended the episode
+    (``terminated``, not a time-limit truncation: a truncated step's successor is bootstrapped).
+    Everything is a buffer, so a checkpoint carries the model.
+
+    Args:
+        n_states (int): number of states ``S``.
+        n_actions (int): number of actions ``A``.
+
+    Examples:
+        >>> import torch
+        >>> from erpo_torchrl.objectives.transition_model import TransitionModel
+        >>> model = TransitionModel(2, 2)
+        >>> model.add(states=torch.tensor([0, 0]), actions=torch.tensor([0, 1]),
+        ...           rewards=torch.tensor([0.0, 1.0]), next_states=torch.tensor([0, 1]),
+        ...           terminated=torch.tensor([False, True]))
+        >>> pi = torch.full((2, 2), 0.5)
+        >>> q, known, v = model.action_values(pi, torch.zeros(2), gamma=0.5, sweeps=50)
+        >>> [round(x, 4) for x in q[0].tolist()], known[0].tolist()
+        ([0.3333, 1.0], [True, True])
+    """
+
+    def __init__(self, n_states: int, n_actions: int) -> None:
+        super().__init__()
+        self.n_states, self.n_actions = int(n_states), int(n_actions)
+        for name, dtype in (("keys", torch.long), ("count", torch.float64),
+                            ("reward_sum", torch.float64), ("terminal_count", torch.float64)):
+            self.register_buffer(name, torch.zeros(0, dtype=dtype))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # the buffers grow with every new transition: take the saved ones' sizes first
+        for name in ("keys", "count", "reward_sum", "terminal_count"):
+            saved = state_dict.get(prefix + name)
+            if saved is not None and saved.shape != getattr(self, name).shape:
+                setattr(self, name, torch.empty_like(saved, device=getattr(self, name).device))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    @property
+    def n_transitions(self) -> int:
+        """Number of distinct ``(s, a, s')`` observed."""
+        return self.keys.numel()
+
+    def state_visits(self) -> torch.Tensor:
+        """``[S]`` number of steps taken from each state."""
+        visits = torch.zeros(self.n_states, dtype=torch.float64, device=self.keys.device)
+        return visits.index_add_(0, self.keys // (self.n_states * self.n_actions), self.count)
+
+    def add(
+        self,
+        *,
+        states: torch.Tensor,
+        actions: torch.Tensor,
+        rewards: torch.Tensor,
+        next_states: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> None:
+        """Counts a batch of transitions (``[M]`` tensors each)."""
+        S, A = self.n_states, self.n_actions
+        device = self.keys.device
+        new = ((states.long() * A + actions.long()) * S + next_states.long()).to(device)
+        keys, inverse = torch.unique(torch.cat([self.keys, new]), return_inverse=True)
+        n_old = self.keys.numel()
+
+        def merged(old: torch.Tensor, added: torch.Tensor) -> torch.Tensor:
+            out = torch.zeros(keys.numel(), dtype=torch.float64, device=device)
+            out.index_add_(0, inverse[:n_old], old)
+            return out.index_add_(0, inverse[n_old:], added.to(device, torch.float64))
+
+        ones = torch.ones(new.numel(), dtype=torch.float64, device=device)
+        self.count = merged(self.count, ones)
+        self.reward_sum = merged(self.reward_sum, rewards.reshape(-1))
+        self.terminal_count = merged(self.terminal_count, terminated.reshape(-1).double())
+        self.keys = keys
+
+    def _expected(self):
+        """Per pair: expected reward ``[S * A]``, and per distinct transition its pair, its
+        successor and the discounted weight of the successor's value (before ``gamma``)."""
+        S, A = self.n_states, self.n_actions
+        pair = self.keys // S
+        successor = self.keys % S
+        tries = torch.zeros(S * A, dtype=torch.float64, device=pair.device)
+        tries.index_add_(0, pair, self.count)
+        reward = torch.zeros_like(tries).index_add_(0, pair, self.reward_sum / tries[pair])
+        weight = self.count / tries[pair] * (1.0 - self.terminal_count / self.count)
+        return reward, pair, successor, weight, (tries > 0).view(S, A)
+
+    def action_values(
+        self, pi: torch.Tensor, values: torch.Tensor, *, gamma: float, sweeps: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``Q^pi`` on the empirical model, after ``sweeps`` Bellman expectation backups.
+
+        Args:
+            pi: ``[S, A]`` the policy to evaluate.
+            values: ``[S]`` the state values to start from (the last update's, or zeros).
+            gamma: the discount.
+            sweeps: number of backups.
+
+        Returns:
+            ``Q`` (``[S, A]``, float64; a pair never tried reads its state's value), the mask of
+            pairs tried (``[S, A]``), and the state values ``V`` (``[S]``) that ``Q`` was backed
+            up from.
+        """
+        S, A = self.n_states, self.n_actions
+        reward, pair, successor, weight, known = self._expected()
+        weight = gamma * weight
+        # the policy over the tried actions of each state (untried ones take V(s))
+        pi_known = pi.double() * known
+        mass = pi_known.sum(-1, keepdim=True)
+        pi_known = torch.where(mass > 0, pi_known / mass.clamp_min(1e-300), 0.0)
+        # a state never acted from is worth the least of the states acted from: the values
+        # are those of the known model, and an unexplored state promises nothing there
+        acted = known.any(-1)
+        v = values.double().clone()
+        q = reward.view(S, A)
+        for _ in range(sweeps):
+            q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
+            v = (pi_known * q).sum(-1)
+            if acted.any():
+                v = torch.where(acted, v, v[acted].min())
+        return torch.where(known, q, v.unsqueeze(-1)), known, v
+
+    def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float) -> torch.Tensor:
+        """``[S, A]`` standard error of each tried pair's value estimate: the spread of its
+        one-step targets ``r + gamma * V(s')`` over its observed successors, over the square root
+        of its number of tries (0 under deterministic dynamics, whatever the number of tries)."""
+        S, A = self.n_states, self.n_actions
+        pair = self.keys // S
+        successor = self.keys % S
+        tries = torch.zeros(S * A, dtype=torch.float64, device=pair.device)
+        tries.index_add_(0, pair, self.count)
+        target = self.reward_sum / self.count
+        target = target + gamma * (1.0 - self.terminal_count / self.count) * values.double()[successor]
+        deviation = (target - q.reshape(-1)[pair]) ** 2 * self.count
+        squares = torch.zeros_like(tries).index_add_(0, pair, deviation)
+        # a pair tried once or twice shows little or no spread even where the dynamics are
+        # noisy: its variance is at least the pooled variance of all pairs (0 where every pair
+        # has one successor, so deterministic dynamics are never penalised)
+        # pooled over the pairs whose targets do vary (pairs whose successors are all worth
+        # the same, e.g. far from any reward so far, would dilute it)
+        # Noise grows with the values at stake (near a reward), so the pooled variance is also
+        # taken relative to the square of each pair's value.
+        noisy = (tries > 1) & (squares > 0)
+        own = squares / (tries - 1).clamp_min(1)
+        value2 = q.reshape(-1) ** 2
+        if noisy.any():
+            dof = (tries[noisy] - 1).sum()
+            pooled = squares[noisy].sum() / dof
+            relative = (squares[noisy] / value2[noisy].clamp_min(1e-300)).sum() / dof
+            relative = torch.where(torch.isfinite(relative), relative, 0.0)
+            variance = torch.maximum(own, torch.maximum(pooled, relative * value2))
+        else:
+            variance = own
+        return (variance / tries.clamp_min(1)).sqrt().view(S, A)
+
+    def optimistic_values(
+        self, values: torch.Tensor, *, gamma: float, sweeps: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Optimal action values of the empirical model in which every untried pair, and every
+        state never acted from, is worth more than anything known (R-max): above the largest
+        reward seen paid at once and the episode over, or paid forever, whichever is worth more.
+
+        Returns:
+            ``Q`` (``[S, A]``) and ``V = max_a Q`` (``[S]``) after ``sweeps`` backups from
+            ``values``.
+        """
+        S, A = self.n_states, self.n_actions
+        reward, pair, successor, weight, known = self._expected()
+        weight = gamma * weight
+        r_max = (self.reward_sum / self.count).max() if self.count.numel() else reward.new_zeros(())
+        bound = torch.maximum(r_max, r_max / (1.0 - gamma)) if gamma < 1 else r_max
+        # strictly above every value of the known model, also before any reward has been seen
+        # (sparse rewards): the optimistic greedy policy heads for the nearest untried pair
+        v_max = bound + bound.abs() + 1.0
+        acted = known.any(-1)
+        v = torch.where(acted, values.double(), v_max)
+        q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward.device)
+        for _ in range(sweeps):
+            q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
+            q = torch.where(known, q, v_max)
+            v = torch.where(acted, q.amax(-1), v_max)
+        return q, v

@@ -1,0 +1,250 @@
+"""ERPOLoss's default credit: action values on the empirical transition model, selected on with
+the exponential replicator step; every piece pinned to values computed by hand."""
+
+import math
+import re
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.objectives.selection import (
+    behaviour_policy,
+    confident_values,
+    exponential_update,
+    ratio_update,
+)
+from erpo_torchrl.objectives.transition_model import TransitionModel
+
+F64 = torch.float64
+
+
+def add(model, steps):
+    """Adds ``(s, a, r, s', terminated)`` tuples to a TransitionModel."""
+    s, a, r, n, t = zip(*steps)
+    model.add(states=torch.tensor(s), actions=torch.tensor(a), rewards=torch.tensor(r),
+              next_states=torch.tensor(n), terminated=torch.tensor(t))
+
+
+def transitions_batch(steps, traj_ids=None):
+    """A flat collector-like batch of ``(s, a, r, s', terminated)`` steps."""
+    s, a, r, n, t = zip(*steps)
+    done = torch.tensor(t).unsqueeze(-1)
+    td = TensorDict(
+        {
+            "observation": torch.tensor(s),
+            "action": torch.tensor(a),
+            "next": {"observation": torch.tensor(n),
+                     "reward": torch.tensor(r, dtype=torch.float32).unsqueeze(-1),
+                     "done": done, "terminated": done, "truncated": torch.zeros_like(done)},
+        },
+        [len(s)],
+    )
+    if traj_ids is not None:
+        td["collector", "traj_ids"] = torch.tensor(traj_ids)
+    return td
+
+
+# state 0: action 0 stays (reward 0, twice), action 1 pays 1 and ends; state 1 is never acted from
+STEPS = [(0, 0, 0.0, 0, False), (0, 0, 0.0, 0, False), (0, 1, 1.0, 1, True)]
+
+
+def test_policy_evaluation_on_the_counted_model():
+    model = TransitionModel(2, 2)
+    add(model, STEPS)
+    assert model.n_transitions == 2
+    assert model.count.tolist() == [2.0, 1.0] and model.terminal_count.tolist() == [0.0, 1.0]
+    q, known, v = model.action_values(torch.full((2, 2), 0.5), torch.zeros(2), gamma=0.5,
+                                      sweeps=80)
+    # V(0) = (0.5 * V(0) * 0.5 + 1 * 0.5)  ->  V(0) = 2/3, Q(0, 0) = 0.5 * V(0) = 1/3
+    torch.testing.assert_close(q[0], torch.tensor([1 / 3, 1.0], dtype=F64))
+    assert known.tolist() == [[True, True], [False, False]]
+    # a state never acted from is worth the least of the states acted from
+    assert v[1].item() == pytest.approx(2 / 3) and q[1].tolist() == pytest.approx([2 / 3, 2 / 3])
+    assert model.state_visits().tolist() == [3.0, 0.0]
+
+
+def test_untried_actions_take_their_states_value_under_the_tried_ones():
+    model = TransitionModel(1, 3)
+    add(model, [(0, 1, 1.0, 0, True), (0, 2, 0.0, 0, True)])
+    q, known, _ = model.action_values(torch.tensor([[0.6, 0.2, 0.2]]), torch.zeros(1),
+                                      gamma=0.9, sweeps=3)
+    # V = (0.2 * 1 + 0.2 * 0) / 0.4 over the tried actions
+    assert q[0].tolist() == pytest.approx([0.5, 1.0, 0.0])
+    assert known[0].tolist() == [False, True, True]
+
+
+def test_standard_errors_are_zero_under_deterministic_dynamics():
+    model = TransitionModel(2, 2)
+    add(model, STEPS * 5)
+    q, _, v = model.action_values(torch.full((2, 2), 0.5), torch.zeros(2), gamma=0.5, sweeps=80)
+    assert model.standard_errors(q, v, gamma=0.5).abs().max().item() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_standard_errors_of_a_noisy_pair_and_of_a_pair_tried_once():
+    model = TransitionModel(3, 1)
+    # (0, 0) pays 1 once and 0 three times, always ending: Q = 0.25, targets 1, 0, 0, 0
+    add(model, [(0, 0, 1.0, 1, True)] + [(0, 0, 0.0, 2, True)] * 3 + [(1, 0, 0.0, 2, True)])
+    q, _, v = model.action_values(torch.ones(3, 1), torch.zeros(3), gamma=0.9, sweeps=2)
+    se = model.standard_errors(q, v, gamma=0.9)
+    # squares 0.75**2 + 3 * 0.25**2 = 0.75, variance 0.75 / 3 = 0.25, over 4 tries: se = 0.25
+    assert se[0, 0].item() == pytest.approx(0.25)
+    # (1, 0) was tried once, so it shows no spread: it takes the pooled variance 0.25 (and its
+    # relative form, 4 * Q^2, is 0 at Q = 0), over 1 try
+    assert se[1, 0].item() == pytest.approx(0.5)
+
+
+def test_optimistic_values_make_every_untried_pair_worth_more_than_anything_known():
+    model = TransitionModel(2, 2)
+    add(model, [(0, 0, -1.0, 0, False)])
+    q, v = model.optimistic_values(torch.zeros(2), gamma=0.5, sweeps=40)
+    # largest reward -1: paid once (-1) or forever (-2), so the bound is -1 and V_max = 1;
+    # Q(0, 0) = -1 + 0.5 * max(Q(0, 0), 1) = -0.5
+    torch.testing.assert_close(q, torch.tensor([[-0.5, 1.0], [1.0, 1.0]], dtype=F64))
+    assert v.tolist() == pytest.approx([1.0, 1.0])
+
+
+def test_exponential_update_normalises_by_the_regret():
+    pi = torch.tensor([[0.5, 0.5], [0.5, 0.5]])
+    q = torch.tensor([[1.0, 0.99], [200.0, 100.0]], dtype=F64)
+    new, n = exponential_update(pi, q, torch.ones(2, 2, dtype=torch.bool), eta=1.0)
+    # a 1% difference and a 100% one move the table the same: e / (e + 1/e) on the better
+    expected = math.e / (math.e + 1 / math.e)
+    torch.testing.assert_close(new, torch.tensor([[expected, 1 - expected]] * 2))
+    assert n == 4
+
+
+def test_exponential_update_keeps_a_favoured_untried_action_at_the_pace_of_the_best():
+    pi = torch.tensor([[0.6, 0.2, 0.2]])
+    q = torch.tensor([[0.5, 1.0, 0.0]], dtype=F64)  # action 0 untried: V(s) of the tried ones
+    new, n = exponential_update(pi, q, torch.tensor([[False, True, True]]), eta=1.0)
+    # V = 0.5, regret 0.5: advantages +1 (action 1), -1 (action 2), +1 (action 0: favoured)
+    weights = [0.6 * math.e, 0.2 * math.e, 0.2 / math.e]
+    assert new[0].tolist() == pytest.approx([x / sum(weights) for x in weights], rel=1e-6)
+    assert n == 2
+
+
+def test_exponential_update_leaves_rows_without_regret_and_floors_the_others():
+    pi = torch.tensor([[0.5, 0.5], [0.5, 0.5], [0.5, 0.5]])
+    q = torch.tensor([[1.0, 1.0], [1.0, 0.0], [0.0, 0.0]], dtype=F64)
+    known = torch.tensor([[True, True], [True, True], [False, False]])
+    new, n = exponential_update(pi, q, known, eta=50.0, min_prob=0.01)
+    assert new[0].tolist() == [0.5, 0.5] and new[2].tolist() == [0.5, 0.5]
+    assert new[1].tolist() == pytest.approx([1 / 1.01, 0.01 / 1.01], rel=1e-6)
+    assert n == 2
+
+
+def test_ratio_update_on_values_is_the_papers_rule():
+    pi = torch.tensor([[0.5, 0.5], [0.25, 0.75]])
+    q = torch.tensor([[3.0, 1.0], [2.0, 3.0]], dtype=F64)
+    new, n = ratio_update(pi, q, torch.ones(2, 2, dtype=torch.bool), alpha=2.0)
+    # shifted fitness (lowest value 1): [2, 0] and [1, 2]; row 1: 0.25 * 1 and 0.75 * 2, normalised
+    assert new[0].tolist() == [1.0, 0.0]
+    assert new[1].tolist() == pytest.approx([0.25 / 1.75, 1.5 / 1.75])
+    assert n == 4
+
+
+def test_confident_values_give_the_incumbent_the_benefit_of_the_doubt():
+    q = torch.tensor([[1.0, 1.25, 0.5]], dtype=F64)
+    se = torch.tensor([[0.25, 0.25, 0.0]], dtype=F64)
+    out = confident_values(q, se, torch.tensor([[0.8, 0.1, 0.1]]), confidence=2.0)
+    assert out.tolist() == [[1.5, 0.75, 0.5]]
+
+
+def test_behaviour_policy_explores_without_changing_the_greedy_action():
+    target = torch.tensor([[0.5, 0.4, 0.1], [0.1, 0.1, 0.8], [0.5, 0.5, 0.0]])
+    out = behaviour_policy(target, explore=torch.tensor([1, 2, 1]), optimism=0.5, floor=0.05)
+    assert out.argmax(-1).tolist()[:2] == [0, 2]
+    # row 0: 0.5 * target + 0.5 on action 1 = [0.25, 0.7, 0.05], action 1 capped below action 0
+    assert out[0, 1].item() / out[0, 0].item() == pytest.approx(1 - 1e-6)
+    # row 1: the explore action is the greedy one: [0.05, 0.05, 0.9]
+    assert out[1].tolist() == pytest.approx([0.05, 0.05, 0.9])
+    # row 2: tied in the target, both may stay tied; the floor lifts the third action
+    assert out[2].tolist() == pytest.approx([0.25 / 1.05, 0.75 / 1.05, 0.05 / 1.05])
+    torch.testing.assert_close(out.sum(-1), torch.ones(3))
+
+
+def plain_loss(policy, **kwargs):
+    """Model credit with the selection step alone (no confidence, exploration or prior)."""
+    options = dict(confidence=0.0, optimism=0.0, exploration=0.0, prior=0.0, min_prob=0.0,
+                   eta=1.0, gamma=0.5, sweeps=80, nu=0.1)
+    return ERPOLoss(policy, **{**options, **kwargs})
+
+
+def make_policy(**kwargs):
+    return TabularPolicy(2, 2, observation_encoding="categorical", action_encoding="categorical",
+                         **kwargs)
+
+
+def test_one_model_credit_update_on_a_fixed_batch():
+    policy = make_policy(w=0.3)
+    loss = plain_loss(policy)
+    out = loss(transitions_batch(STEPS))
+    # Q(0, .) = [1/3, 1], V = 2/3, regret 1/3: advantages -1 and +1 from a uniform row
+    expected = [math.exp(-1) / (math.exp(-1) + math.e), math.e / (math.exp(-1) + math.e)]
+    assert loss.preference[0].tolist() == pytest.approx(expected)
+    assert loss.preference[1].tolist() == [0.5, 0.5]  # never acted from: unchanged
+    assert policy.pi_new[0].tolist() == pytest.approx(expected)
+    assert float(policy.w) == pytest.approx(0.2)
+    assert int(out["pairs_updated"]) == 2 and int(out["episodes"]) == 1
+    assert out["fitness_max"].item() == pytest.approx(1.0)
+    assert loss.state_values[0].item() == pytest.approx(2 / 3)
+
+
+def test_the_prior_starts_the_table_near_the_base_policy():
+    pi_star = torch.tensor([[0.0, 1.0], [1.0, 0.0]])
+    loss = ERPOLoss(make_policy(pi_star=pi_star, w=0.3), prior=0.9)
+    torch.testing.assert_close(loss.preference, torch.tensor([[0.05, 0.95], [0.95, 0.05]]))
+
+
+def test_trajectory_ids_and_row_layout_give_the_same_table():
+    steps = [(0, 0, 0.0, 0, False), (0, 1, 1.0, 1, True), (0, 0, 0.0, 0, False),
+             (0, 0, 0.0, 0, False)]
+    with_ids, rows = (ERPOLoss(make_policy(w=0.5)) for _ in range(2))
+    torch.manual_seed(0)
+    with_ids(transitions_batch(steps, traj_ids=[0, 0, 1, 1]))
+    rows(transitions_batch(steps).reshape(2, 2))
+    torch.testing.assert_close(with_ids.actor_network.pi_new, rows.actor_network.pi_new)
+    torch.testing.assert_close(with_ids.preference, rows.preference)
+
+
+def test_the_model_and_the_table_survive_a_state_dict_round_trip():
+    first = ERPOLoss(make_policy(w=0.5))
+    first(transitions_batch(STEPS))
+    second = ERPOLoss(make_policy(w=0.5))
+    second.load_state_dict(first.state_dict())
+    for name in ("keys", "count", "reward_sum", "terminal_count"):
+        torch.testing.assert_close(getattr(second.transitions, name),
+                                   getattr(first.transitions, name))
+    torch.testing.assert_close(second.preference, first.preference)
+    torch.testing.assert_close(second.state_values, first.state_values)
+    second(transitions_batch(STEPS))  # and training goes on from there
+    assert second.transitions.count.tolist() == [4.0, 2.0]
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(credit="returns"),
+         re.escape("credit must be one of ('episode', 'model'), got 'returns'")),
+        (dict(selection="softmax"), re.escape("selection must be one of ('ratio', 'exponential')")),
+        (dict(eta=0.0), r"eta must be in \(0, inf\), got 0.0"),
+        (dict(confidence=-1.0), r"confidence must be in \[0, inf\), got -1.0"),
+        (dict(optimism=1.5), r"optimism must be in \[0, 1\], got 1.5"),
+        (dict(exploration=-0.1), r"exploration must be in \[0, inf\), got -0.1"),
+        (dict(prior=1.0), r"prior must be in \[0, 1\), got 1.0"),
+        (dict(sweeps=0), "sweeps must be a positive integer, got 0"),
+    ],
+)
+def test_model_credit_options_are_validated(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ERPOLoss(make_policy(), **kwargs)
+
+
+def test_model_credit_needs_the_next_observation():
+    data = transitions_batch(STEPS)
+    del data["next", "observation"]
+    with pytest.raises(KeyError, match=r"credit='model' needs the next observation"):
+        ERPOLoss(make_policy())(data)
