@@ -156,14 +156,10 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     return 0
 
 
-def _variant_name(variant: dict) -> str:
-    return ", ".join(f"{k}={v}" for k, v in variant.items()) or "defaults"
-
-
 def _sweep(args: argparse.Namespace) -> int:
     from erpo_torchrl.envs import get_level
     from erpo_torchrl.run import adapt
-    from erpo_torchrl.sweep import parse_seeds, parse_variant, summarise, sweep
+    from erpo_torchrl.sweep import label, parse_seeds, parse_variant, summarise, sweep
 
     try:
         seeds = parse_seeds(args.seeds)
@@ -180,7 +176,7 @@ def _sweep(args: argparse.Namespace) -> int:
             return
         ftc = result["frames_to_converge"]
         print(
-            f"{result['env']} seed {result['seed']} [{_variant_name(result['variant'])}]: "
+            f"{result['env']} seed {result['seed']} [{label(result['variant'])}]: "
             f"{'converged' if result['converged'] else 'not converged'} at "
             f"{ftc if ftc is not None else '-'} frames, greedy {result['greedy_return']:.4f} "
             f"/ V* {result['optimal_return']:.4f}, {result['wall_s']:.1f} s",
@@ -196,15 +192,20 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"erpo sweep: {err}", file=sys.stderr)
         return 2
     rows = summarise(results)
+    levels = summarise(results, by_level=True)
     if args.json:
-        print(json.dumps({"runs": results, "summary": rows}))
-    else:
-        print("\nvariant | converged/runs | median frames to converge | max | median wall s")
-        for row in rows:
+        print(json.dumps({"runs": results, "summary": rows, "levels": levels}))
+        return 0
+    header = ("converged (1%)/runs | within 2% | below base at some evaluation | "
+              "median frames to converge | max | median wall s")
+    for title, table in (("level | variant", levels), ("variant", rows)):
+        print(f"\n{title} | {header}")
+        for row in table:
             print(
-                f"{row['variant']} | {row['converged']}/{row['runs']} | "
-                f"{row['median_frames_to_converge']} | {row['max_frames_to_converge']} | "
-                f"{row['median_wall_s']}"
+                (f"{row['env']} | " if "env" in row else "")
+                + f"{row['variant']} | {row['converged']}/{row['runs']} | {row['within_2pct']} | "
+                f"{row['below_base']} | {row['median_frames_to_converge']} | "
+                f"{row['max_frames_to_converge']} | {row['median_wall_s']}"
             )
     return 0
 

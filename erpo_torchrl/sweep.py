@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 from erpo_torchrl.configs import ERPOConfig, default_config, preset
 from erpo_torchrl.envs import get_level
 
-__all__ = ["parse_seeds", "parse_variant", "summarise", "sweep"]
+__all__ = ["label", "parse_seeds", "parse_variant", "summarise", "sweep"]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -127,26 +127,46 @@ def _run_cell(cell) -> dict:
     return result
 
 
-def summarise(results: list[dict]) -> list[dict]:
-    """One row per variant: runs, converged runs, median and max frames to converge (over the
-    converged runs), median wall time."""
+def summarise(results: list[dict], *, by_level: bool = False) -> list[dict]:
+    """One row per variant (per variant and level with ``by_level``): runs, converged runs
+    (greedy return within 1% of ``|V*|``), runs within 2%, runs whose greedy return fell below
+    the base policy's at some evaluation, median and max frames to converge (over the converged
+    runs), median wall time."""
     rows = []
     keys = []
     for result in results:
-        key = tuple(sorted(result["variant"].items()))
+        key = (label(result["variant"]), result["env"] if by_level else None)
         if key not in keys:
             keys.append(key)
-    for key in keys:
-        group = [r for r in results if tuple(sorted(r["variant"].items())) == key]
+    for name, env in keys:
+        group = [r for r in results
+                 if label(r["variant"]) == name and (env is None or r["env"] == env)]
         frames = [r["frames_to_converge"] for r in group if r["converged"]]
+        row = {"variant": name}
+        if env is not None:
+            row["env"] = env
         rows.append(
-            {
-                "variant": ", ".join(f"{k}={v}" for k, v in key) or "defaults",
+            row
+            | {
                 "runs": len(group),
                 "converged": len(frames),
+                "within_2pct": sum(
+                    abs(r["greedy_return"] - r["optimal_return"]) <= 0.02 * abs(r["optimal_return"])
+                    for r in group
+                ),
+                "below_base": sum(
+                    r.get("min_greedy_return") is not None
+                    and r["min_greedy_return"] < r["base_return"] - 1e-9
+                    for r in group
+                ),
                 "median_frames_to_converge": statistics.median(frames) if frames else None,
                 "max_frames_to_converge": max(frames) if frames else None,
                 "median_wall_s": round(statistics.median(r["wall_s"] for r in group), 3),
             }
         )
     return rows
+
+
+def label(variant: dict) -> str:
+    """The name of a variant in a summary: its overrides, ``algo=<name>`` for a baseline."""
+    return ", ".join(f"{k}={v}" for k, v in sorted(variant.items())) or "defaults"

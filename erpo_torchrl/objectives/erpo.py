@@ -241,7 +241,19 @@ def _replicator_update_on_keys(
 class ERPOLoss(LossModule):
     """Evolutionary Robust Policy Optimization as a loss-free TorchRL objective.
 
-    Each call consumes one collector batch: steps of episodes that end in it (``("next", done)``)
+    Each call consumes one collector batch and updates ``actor_network.pi_new`` in place with a
+    replicator step. Two fitness estimates (``credit``) are implemented:
+
+    - ``"model"`` (the default): every step ``(s, a, r, s')`` of the batch is counted into an
+      empirical model of the environment (:class:`~erpo_torchrl.objectives.transition_model.
+      TransitionModel`, all batches so far); the fitness of a pair is its action value under
+      the improved table (:attr:`preference`) on that model, and the exponential replicator step
+      (:func:`~erpo_torchrl.objectives.selection.exponential_update`) improves the table; the
+      collector then samples from it with exploration added (``optimism``, ``exploration``). No
+      episode needs to end; the batch must hold ``("next", observation)``.
+    - ``"episode"``: the paper's Algorithm 1, described next.
+
+    With ``credit="episode"``, steps of episodes that end in the batch (``("next", done)``)
     are grouped into episodes (with the steps of the same episodes carried over from earlier
     batches), their fitness computed, and ``actor_network.pi_new`` updated in place with the
     replicator rule of Algorithm 1. Steps of episodes not finished yet are kept in a TorchRL
@@ -287,6 +299,26 @@ class ERPOLoss(LossModule):
             (the paper's episodes per batch); until then they are carried over. Default: 1.
         max_pending_steps (int): most steps of unfinished episodes the carry-over buffer may hold
             (it grows up to this as needed). Default: 10,000,000.
+        credit ("model" or "episode"): the fitness of a pair: its action value on the empirical
+            transition model, or the mean return of the episodes containing it. ``alpha``,
+            ``counting``, ``fitness_transform``, ``alpha_scope``, ``episodes_per_batch`` and
+            ``max_pending_steps`` apply to ``"episode"`` only (and ``alpha`` to
+            ``selection="ratio"``); the options below to ``"model"`` only. Default: ``"model"``.
+        selection ("exponential" or "ratio"): the step on the values: ``pi * exp(eta * A / regret)``
+            (:func:`~erpo_torchrl.objectives.selection.exponential_update`), or the paper's
+            ``pi * alpha * f(s, a) / f(s)`` on shifted values. Default: ``"exponential"``.
+        eta (float): selection strength of the exponential step, > 0. Default: 2.
+        sweeps (int): Bellman backups per update of each value estimate (warm-started from the
+            last update's), >= 1. Default: 20.
+        confidence (float): select on confidence bounds ``Q -/+ confidence * standard error``
+            (:func:`~erpo_torchrl.objectives.selection.confident_values`), >= 0; 0 selects on
+            ``Q``. Default: 2.
+        optimism (float): share of the sampling given to the action of an optimistic (R-max)
+            planner on the model, which heads for untried pairs, in ``[0, 1]``. Default: 0.5.
+        exploration (float): ``c`` of the sampling floor ``c / sqrt(1 + visits of the state)`` of
+            every action, >= 0. Default: 0.3.
+        prior (float): weight of ``pi_star`` in the table the improvement starts from (the rest
+            is ``pi_new``), in ``[0, 1)``. Default: 0.9.
 
     Examples:
         >>> import torch
@@ -295,7 +327,8 @@ class ERPOLoss(LossModule):
         >>> from erpo_torchrl.objectives import ERPOLoss
         >>> policy = TabularPolicy(2, 2, observation_encoding="categorical",
         ...                        action_encoding="categorical")
-        >>> loss = ERPOLoss(policy, alpha=1.0, fitness_transform="none", min_prob=0.0)
+        >>> loss = ERPOLoss(policy, credit="episode", alpha=1.0, fitness_transform="none",
+        ...                 min_prob=0.0)
         >>> batch = TensorDict({  # two one-step episodes from state 0: action 1 pays, action 0 not
         ...     "observation": torch.tensor([0, 0]), "action": torch.tensor([0, 1]),
         ...     ("collector", "traj_ids"): torch.tensor([0, 1]),
@@ -307,6 +340,14 @@ class ERPOLoss(LossModule):
         tensor([0., 1.])
         >>> int(metrics["episodes"]), int(metrics["pairs_updated"])
         (2, 2)
+        >>> # the default credit reads the same steps as transitions, with their next states
+        >>> batch["next", "observation"] = torch.tensor([1, 1])
+        >>> table = TabularPolicy(2, 2, observation_encoding="categorical",
+        ...                       action_encoding="categorical")
+        >>> model_loss = ERPOLoss(table)
+        >>> _ = model_loss(batch)
+        >>> [round(p, 4) for p in model_loss.preference[0].tolist()]  # exp(-2) : exp(2)
+        [0.018, 0.982]
     """
 
     @dataclass
