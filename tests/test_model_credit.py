@@ -248,3 +248,19 @@ def test_model_credit_needs_the_next_observation():
     del data["next", "observation"]
     with pytest.raises(KeyError, match=r"credit='model' needs the next observation"):
         ERPOLoss(make_policy())(data)
+
+
+def test_the_run_defaults_are_the_objectives_defaults():
+    import inspect
+
+    from erpo_torchrl.cli import build_parser
+    from erpo_torchrl.configs import ERPOConfig
+
+    signature = inspect.signature(ERPOLoss).parameters
+    config = ERPOConfig()
+    train = build_parser()._subparsers._group_actions[0].choices["train"]
+    flags = {action.dest for action in train._actions}
+    for name in ("credit", "selection", "eta", "sweeps", "confidence", "optimism", "exploration",
+                 "prior", "min_prob", "stopping"):
+        assert getattr(config, name) == signature[name].default, name
+        assert name in flags, name
