@@ -54,11 +54,11 @@ def test_throughput_reports_every_case_with_consistent_ratios(result):
 
 
 def test_erpo_loss_runs_on_every_batch(result):
-    # the loss is called on every timed batch; it updates the table on those that complete
-    # episodes_per_batch episodes (the others carry their steps over), so w, which drops by the
-    # family's nu at every update (warm-up included), says how many updates really ran
-    assert 1 <= result["erpo_updates"] <= result["erpo_batches"]
-    assert result["erpo_episodes"] >= 30 * result["erpo_updates"]
+    # the loss is called on every timed batch; the default credit updates the table on every
+    # one (the episode credit only on those that complete episodes_per_batch episodes), so w,
+    # which drops by the family's nu at every update (warm-up included), says how many ran
+    assert result["settings"]["loss"]["credit"] == "model"
+    assert result["erpo_updates"] == result["erpo_batches"] >= 1
     nu, w0 = result["settings"]["loss"]["nu"], result["settings"]["w"]
     warmup = result["settings"]["warmup_batches"]
     most = max(w0 - nu * result["erpo_updates"], 0.0)
