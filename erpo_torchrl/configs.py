@@ -41,7 +41,7 @@ class ERPOConfig:
     # credit="model" and what only it reads (docs/algorithm.md): the defaults for every family
     credit: str = "model"
     selection: str = "exponential"
-    eta: float = 2.0
+    eta: float = 1.0
     sweeps: int = 20
     confidence: float = 2.0
     optimism: float = 0.5

@@ -307,7 +307,7 @@ class ERPOLoss(LossModule):
         selection ("exponential" or "ratio"): the step on the values: ``pi * exp(eta * A / regret)``
             (:func:`~erpo_torchrl.objectives.selection.exponential_update`), or the paper's
             ``pi * alpha * f(s, a) / f(s)`` on shifted values. Default: ``"exponential"``.
-        eta (float): selection strength of the exponential step, > 0. Default: 2.
+        eta (float): selection strength of the exponential step, > 0. Default: 1.
         sweeps (int): Bellman backups per update of each value estimate (warm-started from the
             last update's), >= 1. Default: 20.
         confidence (float): select on confidence bounds ``Q -/+ confidence * standard error``
@@ -346,8 +346,8 @@ class ERPOLoss(LossModule):
         ...                       action_encoding="categorical")
         >>> model_loss = ERPOLoss(table)
         >>> _ = model_loss(batch)
-        >>> [round(p, 4) for p in model_loss.preference[0].tolist()]  # exp(-2) : exp(2)
-        [0.018, 0.982]
+        >>> [round(p, 4) for p in model_loss.preference[0].tolist()]  # exp(-1) : exp(1)
+        [0.1192, 0.8808]
     """
 
     @dataclass
@@ -396,7 +396,7 @@ class ERPOLoss(LossModule):
         max_pending_steps: int = 10_000_000,
         credit: Credit = "model",
         selection: Selection = "exponential",
-        eta: float = 2.0,
+        eta: float = 1.0,
         sweeps: int = 20,
         confidence: float = 2.0,
         optimism: float = 0.5,
