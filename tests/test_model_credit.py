@@ -264,3 +264,27 @@ def test_the_run_defaults_are_the_objectives_defaults():
                  "prior", "min_prob", "stopping"):
         assert getattr(config, name) == signature[name].default, name
         assert name in flags, name
+
+
+def test_a_users_stock_env_without_time_limit_from_a_uniform_table():
+    # gymnasium's own CliffWalking, through TorchRL's GymEnv: its episodes never end while the
+    # policy falls (no time limit), which the episode credit cannot learn from; the model
+    # credit needs no episode to end
+    import gymnasium as gym
+    from torchrl.collectors import Collector
+    from torchrl.envs import GymEnv
+
+    from erpo_torchrl.tabular import TabularModel
+    from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation
+
+    torch.manual_seed(0)
+    model = TabularModel.from_toy_text(gym.make("CliffWalking-v1"), gamma=0.99, max_steps=500)
+    policy = TabularPolicy.from_env(GymEnv("CliffWalking-v1"))
+    loss = ERPOLoss(policy, gamma=0.99)
+    evaluation = ExactEvaluation(model, policy.training_policy)
+    collector = Collector(lambda: GymEnv("CliffWalking-v1"), policy, frames_per_batch=300,
+                          total_frames=-1)
+    ERPOTrainer(collector=collector, total_frames=15_000, loss_module=loss, hooks=[evaluation],
+                progress_bar=False).train()
+    assert evaluation.frames_to_converge is not None
+    assert evaluation.history[-1]["greedy_return"] == pytest.approx(evaluation.optimal_return)
