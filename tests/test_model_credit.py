@@ -288,3 +288,11 @@ def test_a_users_stock_env_without_time_limit_from_a_uniform_table():
                 progress_bar=False).train()
     assert evaluation.frames_to_converge is not None
     assert evaluation.history[-1]["greedy_return"] == pytest.approx(evaluation.optimal_return)
+
+
+def test_stored_steps_update_the_table_as_a_collector_batch_does():
+    from_buffer, from_batch = (plain_loss(make_policy(w=0.3)) for _ in range(2))
+    from_buffer.update_from_episodes(transitions_batch(STEPS))
+    from_batch(transitions_batch(STEPS))
+    torch.testing.assert_close(from_buffer.preference, from_batch.preference)
+    assert from_buffer.transitions.count.tolist() == [2.0, 1.0]

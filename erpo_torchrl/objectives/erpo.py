@@ -790,6 +790,8 @@ class ERPOLoss(LossModule):
         if episodes.batch_dims == 0:
             raise ValueError("ERPOLoss needs a batch of steps, got a TensorDict with no batch dim.")
         with torch.inference_mode():
+            if self.credit == "model":  # transitions need no episode structure
+                return self._model_update(episodes)
             traj = episodes.get(self.tensor_keys.traj_ids, None)
             if traj is None:
                 streams = self._row_streams(episodes)
