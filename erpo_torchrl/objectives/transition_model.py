@@ -99,17 +99,22 @@ class TransitionModel(nn.Module):
         self.terminal_count = merged(self.terminal_count, terminated.reshape(-1).double())
         self.keys = keys
 
-    def _expected(self):
-        """Per pair: expected reward ``[S * A]``, and per distinct transition its pair, its
-        successor and the discounted weight of the successor's value (before ``gamma``)."""
+    def _pairs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per distinct transition its pair ``s * A + a`` and its successor, and per pair its
+        number of tries (``[S * A]``)."""
         S, A = self.n_states, self.n_actions
         pair = self.keys // S
-        successor = self.keys % S
         tries = torch.zeros(S * A, dtype=torch.float64, device=pair.device)
-        tries.index_add_(0, pair, self.count)
+        return pair, self.keys % S, tries.index_add_(0, pair, self.count)
+
+    def _expected(self):
+        """Per pair: expected reward ``[S * A]``, and per distinct transition its pair, its
+        successor and the weight of the successor's value (probability times the chance of
+        going on, before ``gamma``)."""
+        pair, successor, tries = self._pairs()
         reward = torch.zeros_like(tries).index_add_(0, pair, self.reward_sum / tries[pair])
         weight = self.count / tries[pair] * (1.0 - self.terminal_count / self.count)
-        return reward, pair, successor, weight, (tries > 0).view(S, A)
+        return reward, pair, successor, weight, (tries > 0).view(self.n_states, self.n_actions)
 
     def action_values(
         self, pi: torch.Tensor, values: torch.Tensor, *, gamma: float, sweeps: int
@@ -151,20 +156,16 @@ class TransitionModel(nn.Module):
         one-step targets ``r + gamma * V(s')`` over its observed successors, over the square root
         of its number of tries (0 under deterministic dynamics, whatever the number of tries)."""
         S, A = self.n_states, self.n_actions
-        pair = self.keys // S
-        successor = self.keys % S
-        tries = torch.zeros(S * A, dtype=torch.float64, device=pair.device)
-        tries.index_add_(0, pair, self.count)
+        pair, successor, tries = self._pairs()
         target = self.reward_sum / self.count
         target = target + gamma * (1.0 - self.terminal_count / self.count) * values.double()[successor]
         deviation = (target - q.reshape(-1)[pair]) ** 2 * self.count
         squares = torch.zeros_like(tries).index_add_(0, pair, deviation)
-        # a pair tried once or twice shows little or no spread even where the dynamics are
-        # noisy: its variance is at least the pooled variance of all pairs (0 where every pair
-        # has one successor, so deterministic dynamics are never penalised)
-        # pooled over the pairs whose targets do vary (pairs whose successors are all worth
-        # the same, e.g. far from any reward so far, would dilute it)
-        # Noise grows with the values at stake (near a reward), so the pooled variance is also
+        # A pair tried once or twice shows little or no spread even where the dynamics are
+        # noisy: its variance is at least the variance pooled over the pairs whose targets do
+        # vary (0 where every pair has one successor: deterministic dynamics are never
+        # penalised; pairs whose successors are all worth the same, far from any reward so far,
+        # would dilute it). Noise grows with the values at stake, so the pooled variance is also
         # taken relative to the square of each pair's value.
         noisy = (tries > 1) & (squares > 0)
         own = squares / (tries - 1).clamp_min(1)
