@@ -8,6 +8,12 @@ from dataclasses import dataclass
 __all__ = ["PAPER_VALUES", "PRESETS", "ERPOConfig", "default_config"]
 
 
+# fields of ERPOConfig that configure the run (collection, schedule start, evaluation), not ERPOLoss
+_RUN_FIELDS = frozenset(
+    {"total_frames", "num_envs", "frames_per_batch", "w", "eval_interval", "stop_at_optimum"}
+)
+
+
 @dataclass
 class ERPOConfig:
     """Everything an ERPO run needs besides the environment id and the seed.
@@ -49,31 +55,10 @@ class ERPOConfig:
     prior: float = 0.9
 
     def loss_kwargs(self) -> dict:
-        """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss` (all but the
-        discount, which is the environment's)."""
-        names = (
-            "alpha",
-            "nu",
-            "epsilon",
-            "delta",
-            "counting",
-            "fitness_transform",
-            "alpha_scope",
-            "min_prob",
-            "stopping",
-            "window",
-            "patience",
-            "episodes_per_batch",
-            "credit",
-            "selection",
-            "eta",
-            "sweeps",
-            "exploration",
-            "optimism",
-            "prior",
-            "confidence",
-        )
-        return {name: getattr(self, name) for name in names}
+        """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss`: every field but
+        the run's own (and the discount, which is the environment's)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name not in _RUN_FIELDS}
 
     def replace(self, **changes) -> ERPOConfig:
         """A copy with some fields changed (``None`` values are ignored)."""

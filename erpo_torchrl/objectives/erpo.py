@@ -421,11 +421,8 @@ class ERPOLoss(LossModule):
         _check_range("eta", eta, low=0.0, low_open=True)
         _check_range("exploration", exploration, low=0.0)
         _check_range("optimism", optimism, low=0.0, high=1.0)
-        self.optimism = float(optimism)
         _check_range("prior", prior, low=0.0, high=1.0, high_open=True)
-        self.prior = float(prior)
         _check_range("confidence", confidence, low=0.0)
-        self.confidence = float(confidence)
         _check_range(
             "min_prob", min_prob, low=0.0, high=1.0 / actor_network.n_actions, high_open=True
         )
@@ -447,6 +444,8 @@ class ERPOLoss(LossModule):
         self.stopping, self.window, self.patience = stopping, window, patience
         self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
         self.credit, self.selection, self.eta, self.sweeps = credit, selection, float(eta), sweeps
+        self.confidence, self.optimism = float(confidence), float(optimism)
+        self.exploration, self.prior = float(exploration), float(prior)
         if credit == "model":
             n_states, n_actions = actor_network.pi_new.shape
             self.transitions = TransitionModel(n_states, n_actions)
@@ -455,7 +454,6 @@ class ERPOLoss(LossModule):
             start = prior * actor_network.pi_star + (1 - prior) * actor_network.pi_new
             self.register_buffer("preference", start.detach().clone())
             self.register_buffer("optimistic_state_values", torch.zeros(n_states, dtype=torch.float64))
-        self.exploration = float(exploration)
         # steps of episodes not finished yet, in time order per episode
         self.pending = self._pending_buffer(min(max_pending_steps, 1 << 16))
         # stopping-rule state, as buffers so that checkpoints carry it
@@ -744,7 +742,7 @@ class ERPOLoss(LossModule):
                 terminated=_per_step(batch.get(("next", keys.terminated)), lead, torch.any)
                 .reshape(-1),
             )
-        w, target = float(policy.w), self.preference
+        target = self.preference
         q, known, v = model.action_values(target, self.state_values, gamma=self.gamma,
                                           sweeps=self.sweeps)
         self.state_values.copy_(v)
@@ -771,13 +769,9 @@ class ERPOLoss(LossModule):
             floor = (self.exploration / (1.0 + visits).sqrt()).clamp(self.min_prob,
                                                                       1.0 / target.shape[-1])
         new_pi = behaviour_policy(target, explore=explore, optimism=self.optimism, floor=floor)
-        change = (new_pi - policy.pi_new).abs().sum(-1).max().item()
-        policy.pi_new.copy_(new_pi)
-        policy.set_weight(max(w - self.nu, 0.0))
-        self.updates += 1
-        self._step_stopping_rule(v[known.any(-1)].mean().item(), informative=n_pairs > 0)
         n_done = int(_per_step(batch.get(("next", keys.done)), lead, torch.any).sum())
-        return self._metrics(q[known], n_done, change, w, updated=True, n_pairs=n_pairs)
+        return self._commit(new_pi, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
+                            n_episodes=n_done, n_pairs=n_pairs)
 
     def update_from_episodes(self, episodes: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on stored, complete episodes (a logged dataset, a replay buffer's
@@ -832,24 +826,29 @@ class ERPOLoss(LossModule):
         """The update on ``n_episodes`` complete episodes: the key of every step from
         :func:`_step_keys` (of the no-episode index ``n_episodes`` for steps of unfinished
         episodes) and the return of every episode."""
-        policy = self.actor_network
-        w = float(policy.w)
-        fitness = self._fitness(returns)
         new_pi, n_pairs = _replicator_update_on_keys(
-            policy.pi_new,
+            self.actor_network.pi_new,
             keys,
-            fitness,
+            self._fitness(returns),
             alpha=self.alpha,
             counting=self.counting,
             alpha_scope=self.alpha_scope,
             min_prob=self.min_prob,
         )
+        return self._commit(new_pi, fitness=returns, mean_return=returns.mean().item(),
+                            n_episodes=n_episodes, n_pairs=n_pairs)
+
+    def _commit(self, new_pi, *, fitness, mean_return, n_episodes, n_pairs) -> TensorDict:
+        """Writes the updated table, steps ``w`` and the stopping rule, and returns the
+        metrics (``fitness``: the values reported as ``fitness_*``)."""
+        policy = self.actor_network
+        w = float(policy.w)
         change = (new_pi - policy.pi_new).abs().sum(-1).max().item()
         policy.pi_new.copy_(new_pi)
         policy.set_weight(max(w - self.nu, 0.0))
         self.updates += 1
-        self._step_stopping_rule(returns.mean().item(), informative=n_pairs > 0)
-        return self._metrics(returns, n_episodes, change, w, updated=True, n_pairs=n_pairs)
+        self._step_stopping_rule(mean_return, informative=n_pairs > 0)
+        return self._metrics(fitness, n_episodes, change, w, updated=True, n_pairs=n_pairs)
 
     def _fitness(self, returns: torch.Tensor) -> torch.Tensor:
         if self.fitness_transform == "shift":

@@ -142,12 +142,13 @@ class TransitionModel(nn.Module):
         # a state never acted from is worth the least of the states acted from: the values
         # are those of the known model, and an unexplored state promises nothing there
         acted = known.any(-1)
+        some_acted = bool(acted.any())
         v = values.double().clone()
         q = reward.view(S, A)
         for _ in range(sweeps):
             q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
             v = (pi_known * q).sum(-1)
-            if acted.any():
+            if some_acted:
                 v = torch.where(acted, v, v[acted].min())
         return torch.where(known, q, v.unsqueeze(-1)), known, v
 
