@@ -56,7 +56,7 @@ from erpo_torchrl.envs import base_policy, get_level
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.run import make_collector
+from erpo_torchrl.builders import make_collector
 
 __all__ = ["TARGETS", "format_report", "main", "throughput"]
 

@@ -21,7 +21,8 @@ _BASELINES = (
 def _train(args: argparse.Namespace) -> int:
     from erpo_torchrl.configs import default_config, preset
     from erpo_torchrl.envs import get_level, register_layout
-    from erpo_torchrl.run import adapt, make_logger
+    from erpo_torchrl.builders import make_logger
+    from erpo_torchrl.run import adapt
 
     try:
         env_id = args.env_id if args.layout is None else register_layout(args.env_id, args.layout)
@@ -122,7 +123,7 @@ _ERPO_ONLY = ("frames_per_batch", "episodes_per_batch", "w", "alpha", "nu", "eps
 
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     from erpo_torchrl.baselines import train_baseline
-    from erpo_torchrl.run import make_logger
+    from erpo_torchrl.builders import make_logger
 
     given = [name for name in _ERPO_ONLY if getattr(args, name, None) is not None]
     if args.num_workers != 1:

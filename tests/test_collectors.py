@@ -13,7 +13,8 @@ from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.envs import base_policy, tabular_model
 from erpo_torchrl.envs.tabular_env import TabularEnv
 from erpo_torchrl.modules import TabularPolicy
-from erpo_torchrl.run import EnvMaker, build_run
+from erpo_torchrl.builders import EnvMaker
+from erpo_torchrl.run import build_run
 
 BATCHES = 12
 

@@ -350,7 +350,7 @@ def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table(
     import erpo_torchrl  # noqa: F401
     from erpo_torchrl.envs import base_policy
     from erpo_torchrl.envs.tabular_env import make_tabular_env
-    from erpo_torchrl.run import make_collector
+    from erpo_torchrl.builders import make_collector
 
     env = make_tabular_env(env_id, num_envs=16, categorical_encoding=True, seed=0)
     collector = make_collector(env, TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),

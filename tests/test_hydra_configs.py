@@ -23,7 +23,8 @@ from erpo_torchrl.configs import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.run import EnvMaker, adapt
+from erpo_torchrl.builders import EnvMaker
+from erpo_torchrl.run import adapt
 from erpo_torchrl.trainers import ERPOTrainer
 from erpo_torchrl.trainers import configs as C
 

@@ -131,7 +131,7 @@ def test_multi_process_collectors_keep_their_trajectory_ids(collector_cls):
     import torchrl.collectors
 
     from erpo_torchrl.envs import base_policy
-    from erpo_torchrl.run import EnvMaker, make_erpo_collector
+    from erpo_torchrl.builders import EnvMaker, make_erpo_collector
 
     env_id = "erpo/FrozenLake-L1-v0"
     maker = EnvMaker.for_level(env_id, num_envs=4)

@@ -26,7 +26,7 @@ from torchrl.modules import OneHotCategorical, ProbabilisticActor, ValueOperator
 
 from erpo_torchrl.envs import base_policy, get_level, level_ids, tabular_model
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
-from erpo_torchrl.run import BACKENDS, make_env_for
+from erpo_torchrl.builders import BACKENDS, make_env_for
 from erpo_torchrl.tabular import TabularModel, evaluate_policy
 from erpo_torchrl.trainers import ExactEvaluation, is_converged
 

@@ -34,7 +34,7 @@ from erpo_torchrl.baselines.common import (
     unit_float,
 )
 from erpo_torchrl.envs import get_level, tabular_model
-from erpo_torchrl.run import make_collector
+from erpo_torchrl.builders import make_collector
 
 __all__ = ["train_ppo"]
 

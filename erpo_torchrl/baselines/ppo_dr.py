@@ -26,7 +26,7 @@ from torchrl.record.loggers import Logger
 from erpo_torchrl.baselines.common import actor_table, family_levels
 from erpo_torchrl.baselines.ppo import train_ppo
 from erpo_torchrl.envs import TabularEnv, tabular_model
-from erpo_torchrl.run import BACKENDS
+from erpo_torchrl.builders import BACKENDS
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, greedy_policy, value_iteration
 
 __all__ = ["HideLevel", "LevelMixture", "make_mixture_env", "mixture_model", "train_ppo_dr"]

@@ -32,7 +32,7 @@ from erpo_torchrl.baselines.common import (
 )
 from erpo_torchrl.envs import get_level, tabular_model
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
-from erpo_torchrl.run import BACKENDS, make_collector, make_env_for
+from erpo_torchrl.builders import BACKENDS, make_collector, make_env_for
 from erpo_torchrl.tabular import value_iteration
 
 __all__ = ["QLearningLoss", "QLearningTrainer", "QTablePolicy", "train_qlearning"]

@@ -78,15 +78,8 @@ from erpo_torchrl.envs import get_level, level_ids, register_layout
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.run import (
-    BACKENDS,
-    EnvMaker,
-    ERPORun,
-    build_run,
-    make_base_policy,
-    make_loss,
-    make_policy,
-)
+from erpo_torchrl.builders import BACKENDS, EnvMaker, make_base_policy
+from erpo_torchrl.run import ERPORun, build_run, make_loss, make_policy
 from erpo_torchrl.trainers.erpo import ERPOTrainer
 
 __all__ = [
@@ -149,7 +142,7 @@ def _defaults(env: EnvMaker) -> ERPOConfig:
 class ERPOEnvConfig(EnvConfig):
     """A level of an ERPO environment family (``env: erpo_<family>``).
 
-    Instantiates to an :class:`~erpo_torchrl.run.EnvMaker`: a picklable maker of the TorchRL
+    Instantiates to an :class:`~erpo_torchrl.builders.EnvMaker`: a picklable maker of the TorchRL
     env (what TorchRL collectors take as ``create_env_fn``), which also tells the trainer the
     level (its exact model, base policy and discount).
 

@@ -1,0 +1,338 @@
+"""The builders every algorithm of the project shares: envs, base policies, collectors, loggers.
+
+ERPO's run (:mod:`erpo_torchrl.run`), the baselines (:mod:`erpo_torchrl.baselines`) and the Hydra
+nodes (:mod:`erpo_torchrl.hydra_configs`) all make their TorchRL objects here, so that every entry
+point builds the same env and the same collector from the same settings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import torch
+from torchrl.collectors import (
+    AsyncCollector,
+    BaseCollector,
+    Collector,
+    MultiAsyncCollector,
+    MultiSyncCollector,
+)
+from torchrl.envs import EnvBase, GymEnv, SerialEnv
+from torchrl.record.loggers import Logger
+
+from erpo_torchrl.collectors import TabularCollector
+from erpo_torchrl.envs import base_policy, get_level, level_ids, register_layout
+from erpo_torchrl.envs.registry import LevelSpec
+from erpo_torchrl.envs.tabular_env import make_tabular_env
+
+__all__ = [
+    "BACKENDS",
+    "EnvMaker",
+    "make_base_policy",
+    "make_collector",
+    "make_env_for",
+    "make_erpo_collector",
+    "make_logger",
+]
+
+BACKENDS = ("tabular", "gym")
+
+
+def make_env_for(
+    env_id: str, *, backend: str = "tabular", num_envs: int = 1, categorical_encoding: bool = False
+) -> EnvBase:
+    """A TorchRL env of ``num_envs`` copies of a registered level, on either backend.
+
+    Both give the same specs: one-hot observations and actions, as ``GymEnv`` does for
+    ``Discrete`` spaces, or scalar indices with ``categorical_encoding=True`` (``GymEnv``'s
+    ``categorical_action_encoding=True``), so policies and objectives run on either unchanged.
+    With ``backend="gym"`` any gymnasium id works, registered level or not.
+    """
+    if backend == "tabular":
+        return make_tabular_env(env_id, num_envs=num_envs, categorical_encoding=categorical_encoding)
+    if backend == "gym":
+        make_one = partial(GymEnv, env_id, categorical_action_encoding=categorical_encoding)
+        return make_one() if num_envs == 1 else SerialEnv(num_envs, make_one)
+    raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
+
+
+@dataclass(frozen=True)
+class EnvMaker:
+    """Makes the TorchRL env of a level (or of any gymnasium id) when called; picklable.
+
+    It is what TorchRL collectors call ``create_env_fn``: collector workers in other processes
+    call it there. A level registered from a user's layout file (``register_layout``) is
+    registered again where it is missing (a spawned worker), from ``layout`` and ``base_id``.
+
+    Args:
+        env_id (str): a registered level (``erpo/<Family>-L<k>-v0``) or any gymnasium id
+            (``backend="gym"`` only: the tabular backend needs the level's model).
+
+    Keyword Args:
+        backend ("tabular" or "gym"): the batched env over the exact model, or ``GymEnv``.
+            Default: ``"tabular"``.
+        num_envs (int): env copies stepped together. Default: 1.
+        layout (str, optional): the layout file ``env_id`` was registered from, if any.
+        base_id (str, optional): the level ``layout`` was registered against.
+        categorical_encoding (bool): states and actions as scalar indices rather than one-hot
+            vectors. Default: ``True``: ERPO reads indices, and a one-hot step costs more.
+
+    Examples:
+        >>> from erpo_torchrl.builders import EnvMaker
+        >>> make_env = EnvMaker.for_level("erpo/FrozenLake-L1-v0", num_envs=4)
+        >>> make_env().batch_size, make_env.family, make_env.has_model
+        (torch.Size([4]), 'FrozenLake', True)
+    """
+
+    env_id: str
+    backend: str = "tabular"
+    num_envs: int = 1
+    layout: str | None = None
+    base_id: str | None = None
+    categorical_encoding: bool = True
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}.")
+        n = self.num_envs
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {n!r}.")
+        if self.backend == "tabular" and self.spec is None:
+            raise ValueError(
+                f"{self.env_id!r} is not a level of an ERPO family, so it has no tabular model: "
+                "use backend='gym' (GymEnv over the gymnasium env)."
+            )
+
+    @classmethod
+    def for_level(cls, env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvMaker:
+        """The maker of a registered level's env, remembering its layout file if it has one.
+
+        Raises:
+            KeyError: if ``env_id`` is not a registered level, listing the known ids.
+        """
+        spec = get_level(env_id)
+        layout = spec.kwargs.get("layout") if spec.level == -1 else None
+        return cls(
+            env_id,
+            backend=backend,
+            num_envs=num_envs,
+            layout=layout,
+            base_id=spec.base_id if layout is not None else None,
+        )
+
+    def _ensure_registered(self) -> None:
+        """Registers the layout level ``env_id`` where this process lacks it (a spawned worker)."""
+        if self.layout is None or self.env_id in level_ids():
+            return
+        register_layout(self.base_id, self.layout)
+        if self.env_id not in level_ids():
+            raise ValueError(
+                f"the layout file {self.layout!r} changed since {self.env_id!r} was registered "
+                "from it."
+            )
+
+    @property
+    def spec(self) -> LevelSpec | None:
+        """The level's spec, ``None`` for a gymnasium id that is not a level of a family."""
+        self._ensure_registered()
+        return get_level(self.env_id) if self.env_id in level_ids() else None
+
+    @property
+    def family(self) -> str | None:
+        """The level's family, ``None`` for a gymnasium id outside the families."""
+        spec = self.spec
+        return spec.family if spec is not None else None
+
+    @property
+    def has_model(self) -> bool:
+        """Whether the level has an exact tabular model (every registered level has one)."""
+        return self.spec is not None
+
+    def __call__(self) -> EnvBase:
+        self._ensure_registered()
+        return make_env_for(
+            self.env_id,
+            backend=self.backend,
+            num_envs=self.num_envs,
+            categorical_encoding=self.categorical_encoding,
+        )
+
+
+def make_base_policy(
+    source: str | Path | torch.Tensor, *, env_id: str, n_states: int, n_actions: int
+) -> torch.Tensor:
+    """The base policy ``pi_star`` of a run, as an ``[n_states, n_actions]`` table.
+
+    Args:
+        source: ``"base"`` (the optimal policy of the level's family on its level 0, by value
+            iteration: registered levels only), ``"uniform"``, a table, or the path of a file
+            holding one (saved with ``torch.save``, loaded with ``weights_only=True``; or a
+            ``.npy`` file).
+
+    Keyword Args:
+        env_id (str): the level (or gymnasium id) the policy is for, named in errors.
+        n_states (int): number of states of the env.
+        n_actions (int): number of actions of the env.
+
+    Raises:
+        ValueError: a ``"base"`` policy for an env outside the families, a table of another
+            shape, or an unknown file; the message says what is allowed.
+
+    Examples:
+        >>> from erpo_torchrl.builders import make_base_policy
+        >>> make_base_policy("uniform", env_id="FrozenLake-v1", n_states=16, n_actions=4)[0]
+        tensor([0.2500, 0.2500, 0.2500, 0.2500])
+    """
+    if isinstance(source, torch.Tensor):
+        table = source
+    elif source == "uniform":
+        return torch.full((n_states, n_actions), 1.0 / n_actions)
+    elif source == "base":
+        if env_id not in level_ids():
+            raise ValueError(
+                f"{env_id!r} is not a level of an ERPO family, so it has no base policy: give one "
+                "as a file (a [n_states, n_actions] table saved with torch.save, or .npy) or "
+                "'uniform'."
+            )
+        spec = get_level(env_id)
+        table = base_policy(env_id)
+        if table.shape != (n_states, n_actions):
+            raise ValueError(
+                f"{env_id} has {n_states} states and {n_actions} actions, its base level "
+                f"{spec.base_id} has {table.shape[0]} and {table.shape[1]}: a layout must have the "
+                "size of its family's base level."
+            )
+        return table
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ValueError(
+                f"base policy must be 'base', 'uniform' or an existing file, got {str(source)!r}."
+            )
+        if path.suffix == ".npy":
+            import numpy as np
+
+            table = torch.from_numpy(np.load(path, allow_pickle=False))
+        else:
+            table = torch.load(path, weights_only=True)
+        if not isinstance(table, torch.Tensor):
+            raise ValueError(f"{path} must hold one tensor, got {type(table).__name__}.")
+    table = table.float()
+    if table.shape != (n_states, n_actions):
+        raise ValueError(
+            f"the base policy must have shape [{n_states}, {n_actions}] (the states and actions "
+            f"of {env_id}), got {list(table.shape)}."
+        )
+    return table
+
+
+def make_collector(
+    env: EnvBase, policy, frames_per_batch: int, *, cls: type[Collector] = Collector, **kwargs
+) -> Collector:
+    """A TorchRL ``Collector`` (or subclass ``cls``) running ``policy`` on ``env`` without end
+    (the trainer counts).
+
+    The collector lives on the env's device: otherwise it keeps a device-less carrier and casts
+    every step's data to the env's device. A tabular policy needs no env transform, so none is
+    registered (which also keeps the collector from wrapping the env and warning about it).
+    ``kwargs`` go to the collector as they are.
+    """
+    return cls(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        device=env.device,
+        auto_register_policy_transforms=False,
+        **kwargs,
+    )
+
+
+def make_erpo_collector(
+    create_env_fn,
+    policy,
+    frames_per_batch: int,
+    *,
+    num_workers: int = 1,
+    env: EnvBase | None = None,
+    collector_cls: type[BaseCollector] | None = None,
+    **kwargs,
+) -> BaseCollector:
+    """The collector of an ERPO run: one process, or ``num_workers`` worker processes.
+
+    Args:
+        create_env_fn (callable): makes the env (an :class:`EnvMaker`); called in every worker.
+        policy: the policy the collector runs (workers run copies, kept in sync by the trainer).
+        frames_per_batch (int): frames per batch, all workers together.
+
+    Keyword Args:
+        num_workers (int): worker processes; 1 collects in this process. Default: 1.
+        env (EnvBase, optional): an env already made by ``create_env_fn``, used by a
+            one-process collector instead of a new one.
+        collector_cls (type, optional): the collector class: one collecting in this process,
+            :class:`~erpo_torchrl.collectors.TabularCollector` (the default for one worker:
+            TorchRL's ``Collector``, with the steps of a ``TabularEnv`` fused) or TorchRL's
+            ``Collector`` itself, or a multi-process one such as ``MultiSyncCollector`` (the
+            default for more) or ``MultiAsyncCollector``.
+        **kwargs: more keyword arguments of the collector class. For ``Collector``,
+            ``track_traj_ids`` is ``False`` unless given: ERPOLoss finds episodes from the done
+            flags of each row of a batch, and the collector's trajectory ids would cost about a
+            third of every step. The multi-process collectors always write trajectory ids (and
+            take no ``track_traj_ids``): ERPOLoss goes by them there.
+    """
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
+    if collector_cls is None:
+        collector_cls = TabularCollector if num_workers == 1 else MultiSyncCollector
+    if isinstance(collector_cls, type) and issubclass(collector_cls, Collector):
+        if num_workers != 1:
+            raise ValueError(
+                f"{collector_cls.__name__} collects in this process, got "
+                f"num_workers={num_workers}: use a "
+                "multi-process collector (MultiSyncCollector or MultiAsyncCollector) for workers."
+            )
+        env = env if env is not None else create_env_fn()
+        return make_collector(
+            env, policy, frames_per_batch, cls=collector_cls, **{"track_traj_ids": False, **kwargs}
+        )
+    if kwargs.pop("track_traj_ids", True) is not True:
+        raise ValueError(
+            "track_traj_ids=False applies to Collector only: multi-process collectors always "
+            "write trajectory ids (and the batches of MultiAsyncCollector need them: they come "
+            "from the workers in any order)."
+        )
+    if not (
+        isinstance(collector_cls, type)
+        and issubclass(collector_cls, (MultiSyncCollector, MultiAsyncCollector))
+        and not issubclass(collector_cls, AsyncCollector)
+    ):
+        raise ValueError(
+            "collector_cls must be TabularCollector, Collector, MultiSyncCollector or "
+            "MultiAsyncCollector, got "
+            f"{getattr(collector_cls, '__name__', collector_cls)!r}."
+        )
+    kwargs = {"auto_register_policy_transforms": False, **kwargs}
+    return collector_cls(
+        [create_env_fn] * num_workers,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        **kwargs,
+    )
+
+
+def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
+    """A TorchRL logger: ``"csv"``, ``"tensorboard"`` or ``None`` (no logging)."""
+    if kind is None or kind == "none":
+        return None
+    if kind == "csv":
+        from torchrl.record.loggers.csv import CSVLogger
+
+        return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+    if kind == "tensorboard":
+        from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+        return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+    raise ValueError(f"logger must be one of 'csv', 'tensorboard', 'none', got {kind!r}.")
