@@ -1,11 +1,12 @@
-"""The update rule of Algorithm 1 against values computed by hand, for every option."""
+"""The update rule of Algorithm 1 against values computed by hand, for every option, and the
+fast implementation against the reference one written beside the paper."""
 
 import math
 
 import pytest
 import torch
 
-from erpo_torchrl.objectives import episode_returns, replicator_update
+from erpo_torchrl.objectives import episode_returns, replicator_update, replicator_update_reference
 
 # A fixed batch over 3 states and 2 actions (state, action per step; one list per episode):
 #   episode 0: (s0,a0) (s1,a1)          fitness 3
@@ -23,6 +24,51 @@ UNIFORM = torch.full((3, 2), 0.5, dtype=torch.float64)
 
 def update(**kwargs):
     return replicator_update(UNIFORM, STATES, ACTIONS, EPISODES, FITNESS, **kwargs)
+
+
+@pytest.mark.parametrize("implementation", [replicator_update, replicator_update_reference])
+def test_both_implementations_give_the_hand_values(implementation):
+    pi, n_pairs = implementation(UNIFORM, STATES, ACTIONS, EPISODES, FITNESS, alpha=2.0)
+    expected = torch.tensor([[1.25 / 1.75, 0.5 / 1.75], [0.5 / 1.5, 1.0 / 1.5], [0.5, 0.5]])
+    torch.testing.assert_close(pi, expected.double())
+    assert n_pairs == 3
+
+
+def _random_case(gen: torch.Generator) -> tuple[tuple, dict]:
+    """A random table and batch: some steps of no finished episode, zero entries in the table,
+    fitness with zeros and extreme magnitudes, every option."""
+    def draw(high):
+        return int(torch.randint(1, high + 1, (1,), generator=gen))
+
+    n_states, n_actions, n_episodes, n_steps = draw(12), draw(6), draw(8), draw(60) - 1
+    pi = torch.rand(n_states, n_actions, generator=gen, dtype=torch.float64)
+    pi[torch.rand(n_states, n_actions, generator=gen) < 0.2] = 0.0
+    pi[:, 0] += 1e-3  # every row keeps some mass
+    pi = pi / pi.sum(-1, keepdim=True)
+    states = torch.randint(0, n_states, (n_steps,), generator=gen)
+    actions = torch.randint(0, n_actions, (n_steps,), generator=gen)
+    episodes = torch.randint(0, n_episodes + 1, (n_steps,), generator=gen)  # n_episodes: none
+    scale = 10.0 ** float(torch.randint(-30, 30, (1,), generator=gen))
+    fitness = torch.rand(n_episodes, generator=gen, dtype=torch.float64) * scale
+    fitness[torch.rand(n_episodes, generator=gen) < 0.3] = 0.0
+    options = {
+        "alpha": [0.5, 1.0, 2.0, 3.0][draw(4) - 1],
+        "counting": ["unique", "occurrence"][draw(2) - 1],
+        "alpha_scope": ["informative", "visited"][draw(2) - 1],
+        "min_prob": [0.0, 1e-3, 0.9 / n_actions][draw(3) - 1],
+    }
+    return (pi, states, actions, episodes, fitness), options
+
+
+def test_the_fast_update_equals_the_reference_on_random_batches():
+    gen = torch.Generator().manual_seed(0)
+    for case in range(2_000):
+        args, options = _random_case(gen)
+        fast, fast_pairs = replicator_update(*args, **options)
+        plain, plain_pairs = replicator_update_reference(*args, **options)
+        assert fast_pairs == plain_pairs, (case, options)
+        # equal up to the rounding of sums taken in another order
+        torch.testing.assert_close(fast, plain, rtol=1e-9, atol=1e-12, msg=f"case {case}: {options}")
 
 
 def test_unique_counting_matches_hand_values():

@@ -20,10 +20,12 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import ReplayBuffer, TensorStorage
+from torchrl.data import ReplayBuffer
 from torchrl.objectives import LossModule
 
 from erpo_torchrl.modules.tabular_policy import TabularPolicy
+from erpo_torchrl.objectives.episodes import EpisodeAssembler, flat_steps, per_step
+from erpo_torchrl.objectives.replicator import AlphaScope, Counting, replicator_update_on_keys
 from erpo_torchrl.objectives.selection import (
     behaviour_policy,
     confident_values,
@@ -32,210 +34,12 @@ from erpo_torchrl.objectives.selection import (
 )
 from erpo_torchrl.objectives.transition_model import TransitionModel
 
-__all__ = ["ERPOLoss", "episode_returns", "replicator_update"]
+__all__ = ["ERPOLoss"]
 
-Counting = Literal["unique", "occurrence"]
 FitnessTransform = Literal["shift", "none"]
-AlphaScope = Literal["informative", "visited"]
 StoppingRule = Literal["patience", "paper", "never"]
 Credit = Literal["episode", "model"]
 Selection = Literal["ratio", "exponential"]
-
-# the per-step view ERPOLoss builds from a batch (ERPOLoss._steps), also the carry-over layout
-_STEP_DTYPES = {
-    "state": torch.long,
-    "action": torch.long,
-    "reward": torch.float64,
-    "done": torch.bool,
-    "traj": torch.long,
-}
-
-
-def episode_returns(
-    episode: torch.Tensor, reward: torch.Tensor, n_episodes: int, gamma: float
-) -> torch.Tensor:
-    """Discounted return of each episode from its steps.
-
-    Args:
-        episode: ``[M]`` episode index in ``[0, n_episodes)`` of each step, steps of one episode
-            in time order (not necessarily contiguous). Index ``n_episodes`` marks a step of no
-            finished episode: it is ignored.
-        reward: ``[M]`` reward of each step.
-        n_episodes: number of episodes.
-        gamma: discount factor.
-
-    Returns:
-        ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
-    """
-    # only rewarded steps add to a return (few of them in sparse-reward tasks), so only their
-    # time index t is needed: their rank among the episode's steps
-    rewarded = (reward != 0).nonzero().squeeze(1)
-    ep = episode[rewarded]
-    t = _ranks_in_episodes(episode, rewarded, n_episodes)
-    return _discounted_returns(ep, reward[rewarded], t, n_episodes, gamma)
-
-
-def _ranks_in_episodes(episode: torch.Tensor, at: torch.Tensor, n_episodes: int) -> torch.Tensor:
-    """The time index of the steps ``at`` in their episodes (steps of one episode in time order
-    in ``episode``, not necessarily contiguous)."""
-    lengths = torch.bincount(episode, minlength=n_episodes + 1)
-    first = torch.cumsum(lengths, 0) - lengths
-    return _stable_rank(episode, at) - first[episode[at]]
-
-
-def _discounted_returns(episode, reward, t, n_episodes, gamma) -> torch.Tensor:
-    """``[n_episodes]`` sums of ``gamma^t r`` over steps (in this order) of the episodes
-    ``episode`` (the no-episode index ``n_episodes`` ignored)."""
-    device = reward.device
-    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t.double())
-    returns = torch.zeros(n_episodes + 1, dtype=torch.float64, device=device).index_add_(
-        0, episode, reward.double() * discount
-    )
-    return returns[:n_episodes]
-
-
-def _stable_rank(key: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
-    """Where the elements ``key[at]`` land in a stable sort of ``key``.
-
-    Sorts the runs of equal consecutive keys rather than the elements: the steps of an episode
-    come in a few runs (one per collector batch it spans), and the result is right for any order.
-    """
-    n = key.numel()
-    new_run = torch.ones(n, dtype=torch.bool, device=key.device)
-    torch.ne(key[1:], key[:-1], out=new_run[1:])
-    start = new_run.nonzero().squeeze(1)
-    length = torch.diff(start, append=start.new_tensor([n]))
-    order = torch.argsort(key[start], stable=True)
-    # a run begins in the sorted list after all runs sorted before it
-    sorted_start = torch.empty_like(start)
-    sorted_start[order] = torch.cumsum(length[order], 0) - length[order]
-    run = torch.searchsorted(start, at, right=True) - 1
-    return sorted_start[run] + at - start[run]
-
-
-def _presence(keys, bits, n_index, fitness):
-    """Sum of fitness and count of episodes containing each index, from the sorted distinct keys
-    ``episode << bits | index`` (so each episode counts once, and sums run in episode order)."""
-    idx = keys & ((1 << bits) - 1)
-    f = fitness.index_select(0, keys >> bits)
-    total = torch.zeros(n_index, dtype=torch.float64, device=fitness.device).index_add_(0, idx, f)
-    count = torch.bincount(idx, minlength=n_index)
-    return total, count
-
-
-@torch.no_grad()
-def replicator_update(
-    pi: torch.Tensor,
-    states: torch.Tensor,
-    actions: torch.Tensor,
-    episodes: torch.Tensor,
-    fitness: torch.Tensor,
-    *,
-    alpha: float,
-    counting: Counting = "unique",
-    alpha_scope: AlphaScope = "informative",
-    min_prob: float = 0.0,
-) -> tuple[torch.Tensor, int]:
-    """Line 11 of Algorithm 1 on a table, for one batch of episodes (a pure function).
-
-    Args:
-        pi: ``[S, A]`` the policy to update (rows are distributions).
-        states, actions, episodes: ``[M]`` state, action and episode index of every step;
-            episode index ``E`` marks a step of no finished episode, which is ignored.
-        fitness: ``[E]`` non-negative fitness of every episode.
-        alpha: the replicator gain, > 0.
-        counting: ``"unique"`` multiplies each visited pair once per batch; ``"occurrence"``
-            multiplies it once per occurrence in the batch (the pseudo-code's loop), i.e. by the
-            factor to the power of its number of occurrences.
-        alpha_scope: ``"informative"`` updates only pairs at states whose episodes have
-            positive mean fitness; ``"visited"`` also multiplies by ``alpha`` the pairs at states
-            where ``E[f(tau_s)] = 0`` (ratio 0/0 read as 1), as a literal reading of the paper does.
-        min_prob: probability floor of every entry of the updated rows (then renormalised), so
-            no action loses all support.
-
-    Returns:
-        The updated ``[S, A]`` table (a new tensor) and the number of ``(s, a)`` pairs updated.
-    """
-    keys = _step_keys(states, actions, episodes, pi.shape, fitness.numel())
-    return _replicator_update_on_keys(
-        pi, keys, fitness, alpha=alpha, counting=counting, alpha_scope=alpha_scope,
-        min_prob=min_prob,
-    )
-
-
-def _step_keys(states, actions, episodes, table_shape, n_episodes, out=None) -> torch.Tensor:
-    """The key ``(episode, state, action)`` of every step, packed in bit fields (so that
-    splitting a key is a shift and a mask; a division costs several times more) and ordered as
-    that triple; int32 where they fit (:func:`_key_dtype`), written to ``out`` if given."""
-    n_states, n_actions = table_shape
-    a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
-    if out is None:
-        out = torch.empty(states.shape, dtype=_key_dtype(table_shape, n_episodes),
-                          device=states.device)
-    # two passes, the first straight from the int64 indices into the key's dtype
-    torch.add(actions, states, alpha=1 << a_bits, out=out)
-    return out.add_(episodes, alpha=1 << (s_bits + a_bits))
-
-
-def _key_dtype(table_shape, n_episodes) -> torch.dtype:
-    """int32 where the keys of :func:`_step_keys` fit (they sort about twice as fast)."""
-    bits = sum((n - 1).bit_length() for n in table_shape)
-    return torch.int32 if (n_episodes + 1) << bits <= torch.iinfo(torch.int32).max else torch.int64
-
-
-def _replicator_update_on_keys(
-    pi, keys, fitness, *, alpha, counting, alpha_scope, min_prob
-) -> tuple[torch.Tensor, int]:
-    """:func:`replicator_update` on the steps' keys from :func:`_step_keys` (in any order)."""
-    n_states, n_actions = pi.shape
-    n_episodes = fitness.numel()
-    a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
-    pair_span = n_states << a_bits  # pair s * 2^a_bits + a indexes a [S, 2^a_bits] table
-    # the sorted keys; those of the no-episode index E come last and are cut off
-    keys = torch.sort(keys).values
-    limit = torch.tensor(n_episodes << (s_bits + a_bits), dtype=keys.dtype, device=keys.device)
-    keys = keys[: int(torch.searchsorted(keys, limit))]
-    if counting == "occurrence":
-        pairs = torch.bincount(keys & ((1 << (s_bits + a_bits)) - 1), minlength=pair_span)
-        occurrences = pairs.view(n_states, 1 << a_bits)[:, :n_actions]
-    # the distinct keys: a pass dropping repeats (a sort then this is faster than torch.unique)
-    keys = torch.unique_consecutive(keys)
-    sum_sa, n_sa = _presence(keys, s_bits + a_bits, pair_span, fitness)
-    # the (episode, state) keys, still sorted: no second sort
-    state_keys = torch.unique_consecutive(keys >> a_bits)
-    sum_s, n_s = _presence(state_keys, s_bits, n_states, fitness)
-    sum_sa = sum_sa.view(n_states, 1 << a_bits)[:, :n_actions]
-    n_sa = n_sa.view(n_states, 1 << a_bits)[:, :n_actions]
-    mean_sa = sum_sa / n_sa.clamp_min(1)
-    mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
-    visited = n_sa > 0
-    informative = visited & (mean_s > 0)
-
-    # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)] where updated (-inf where the ratio
-    # is 0), else 0
-    log_factor = torch.where(
-        informative, math.log(alpha) + torch.log(mean_sa / mean_s.clamp_min(1e-300)), 0.0
-    )
-    updated = informative
-    if alpha_scope == "visited":
-        log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
-        updated = visited
-    if counting == "occurrence":
-        log_factor = log_factor * occurrences.to(log_factor.dtype)
-
-    rows = updated.any(-1)
-    old = pi.double()
-    log_pi = torch.log(old) + log_factor  # log 0 = -inf: a zero entry stays zero
-    # normalise in log space: factors ** occurrences overflow a float64 otherwise
-    log_norm = torch.logsumexp(log_pi, -1, keepdim=True)
-    new_rows = torch.exp(log_pi - log_norm)
-    if min_prob > 0:
-        new_rows = new_rows.clamp_min(min_prob)
-        new_rows = new_rows / new_rows.sum(-1, keepdim=True)
-    # a row whose mass would vanish (every entry 0) keeps its old values
-    keep = ~rows | ~torch.isfinite(log_norm.squeeze(-1))
-    out = torch.where(keep.unsqueeze(-1), old, new_rows).to(pi.dtype)
-    return out, int(updated[~keep].sum())
 
 
 class ERPOLoss(LossModule):
@@ -454,64 +258,21 @@ class ERPOLoss(LossModule):
             start = prior * actor_network.pi_star + (1 - prior) * actor_network.pi_new
             self.register_buffer("preference", start.detach().clone())
             self.register_buffer("optimistic_state_values", torch.zeros(n_states, dtype=torch.float64))
-        # steps of episodes not finished yet, in time order per episode
-        self.pending = self._pending_buffer(min(max_pending_steps, 1 << 16))
+        # the paper's credit assembles whole episodes; the model's reads transitions
+        self.assembler = (
+            EpisodeAssembler(table_shape=actor_network.pi_new.shape, gamma=self.gamma,
+                             episodes_per_batch=episodes_per_batch,
+                             max_pending_steps=max_pending_steps)
+            if credit == "episode" else None
+        )
         # stopping-rule state, as buffers so that checkpoints carry it
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("recent_returns", torch.zeros(window, dtype=torch.float64))
         self.register_buffer("best_average", torch.tensor(-math.inf, dtype=torch.float64))
         self.register_buffer("stale_updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
-        # done steps among the carried-over ones (episodes that ended while an update waited)
-        self._pending_ends = 0
-        # for data without trajectory ids, the number of rows the carried-over steps continue
-        # (their "traj" is then their row); None when they are keyed by trajectory ids
-        self._pending_rows: int | None = None
         # (table, its version, its mean row entropy) when last measured
         self._entropy: tuple | None = None
-        # memory for the joined steps, kept from one batch to the next: fresh megabytes for
-        # every batch cost more in page faults than the work done in them
-        self._workspace: dict[str, TensorDict] = {}
-
-    @staticmethod
-    def _pending_buffer(capacity: int, device: torch.device | str = "cpu") -> ReplayBuffer:
-        """An empty carry-over buffer of ``capacity`` steps on ``device``, its tensor storage
-        allocated here (a lazy storage allocates on its first write, and logs it)."""
-        # ordinary tensors even when grown inside forward's inference mode: a user's own
-        # writes to the buffer, outside that mode, must stay possible
-        with torch.inference_mode(False):
-            storage = TensorDict(
-                {key: torch.empty(capacity, dtype=dtype, device=device)
-                 for key, dtype in _STEP_DTYPES.items()},
-                [capacity],
-                device=device,
-            )
-            buffer = ReplayBuffer(storage=TensorStorage(storage, device=device), batch_size=1)
-        buffer.empty()  # a storage built on given tensors counts them as written
-        return buffer
-
-    def _scratch(self, name: str, n: int, dtypes: dict, device: torch.device) -> TensorDict:
-        """``n`` steps of the entries ``dtypes`` in the workspace ``name`` (grown as needed)."""
-        buffer = self._workspace.get(name)
-        if (
-            buffer is None
-            or buffer.shape[0] < n
-            or buffer.device != device
-            or any(buffer.get(key).dtype != d for key, d in dtypes.items())
-        ):
-            size = 1 << max(n - 1, 0).bit_length()
-            with torch.inference_mode(False):  # as the carry-over buffer (_pending_buffer)
-                buffer = TensorDict(
-                    {key: torch.empty(size, dtype=d, device=device) for key, d in dtypes.items()},
-                    [size],
-                    device=device,
-                )
-            self._workspace[name] = buffer
-        return TensorDict._new_unsafe(  # buffer[:n], without TensorDict indexing's checks
-            {key: value[:n] for key, value in buffer.items()},
-            batch_size=torch.Size([n]),
-            device=buffer.device,
-        )
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """ERPO has no value estimator: nothing to forward."""
@@ -522,14 +283,19 @@ class ERPOLoss(LossModule):
         return bool(self.stop_flag)
 
     @property
+    def pending(self) -> ReplayBuffer | None:
+        """The steps carried over (``credit="episode"``; ``None`` for the model's credit)."""
+        return self.assembler.pending if self.assembler is not None else None
+
+    @property
     def pending_steps(self) -> int:
         """Number of steps carried over, waiting for their episode to end."""
-        return len(self.pending)
+        return self.assembler.pending_steps if self.assembler is not None else 0
 
-    # ---- episode assembly -------------------------------------------------------------------
+    # ---- reading a batch ----------------------------------------------------------------------
     def _steps(self, batch: TensorDictBase, traj: torch.Tensor) -> TensorDict:
         """The compact per-step view ERPO needs of a batch with trajectory ids, flattened."""
-        return _flat(self._row_streams(batch)).set("traj", traj.reshape(-1).long())
+        return flat_steps(self._row_streams(batch)).set("traj", traj.reshape(-1).long())
 
     def _row_streams(self, batch: TensorDictBase) -> TensorDict:
         """The ``state``, ``action``, ``reward`` and ``done`` of every step of a batch, as
@@ -544,8 +310,8 @@ class ERPOLoss(LossModule):
         policy = self.actor_network
         lead = batch.batch_size
         shape = (1, lead[0]) if len(lead) == 1 else (math.prod(lead[:-1]), lead[-1])
-        reward = _per_step(batch.get(("next", keys.reward)), lead, torch.sum)
-        done = _per_step(batch.get(("next", keys.done)), lead, torch.any)
+        reward = per_step(batch.get(("next", keys.reward)), lead, torch.sum)
+        done = per_step(batch.get(("next", keys.done)), lead, torch.any)
         # unchecked: every entry is one of the batch's, reshaped to the same [R, T]
         return TensorDict._new_unsafe(
             {
@@ -558,150 +324,6 @@ class ERPOLoss(LossModule):
             device=batch.device,
         )
 
-    def _check_layout(self, rows: int | None) -> None:
-        """Refuses a batch of another layout than the one the carried-over steps continue:
-        ``rows`` rows of consecutive steps, or (``None``) steps keyed by trajectory ids."""
-        if not len(self.pending) or self._pending_rows == rows:
-            return
-        if self._pending_rows is None:
-            theirs = "episodes keyed by trajectory ids"
-        else:
-            theirs = f"{self._pending_rows} rows"
-            if rows is None:
-                theirs += " of a batch without them"
-        this = "trajectory ids" if rows is None else f"{rows} rows of steps"
-        raise ValueError(
-            f"this batch has {this}, but the {len(self.pending)} carried-over steps continue "
-            f"{theirs}: keep the layout of the batches of a run the same."
-        )
-
-    def _complete_row_episodes(
-        self, streams: TensorDict
-    ) -> tuple[torch.Tensor, torch.Tensor, int] | None:
-        """:meth:`_complete_episodes` for rows of consecutive steps (no trajectory ids).
-
-        The carried-over steps hold their row as ``"traj"``. The episodes are numbered row by
-        row, then in time order: counts of done flags give every step its episode, so there is
-        no id table, no sort of the batch and no join of the carried-over steps with it.
-        """
-        n_rows, n_time = streams.shape
-        self._check_layout(n_rows)
-        done = streams["done"]
-        flat = _flat(streams)
-        if self._pending_ends + int(done.sum()) < self.episodes_per_batch:
-            # too few episodes end (each ends with one done step): the batch waits, appended
-            rows = torch.arange(n_rows, device=done.device).repeat_interleave(n_time)
-            self._carry_over(flat.set("traj", rows), append=True, rows=n_rows)
-            return None
-        pending = self.pending[:]
-        if self._pending_ends:
-            # batches appended while the update waited: their episodes are numbered from counts
-            # of done flags along each row, so the rows' steps go in row-major time order
-            pending = _take(pending, torch.sort(pending["traj"], stable=True).indices)
-        episode, pending_episode, n_episodes, tails = _row_episodes(
-            done, pending["traj"], pending["done"] if self._pending_ends else None
-        )
-        episode = episode.reshape(-1)
-        # keys and returns first: the storage the pending view reads is rewritten below
-        table_shape = self.actor_network.pi_new.shape
-        n_pending = pending.shape[0]
-        # the carried-over steps' keys, then the batch's, written in place into one buffer
-        keys = self._scratch(
-            "keys", n_pending + episode.numel(), {"key": _key_dtype(table_shape, n_episodes)},
-            done.device,
-        )["key"]
-        _step_keys(pending["state"], pending["action"], pending_episode, table_shape,
-                   n_episodes, out=keys[:n_pending])
-        _step_keys(flat["state"], flat["action"], episode, table_shape, n_episodes,
-                   out=keys[n_pending:])
-        returns = _row_returns(done, episode, flat["reward"], pending_episode, pending["reward"],
-                               n_episodes, self.gamma)
-        # what waits: the steps after the last done of their row (the batch's tail of the row,
-        # and in a row with no done yet, its carried-over steps too)
-        waiting = _take(flat, tails).set("traj", tails // n_time)
-        row_rest = (pending_episode == n_episodes).nonzero().squeeze(1)
-        if row_rest.numel():
-            # in each row its carried-over steps first: the rows' steps stay in time order
-            waiting = torch.cat([_take(pending, row_rest), waiting])
-        self._carry_over(waiting, rows=n_rows)
-        return keys, returns, n_episodes
-
-    def _complete_episodes(
-        self, steps: TensorDict
-    ) -> tuple[torch.Tensor, torch.Tensor, int] | None:
-        """Joins carried-over steps with new ones and stores the steps of unfinished episodes for
-        later.
-
-        Returns:
-            What :meth:`_update` takes: the key of every step (:func:`_step_keys`) and the
-            return of every finished episode, the episodes numbered ``0, ..., n - 1`` in the
-            order of their trajectory ids (steps of unfinished ones read ``n``: no episode), and
-            the number ``n`` of finished episodes. ``None`` (everything waits) when fewer than
-            ``episodes_per_batch`` episodes finished.
-        """
-        if self._pending_ends + int(steps["done"].sum()) < self.episodes_per_batch:
-            # too few episodes end (each ends with one done step): everything waits, unjoined
-            self._carry_over(steps, append=True)
-            return None
-        self._check_layout(None)
-        if len(self.pending):
-            n = len(self.pending) + steps.shape[0]
-            joined = self._scratch("joined", n, _STEP_DTYPES, steps["traj"].device)
-            steps = torch.cat([self.pending[:], steps], out=joined)
-        ended, slot = _trajectory_ends(steps)
-        n_complete = int(ended.sum())
-        if n_complete < self.episodes_per_batch:
-            self._carry_over(steps)
-            return None
-        unfinished = ~ended.index_select(0, slot)
-        self._carry_over(_take(steps, unfinished.nonzero().squeeze(1)))
-        # the finished trajectories numbered 0, 1, ... in the order of their ids; the steps of
-        # the others stay where they are, marked n_complete: no compaction of the finished ones
-        episode = (torch.cumsum(ended, 0) - 1).index_select(0, slot)
-        episode.masked_fill_(unfinished, n_complete)
-        return self._keys_and_returns(steps, episode, n_complete)
-
-    def _carry_over(
-        self, waiting: TensorDict, *, append: bool = False, rows: int | None = None
-    ) -> None:
-        """Replaces the carried-over steps with ``waiting``, or appends ``waiting`` to them
-        (left as they are on refusal); ``rows`` is the number of rows they continue, ``None``
-        for steps keyed by trajectory ids."""
-        kept = len(self.pending) if append else 0
-        total = kept + waiting.shape[0]
-        if total > self.max_pending_steps:
-            raise RuntimeError(
-                f"{total} steps of unfinished episodes exceed max_pending_steps="
-                f"{self.max_pending_steps}: episodes this long need a step cap (TimeLimit) or a "
-                "larger max_pending_steps."
-            )
-        device = waiting["state"].device
-        if total > self.pending.storage.max_size or device != self.pending.storage.device:
-            # a larger buffer, or one where the batches are (the steps join them there)
-            grown = 1 << (max(total, self.pending.storage.max_size) - 1).bit_length()
-            old = self.pending
-            self.pending = self._pending_buffer(min(grown, self.max_pending_steps), device)
-            if kept:
-                self._store(old[:].to(device), 0)
-        elif not append:
-            self.pending.empty()
-        if waiting.shape[0]:
-            # written in the storage's dtypes (a float32 reward is kept as float64, exactly)
-            self._store(waiting, kept)
-        self._pending_ends = (self._pending_ends if append else 0) + int(waiting["done"].sum())
-        self._pending_rows = rows
-
-    def _store(self, steps: TensorDict, start: int) -> None:
-        """Writes ``steps`` to the carry-over buffer after its first ``start`` steps, as its
-        ``extend`` would (the buffer's length, then its writer's cursor, move past them) but as
-        one slice of its tensor storage: ``extend`` writes through an index tensor, several
-        times slower."""
-        end = start + steps.shape[0]
-        self.pending.storage.set(slice(start, end), steps)
-        writer = self.pending.writer
-        cursor = end % self.pending.storage.max_size
-        writer.load_state_dict({**writer.state_dict(), "_cursor": cursor})
-
     # ---- the update -------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on a collector batch and returns its metrics."""
@@ -712,9 +334,9 @@ class ERPOLoss(LossModule):
                 return self._model_update(tensordict)
             traj = tensordict.get(self.tensor_keys.traj_ids, None)
             if traj is None:
-                finished = self._complete_row_episodes(self._row_streams(tensordict))
+                finished = self.assembler.add_rows(self._row_streams(tensordict))
             else:
-                finished = self._complete_episodes(self._steps(tensordict, traj))
+                finished = self.assembler.add_steps(self._steps(tensordict, traj))
             if finished is None:
                 w = float(self.actor_network.w)
                 return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
@@ -737,9 +359,9 @@ class ERPOLoss(LossModule):
             model.add(
                 states=policy.state_index(batch.get(keys.observation)).reshape(-1),
                 actions=policy.action_index(batch.get(keys.action)).reshape(-1),
-                rewards=_per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(-1),
+                rewards=per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(-1),
                 next_states=policy.state_index(batch.get(("next", keys.observation))).reshape(-1),
-                terminated=_per_step(batch.get(("next", keys.terminated)), lead, torch.any)
+                terminated=per_step(batch.get(("next", keys.terminated)), lead, torch.any)
                 .reshape(-1),
             )
         target = self.preference
@@ -769,7 +391,7 @@ class ERPOLoss(LossModule):
             floor = (self.exploration / (1.0 + visits).sqrt()).clamp(self.min_prob,
                                                                       1.0 / target.shape[-1])
         new_pi = behaviour_policy(target, explore=explore, optimism=self.optimism, floor=floor)
-        n_done = int(_per_step(batch.get(("next", keys.done)), lead, torch.any).sum())
+        n_done = int(per_step(batch.get(("next", keys.done)), lead, torch.any).sum())
         return self._commit(new_pi, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
                             n_episodes=n_done, n_pairs=n_pairs)
 
@@ -788,45 +410,13 @@ class ERPOLoss(LossModule):
                 return self._model_update(episodes)
             traj = episodes.get(self.tensor_keys.traj_ids, None)
             if traj is None:
-                streams = self._row_streams(episodes)
-                done = streams["done"]
-                no_rows = torch.zeros(0, dtype=torch.long, device=done.device)
-                episode, _, n_episodes, tails = _row_episodes(done, no_rows, None)
-                unfinished = tails.numel()
-                if unfinished:
-                    raise ValueError(
-                        f"update_from_episodes needs complete episodes; the last {unfinished} "
-                        "steps of some rows have no done step after them."
-                    )
-                steps = _flat(streams)
-                return self._update(*self._keys_and_returns(steps, episode.reshape(-1), n_episodes))
-            steps = self._steps(episodes, traj)
-            ended, slot = _trajectory_ends(steps)
-            unfinished = ~ended[slot]
-            if unfinished.any():
-                raise ValueError(
-                    f"update_from_episodes needs complete episodes; {int(unfinished.sum())} steps "
-                    f"belong to episodes with no done step (trajectory ids "
-                    f"{torch.unique(steps['traj'][unfinished])[:5].tolist()}...)."
-                )
-            # every trajectory ended: number them 0, 1, ... in the order of their ids
-            episode = (torch.cumsum(ended, 0) - 1)[slot]
-            return self._update(*self._keys_and_returns(steps, episode, int(ended.sum())))
-
-    def _keys_and_returns(
-        self, steps: TensorDict, episode: torch.Tensor, n_episodes: int
-    ) -> tuple[torch.Tensor, torch.Tensor, int]:
-        """What :meth:`_update` takes, from steps in time order with their episode index."""
-        keys = _step_keys(steps["state"], steps["action"], episode,
-                          self.actor_network.pi_new.shape, n_episodes)
-        returns = episode_returns(episode, steps["reward"], n_episodes, self.gamma)
-        return keys, returns, n_episodes
+                return self._update(*self.assembler.whole_rows(self._row_streams(episodes)))
+            return self._update(*self.assembler.whole_steps(self._steps(episodes, traj)))
 
     def _update(self, keys: torch.Tensor, returns: torch.Tensor, n_episodes: int) -> TensorDict:
-        """The update on ``n_episodes`` complete episodes: the key of every step from
-        :func:`_step_keys` (of the no-episode index ``n_episodes`` for steps of unfinished
-        episodes) and the return of every episode."""
-        new_pi, n_pairs = _replicator_update_on_keys(
+        """The update on ``n_episodes`` complete episodes (:class:`~erpo_torchrl.objectives.
+        episodes.Episodes`)."""
+        new_pi, n_pairs = replicator_update_on_keys(
             self.actor_network.pi_new,
             keys,
             self._fitness(returns),
@@ -906,157 +496,10 @@ class ERPOLoss(LossModule):
                 "entropy": entropy,
                 "change": torch.tensor(change),
                 "updated": torch.tensor(updated),
-                "pending_steps": torch.tensor(len(self.pending)),
+                "pending_steps": torch.tensor(self.pending_steps),
             },
             batch_size=torch.Size([]),
         )
-
-
-def _trajectory_ends(steps: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
-    """Which trajectories of ``steps`` end there, in a table in the order of their ids.
-
-    The table has a slot per id from the lowest to the highest when the ids are that dense (the
-    collector's trajectory ids count up: no sort needed), else one per distinct id (one sort).
-    Slots of ids absent from ``steps`` read ``False``.
-
-    Returns:
-        ``ended`` (``[n_slots]``) and ``slot`` (``[M]``, each step's slot).
-    """
-    traj = steps["traj"]
-    lowest, highest = (int(x) for x in torch.aminmax(traj)) if traj.numel() else (0, 0)
-    if highest - lowest < 2 * traj.numel():
-        slot, n_slots = traj - lowest, highest - lowest + 1
-    else:
-        ids, slot = torch.unique(traj, return_inverse=True)
-        n_slots = ids.numel()
-    ended = torch.zeros(n_slots, dtype=torch.bool, device=traj.device)
-    return ended.index_fill_(0, slot[steps["done"]], True), slot
-
-
-def _row_returns(
-    done: torch.Tensor,
-    episode: torch.Tensor,
-    reward: torch.Tensor,
-    pending_episode: torch.Tensor,
-    pending_reward: torch.Tensor,
-    n_episodes: int,
-    gamma: float,
-) -> torch.Tensor:
-    """:func:`episode_returns` of rows of consecutive steps: the carried-over steps (in
-    row-major time order) then the batch's ``[R, T]`` rows, which come after them in time.
-
-    In the batch, a step's time index comes from the layout (steps since the last done before
-    it in its row, plus the episode's carried-over steps), not from a sort of the episodes.
-    """
-    n_time = done.shape[1]
-    episode, reward = episode.reshape(-1), reward.reshape(-1)
-    rewarded = (reward != 0).nonzero().squeeze(1)
-    ep = episode[rewarded]
-    done_at = done.reshape(-1).nonzero().squeeze(1)
-    # the last done before each rewarded step, if in the same row, ends the episode before it
-    before = torch.searchsorted(done_at, rewarded) - 1
-    last = torch.where(before >= 0, done_at[before.clamp_min(0)], -1) if done_at.numel() \
-        else torch.full_like(rewarded, -1)
-    row_start = rewarded - rewarded % n_time
-    t = rewarded - torch.where(last >= row_start, last + 1, row_start)
-    rewarded_reward = reward[rewarded]
-    if pending_episode.numel():
-        if rewarded.numel():
-            carried = torch.bincount(pending_episode, minlength=n_episodes + 1)
-            t = t + carried[ep]  # zero but for a row's first episode of the batch
-        at = (pending_reward != 0).nonzero().squeeze(1)
-        if at.numel():  # none where rewards come only with the end of an episode
-            # the carried-over contributions first, as in time
-            t = torch.cat([_ranks_in_episodes(pending_episode, at, n_episodes), t])
-            ep = torch.cat([pending_episode[at], ep])
-            rewarded_reward = torch.cat([pending_reward[at], rewarded_reward.double()])
-    return _discounted_returns(ep, rewarded_reward, t, n_episodes, gamma)
-
-
-def _row_episodes(
-    done: torch.Tensor, pending_rows: torch.Tensor, pending_done: torch.Tensor | None
-) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
-    """The episode of every step of rows of consecutive steps, numbered row by row in time order.
-
-    Args:
-        done: ``[R, T]`` done flags of the batch.
-        pending_rows: ``[P]`` rows of the steps carried over from earlier batches, which come
-            before the batch in their rows; in time order within each row (and in row-major
-            order if some of their done flags are set).
-        pending_done: ``[P]`` their done flags, or ``None`` when none is set.
-
-    Returns:
-        ``[R, T]`` and ``[P]`` episode indices, the number ``n`` of finished episodes (steps
-        after the last done of their row read ``n``: no finished episode), and the flat indices
-        (``r * T + t``, row-major) of the batch's steps after the last done of their row.
-    """
-    # int32 counts where they fit: half the memory traffic of int64
-    small = done.numel() + pending_rows.numel() <= torch.iinfo(torch.int32).max
-    # done flags before each step in its row: the row's episode the step belongs to
-    before = torch.cumsum(done, -1, dtype=torch.int32 if small else torch.int64)
-    n_batch = before[:, -1].clone()
-    before.sub_(done.view(torch.uint8))  # a bool tensor takes no part in a subtraction
-    if pending_done is None:
-        n_pending = torch.zeros_like(n_batch)
-        pending_before = torch.zeros_like(pending_rows)
-    else:
-        flags = pending_done.to(n_batch.dtype)
-        n_pending = torch.zeros_like(n_batch).index_add_(0, pending_rows, flags)
-        rows_before = torch.cumsum(n_pending, 0) - n_pending
-        pending_before = torch.cumsum(flags, 0) - flags - rows_before[pending_rows]
-    n_ends = n_pending + n_batch
-    n = int(n_ends.sum())
-    # number of each row's first episode (in the counts' dtype: a wider one would have every
-    # step's count converted to it)
-    first = torch.cumsum(n_ends, 0, dtype=n_ends.dtype) - n_ends
-    # a row's count of earlier done flags reaches its total just after its last done: the rows'
-    # unfinished tails, found by a search per row instead of a pass over every step
-    tails = _row_suffixes(torch.searchsorted(before, n_batch.unsqueeze(-1)).squeeze(-1),
-                          done.shape[1])
-    episode = before.add_((first + n_pending).unsqueeze(-1))
-    episode.view(-1).index_fill_(0, tails, n)
-    pending_episode = pending_before + first[pending_rows]
-    pending_episode.masked_fill_(pending_before >= n_ends[pending_rows], n)
-    return episode, pending_episode, n, tails
-
-
-def _row_suffixes(start: torch.Tensor, n_time: int) -> torch.Tensor:
-    """The flat indices ``r * n_time + t`` of the steps ``t >= start[r]`` of every row,
-    row-major."""
-    lengths = n_time - start
-    total = int(lengths.sum())
-    # each suffix's first flat index less the suffixes before it, over its length, plus a count
-    shift = torch.arange(start.numel(), device=start.device) * n_time + start
-    shift -= torch.cumsum(lengths, 0) - lengths
-    return torch.repeat_interleave(shift, lengths, output_size=total) + torch.arange(
-        total, device=start.device
-    )
-
-
-def _per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:
-    """One value per step of a ``lead``-shaped batch from an entry of shape ``lead + (...)``: a
-    view when the entry holds one value per step, else ``reduce`` over its trailing dims."""
-    value = value.reshape(*lead, -1)
-    return value[..., 0] if value.shape[-1] == 1 else reduce(value, -1)
-
-
-def _take(steps: TensorDict, index: torch.Tensor) -> TensorDict:
-    """The steps at ``index`` (an index select per entry: cheaper than indexing by a mask)."""
-    return TensorDict._new_unsafe(
-        {key: value.index_select(0, index) for key, value in steps.items()},
-        batch_size=torch.Size([index.numel()]),
-        device=steps.device,
-    )
-
-
-def _flat(steps: TensorDict) -> TensorDict:
-    """``[R, T]`` steps as ``[R * T]``, row-major (views): TensorDict.reshape, without its
-    checks of every entry."""
-    return TensorDict._new_unsafe(
-        {key: value.reshape(-1) for key, value in steps.items()},
-        batch_size=torch.Size([steps.numel()]),
-        device=steps.device,
-    )
 
 
 def _check_range(name, value, *, low=None, high=None, low_open=False, high_open=False) -> None:

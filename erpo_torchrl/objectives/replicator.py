@@ -1,0 +1,281 @@
+"""Line 11 of Algorithm 1, the replicator update of a table on one batch of whole episodes.
+
+For every pair ``(s, a)`` visited by the batch::
+
+    pi_new(s, a) <- pi_new(s, a) * alpha * E[f(tau_{s,a})] / E[f(tau_s)]
+
+then every row is normalised; ``tau_{s,a}`` are the batch's episodes that contain the pair and
+``tau_s`` those that contain the state, each episode counted once. The rule is written twice:
+
+- :func:`replicator_update_reference`, the line as it reads in the paper: the distinct
+  ``(episode, state, action)`` triples and ``(episode, state)`` pairs by ``torch.unique``, the two
+  means by ``index_put_`` and ``index_add_``, the factor applied and the rows normalised. It is the definition, to read beside the paper; it is not used in training.
+- :func:`replicator_update`, the same numbers computed fast: each step's triple packed into one
+  integer key (bit fields, so that splitting a key is a shift and a mask), one sort, then
+  ``unique_consecutive`` passes where the sorted keys make the distinct triples and the distinct
+  ``(episode, state)`` pairs adjacent. :class:`~erpo_torchrl.objectives.ERPOLoss` runs this one
+  (on keys its episode assembly writes in place: :func:`replicator_update_on_keys`).
+
+``tests/test_replicator_update.py`` checks the two agree on thousands of random batches.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+
+__all__ = ["episode_returns", "replicator_update", "replicator_update_reference"]
+
+Counting = Literal["unique", "occurrence"]
+AlphaScope = Literal["informative", "visited"]
+
+
+def episode_returns(
+    episode: torch.Tensor, reward: torch.Tensor, n_episodes: int, gamma: float
+) -> torch.Tensor:
+    """Discounted return of each episode from its steps.
+
+    Args:
+        episode: ``[M]`` episode index in ``[0, n_episodes)`` of each step, steps of one episode
+            in time order (not necessarily contiguous). Index ``n_episodes`` marks a step of no
+            finished episode: it is ignored.
+        reward: ``[M]`` reward of each step.
+        n_episodes: number of episodes.
+        gamma: discount factor.
+
+    Returns:
+        ``[n_episodes]`` float64 returns ``sum_t gamma^t r_t``.
+    """
+    # only rewarded steps add to a return (few of them in sparse-reward tasks), so only their
+    # time index t is needed: their rank among the episode's steps
+    rewarded = (reward != 0).nonzero().squeeze(1)
+    ep = episode[rewarded]
+    t = ranks_in_episodes(episode, rewarded, n_episodes)
+    return discounted_returns(ep, reward[rewarded], t, n_episodes, gamma)
+
+
+def ranks_in_episodes(episode: torch.Tensor, at: torch.Tensor, n_episodes: int) -> torch.Tensor:
+    """The time index of the steps ``at`` in their episodes (steps of one episode in time order
+    in ``episode``, not necessarily contiguous)."""
+    lengths = torch.bincount(episode, minlength=n_episodes + 1)
+    first = torch.cumsum(lengths, 0) - lengths
+    return _stable_rank(episode, at) - first[episode[at]]
+
+
+def discounted_returns(episode, reward, t, n_episodes, gamma) -> torch.Tensor:
+    """``[n_episodes]`` sums of ``gamma^t r`` over steps (in this order) of the episodes
+    ``episode`` (the no-episode index ``n_episodes`` ignored)."""
+    device = reward.device
+    discount = torch.pow(torch.tensor(gamma, dtype=torch.float64, device=device), t.double())
+    returns = torch.zeros(n_episodes + 1, dtype=torch.float64, device=device).index_add_(
+        0, episode, reward.double() * discount
+    )
+    return returns[:n_episodes]
+
+
+def _stable_rank(key: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
+    """Where the elements ``key[at]`` land in a stable sort of ``key``.
+
+    Sorts the runs of equal consecutive keys rather than the elements: the steps of an episode
+    come in a few runs (one per collector batch it spans), and the result is right for any order.
+    """
+    n = key.numel()
+    new_run = torch.ones(n, dtype=torch.bool, device=key.device)
+    torch.ne(key[1:], key[:-1], out=new_run[1:])
+    start = new_run.nonzero().squeeze(1)
+    length = torch.diff(start, append=start.new_tensor([n]))
+    order = torch.argsort(key[start], stable=True)
+    # a run begins in the sorted list after all runs sorted before it
+    sorted_start = torch.empty_like(start)
+    sorted_start[order] = torch.cumsum(length[order], 0) - length[order]
+    run = torch.searchsorted(start, at, right=True) - 1
+    return sorted_start[run] + at - start[run]
+
+
+def _presence(keys, bits, n_index, fitness):
+    """Sum of fitness and count of episodes containing each index, from the sorted distinct keys
+    ``episode << bits | index`` (so each episode counts once, and sums run in episode order)."""
+    idx = keys & ((1 << bits) - 1)
+    f = fitness.index_select(0, keys >> bits)
+    total = torch.zeros(n_index, dtype=torch.float64, device=fitness.device).index_add_(0, idx, f)
+    count = torch.bincount(idx, minlength=n_index)
+    return total, count
+
+
+@torch.no_grad()
+def replicator_update(
+    pi: torch.Tensor,
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    episodes: torch.Tensor,
+    fitness: torch.Tensor,
+    *,
+    alpha: float,
+    counting: Counting = "unique",
+    alpha_scope: AlphaScope = "informative",
+    min_prob: float = 0.0,
+) -> tuple[torch.Tensor, int]:
+    """Line 11 of Algorithm 1 on a table, for one batch of episodes (a pure function).
+
+    Args:
+        pi: ``[S, A]`` the policy to update (rows are distributions).
+        states, actions, episodes: ``[M]`` state, action and episode index of every step;
+            episode index ``E`` marks a step of no finished episode, which is ignored.
+        fitness: ``[E]`` non-negative fitness of every episode.
+        alpha: the replicator gain, > 0.
+        counting: ``"unique"`` multiplies each visited pair once per batch; ``"occurrence"``
+            multiplies it once per occurrence in the batch (the pseudo-code's loop), i.e. by the
+            factor to the power of its number of occurrences.
+        alpha_scope: ``"informative"`` updates only pairs at states whose episodes have
+            positive mean fitness; ``"visited"`` also multiplies by ``alpha`` the pairs at states
+            where ``E[f(tau_s)] = 0`` (ratio 0/0 read as 1), as a literal reading of the paper does.
+        min_prob: probability floor of every entry of the updated rows (then renormalised), so
+            no action loses all support.
+
+    Returns:
+        The updated ``[S, A]`` table (a new tensor) and the number of ``(s, a)`` pairs updated.
+    """
+    keys = step_keys(states, actions, episodes, pi.shape, fitness.numel())
+    return replicator_update_on_keys(
+        pi, keys, fitness, alpha=alpha, counting=counting, alpha_scope=alpha_scope,
+        min_prob=min_prob,
+    )
+
+
+@torch.no_grad()
+def replicator_update_reference(
+    pi: torch.Tensor,
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    episodes: torch.Tensor,
+    fitness: torch.Tensor,
+    *,
+    alpha: float,
+    counting: Counting = "unique",
+    alpha_scope: AlphaScope = "informative",
+    min_prob: float = 0.0,
+) -> tuple[torch.Tensor, int]:
+    """:func:`replicator_update`, written to be read beside the paper (same arguments, same
+    result up to the rounding of sums taken in another order)."""
+    n_states, n_actions = pi.shape
+    f = fitness.double()
+    finished = episodes < fitness.numel()  # index E: a step of no finished episode
+    e, s, a = episodes[finished], states[finished], actions[finished]
+
+    # tau_{s,a}: each episode containing (s, a) once (its distinct triples, numbered
+    # (e * S + s) * A + a); E[f(tau_{s,a})] is their mean fitness
+    triples = torch.unique((e * n_states + s) * n_actions + a)
+    e_sa = triples // (n_states * n_actions)
+    s_sa, a_sa = triples // n_actions % n_states, triples % n_actions
+    sum_sa = torch.zeros(n_states, n_actions, dtype=torch.float64)
+    sum_sa.index_put_((s_sa, a_sa), f[e_sa], accumulate=True)
+    n_sa = torch.zeros(n_states, n_actions, dtype=torch.float64)
+    n_sa.index_put_((s_sa, a_sa), torch.ones_like(f[e_sa]), accumulate=True)
+    # tau_s: each episode containing s once; E[f(tau_s)] is their mean fitness
+    doubles = torch.unique(e * n_states + s)
+    e_s, s_s = doubles // n_states, doubles % n_states
+    sum_s = torch.zeros(n_states, dtype=torch.float64).index_add_(0, s_s, f[e_s])
+    n_s = torch.zeros(n_states, dtype=torch.float64).index_add_(0, s_s, torch.ones_like(f[e_s]))
+
+    visited = n_sa > 0
+    mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
+    informative = visited & (mean_s > 0)  # where E[f(tau_s)] = 0 the ratio is 0/0
+    ratio = (sum_sa / n_sa.clamp_min(1)) / mean_s.clamp_min(1e-300)
+    # the factor alpha * ratio, in logs (a power of it overflows with occurrence counting)
+    log_factor = torch.where(informative, math.log(alpha) + torch.log(ratio), 0.0)
+    updated = informative
+    if alpha_scope == "visited":  # the 0/0 ratio read as 1: alpha alone
+        log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
+        updated = visited
+    if counting == "occurrence":  # once per step of the pair: the factor to that power
+        occurrences = torch.zeros(n_states, n_actions, dtype=torch.float64)
+        occurrences.index_put_((s, a), torch.ones_like(s, dtype=torch.float64), accumulate=True)
+        log_factor = log_factor * occurrences
+
+    old = pi.double()
+    new = torch.softmax(torch.log(old) + log_factor, dim=-1)  # pi * factor, rows normalised
+    if min_prob > 0:
+        new = new.clamp_min(min_prob)
+        new = new / new.sum(-1, keepdim=True)
+    # rows with no updated pair, and rows whose every entry would be 0, keep their values
+    mass_left = torch.isfinite(torch.logsumexp(torch.log(old) + log_factor, dim=-1))
+    changed = updated.any(-1) & mass_left
+    out = torch.where(changed.unsqueeze(-1), new, old).to(pi.dtype)
+    return out, int(updated[changed].sum())
+
+
+def step_keys(states, actions, episodes, table_shape, n_episodes, out=None) -> torch.Tensor:
+    """The key ``(episode, state, action)`` of every step, packed in bit fields (so that
+    splitting a key is a shift and a mask; a division costs several times more) and ordered as
+    that triple; int32 where they fit (:func:`key_dtype`), written to ``out`` if given."""
+    n_states, n_actions = table_shape
+    a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
+    if out is None:
+        out = torch.empty(states.shape, dtype=key_dtype(table_shape, n_episodes),
+                          device=states.device)
+    # two passes, the first straight from the int64 indices into the key's dtype
+    torch.add(actions, states, alpha=1 << a_bits, out=out)
+    return out.add_(episodes, alpha=1 << (s_bits + a_bits))
+
+
+def key_dtype(table_shape, n_episodes) -> torch.dtype:
+    """int32 where the keys of :func:`step_keys` fit (they sort about twice as fast)."""
+    bits = sum((n - 1).bit_length() for n in table_shape)
+    return torch.int32 if (n_episodes + 1) << bits <= torch.iinfo(torch.int32).max else torch.int64
+
+
+def replicator_update_on_keys(
+    pi, keys, fitness, *, alpha, counting, alpha_scope, min_prob
+) -> tuple[torch.Tensor, int]:
+    """:func:`replicator_update` on the steps' keys from :func:`step_keys` (in any order)."""
+    n_states, n_actions = pi.shape
+    n_episodes = fitness.numel()
+    a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
+    pair_span = n_states << a_bits  # pair s * 2^a_bits + a indexes a [S, 2^a_bits] table
+    # the sorted keys; those of the no-episode index E come last and are cut off
+    keys = torch.sort(keys).values
+    limit = torch.tensor(n_episodes << (s_bits + a_bits), dtype=keys.dtype, device=keys.device)
+    keys = keys[: int(torch.searchsorted(keys, limit))]
+    if counting == "occurrence":
+        pairs = torch.bincount(keys & ((1 << (s_bits + a_bits)) - 1), minlength=pair_span)
+        occurrences = pairs.view(n_states, 1 << a_bits)[:, :n_actions]
+    # the distinct keys: a pass dropping repeats (a sort then this is faster than torch.unique)
+    keys = torch.unique_consecutive(keys)
+    sum_sa, n_sa = _presence(keys, s_bits + a_bits, pair_span, fitness)
+    # the (episode, state) keys, still sorted: no second sort
+    state_keys = torch.unique_consecutive(keys >> a_bits)
+    sum_s, n_s = _presence(state_keys, s_bits, n_states, fitness)
+    sum_sa = sum_sa.view(n_states, 1 << a_bits)[:, :n_actions]
+    n_sa = n_sa.view(n_states, 1 << a_bits)[:, :n_actions]
+    mean_sa = sum_sa / n_sa.clamp_min(1)
+    mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
+    visited = n_sa > 0
+    informative = visited & (mean_s > 0)
+
+    # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)] where updated (-inf where the ratio
+    # is 0), else 0
+    log_factor = torch.where(
+        informative, math.log(alpha) + torch.log(mean_sa / mean_s.clamp_min(1e-300)), 0.0
+    )
+    updated = informative
+    if alpha_scope == "visited":
+        log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
+        updated = visited
+    if counting == "occurrence":
+        log_factor = log_factor * occurrences.to(log_factor.dtype)
+
+    rows = updated.any(-1)
+    old = pi.double()
+    log_pi = torch.log(old) + log_factor  # log 0 = -inf: a zero entry stays zero
+    # normalise in log space: factors ** occurrences overflow a float64 otherwise
+    log_norm = torch.logsumexp(log_pi, -1, keepdim=True)
+    new_rows = torch.exp(log_pi - log_norm)
+    if min_prob > 0:
+        new_rows = new_rows.clamp_min(min_prob)
+        new_rows = new_rows / new_rows.sum(-1, keepdim=True)
+    # a row whose mass would vanish (every entry 0) keeps its old values
+    keep = ~rows | ~torch.isfinite(log_norm.squeeze(-1))
+    out = torch.where(keep.unsqueeze(-1), old, new_rows).to(pi.dtype)
+    return out, int(updated[~keep].sum())
