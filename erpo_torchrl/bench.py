@@ -51,7 +51,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import GymEnv
 from torchrl.modules import RandomPolicy
 
-from erpo_torchrl.configs import default_config
+from erpo_torchrl.options import default_config
 from erpo_torchrl.envs import base_policy, get_level
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.modules import TabularPolicy

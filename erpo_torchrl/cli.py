@@ -9,17 +9,19 @@ import sys
 from functools import partial
 from pathlib import Path
 
-__all__ = ["main"]
+# building the parser reads these two tables only: no torch, no TorchRL
+from erpo_torchrl.baselines import REGISTRY
+from erpo_torchrl.baselines.hparams import hparam_file
+from erpo_torchrl.options import FAMILY_DEFAULTS, Option, options
 
-# the baselines' names, listed here so that building the parser imports no training code
-_BASELINES = (
-    "ppo", "a2c", "dqn", "ppo-b", "a2c-b", "dqn-b", "ppo-dr", "ppo-bc", "qlearning",
-    "qlearning-b", "sb3-ppo", "sb3-a2c", "sb3-dqn",
-)
+__all__ = ["build_parser", "main"]
+
+# the options every algorithm takes (a baseline's default is its hyperparameter file's)
+_SHARED = ("total_frames", "num_envs")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from erpo_torchrl.configs import default_config, preset
+    from erpo_torchrl.options import default_config, preset
     from erpo_torchrl.envs import get_level, register_layout
     from erpo_torchrl.builders import make_logger
     from erpo_torchrl.run import adapt
@@ -37,30 +39,13 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
-    config = default_config(spec.family).replace(**chosen).replace(
-        total_frames=args.total_frames,
-        num_envs=args.num_envs,
-        frames_per_batch=args.frames_per_batch,
-        episodes_per_batch=args.episodes_per_batch,
-        w=args.w,
-        alpha=args.alpha,
-        nu=args.nu,
-        epsilon=args.epsilon,
-        counting=args.counting,
-        fitness_transform=args.fitness_transform,
-        alpha_scope=args.alpha_scope,
-        min_prob=args.min_prob,
-        stopping=args.stopping,
-        stop_at_optimum=args.stop_at_optimum,
-        credit=args.credit,
-        selection=args.selection,
-        eta=args.eta,
-        sweeps=args.sweeps,
-        exploration=args.exploration,
-        optimism=args.optimism,
-        prior=args.prior,
-        confidence=args.confidence,
-    )
+    try:
+        config = default_config(spec.family).replace(**chosen).replace(
+            **{o.name: getattr(args, o.name) for o in options()}
+        )
+    except (ValueError, TypeError) as err:
+        print(f"erpo train: {err}", file=sys.stderr)
+        return 2
     level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
     name = f"erpo_{spec.family}_{level}_seed{args.seed}"
     try:
@@ -115,10 +100,9 @@ def _print_result(result: dict, *, as_json: bool) -> None:
 
 
 # options of `erpo train` that only ERPO has
-_ERPO_ONLY = ("frames_per_batch", "episodes_per_batch", "w", "alpha", "nu", "epsilon", "counting",
-              "fitness_transform", "alpha_scope", "min_prob", "stopping", "checkpoint",
-              "credit", "selection", "eta", "sweeps", "exploration", "optimism", "prior",
-              "confidence", "preset", "stop_at_optimum", "collector")
+_ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
+    "preset", "checkpoint", "collector"
+)
 
 
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
@@ -278,16 +262,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--algo",
-        choices=("erpo", *_BASELINES),
+        choices=("erpo", *REGISTRY),
         default="erpo",
-        help="erpo (default), or a baseline measured the same way: TorchRL ppo, a2c, dqn; "
-        "ppo-b, a2c-b, dqn-b (trained on level 0 first); ppo-dr (a mixture of the levels); "
-        "ppo-bc (actor cloned from the base policy); qlearning, qlearning-b (from the base Q*); "
-        "sb3-ppo, sb3-a2c, sb3-dqn (stable-baselines3). Their hyperparameters: "
-        "erpo_torchrl/baselines/hparams/*.yaml; --total-frames and --num-envs override them",
+        help="erpo (default), or a baseline measured the same way: "
+        + "; ".join(f"{b.name} ({b.summary})" for b in REGISTRY.values())
+        + ". Their hyperparameters: erpo_torchrl/baselines/hparams/*.yaml; --total-frames and "
+        "--num-envs override them",
     )
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--total-frames", type=int, help="frame budget (default 250000)")
+    train.add_argument("--seed", type=int, default=0, help="seeds torch, the env and the "
+                       "trainer (default 0)")
     train.add_argument("--json", action="store_true", help="print the result as one JSON line")
     train.add_argument(
         "--backend",
@@ -295,37 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="tabular",
         help="tabular: the batched env over the exact model (default); gym: GymEnv",
     )
-    train.add_argument("--num-envs", type=int, help="env copies stepped together (default 30)")
-    train.add_argument("--frames-per-batch", type=int, help="frames per collector batch")
-    train.add_argument("--episodes-per-batch", type=int)
-    train.add_argument("--w", type=float, help="initial weight of the base policy")
-    train.add_argument("--alpha", type=float)
-    train.add_argument("--nu", type=float, help="decrease of w per update")
-    train.add_argument("--epsilon", type=float)
-    train.add_argument("--counting", choices=("unique", "occurrence"))
-    train.add_argument("--fitness-transform", choices=("shift", "none"))
-    train.add_argument("--alpha-scope", choices=("informative", "visited"))
-    train.add_argument("--min-prob", type=float)
-    train.add_argument("--stopping", choices=("patience", "paper", "never"))
-    train.add_argument("--preset", help="named setting: model (the default), episode (the "
-                       "paper's rule with whole-episode returns), paper (its literal reading)")
-    train.add_argument("--credit", choices=("episode", "model"),
-                       help="fitness of a pair: episode returns, or values on the transition model")
-    train.add_argument("--selection", choices=("ratio", "exponential"))
-    train.add_argument("--eta", type=float, help="selection strength of --selection exponential")
-    train.add_argument("--exploration", type=float,
-                       help="exploration floor c/sqrt(1 + visits of the state) (--credit model)")
-    train.add_argument("--optimism", type=float, help="share of the behaviour given to R-max exploration")
-    train.add_argument("--prior", type=float, help="weight of the base policy in the starting table")
-    train.add_argument("--confidence", type=float, help="select on Q - c * standard error")
-    train.add_argument("--sweeps", type=int, help="policy-evaluation sweeps per update (--credit model)")
-    train.add_argument(
-        "--stop-at-optimum",
-        action="store_const",
-        const=True,
-        help="end the run as soon as the greedy policy is exactly optimal (within 1%% of V*, "
-        "judged on the model): wall_s is then the time to reach the optimum",
-    )
+    _add_schema_options(train)
+    train.add_argument("--preset", choices=("model", "episode", "paper"),
+                       help="named setting of the objective, applied over the family's "
+                       "defaults: model (the default), episode (the paper's rule with "
+                       "whole-episode returns), paper (its literal reading)")
     train.add_argument("--num-workers", type=int, default=1, help="collector processes")
     train.add_argument(
         "--collector",
@@ -340,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="csv",
         help="TorchRL logger of the training metrics (default csv, under --log-dir)",
     )
-    train.add_argument("--log-dir", default="runs")
+    train.add_argument("--log-dir", default="runs", help="where the logger writes (default runs)")
     train.add_argument("--checkpoint", help="save a torchrl checkpoint to this directory")
     train.add_argument(
         "--progress",
@@ -354,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="run ERPO over levels, seeds and option variants; summarise against V*",
     )
-    sweep.add_argument("env_ids", nargs="+")
+    sweep.add_argument("env_ids", nargs="+", help="levels, e.g. erpo/FrozenLake-L1-v0")
     sweep.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3,7 (default 0-4)")
     sweep.add_argument(
         "--variant",
@@ -363,13 +320,15 @@ def build_parser() -> argparse.ArgumentParser:
         "'' is the defaults",
     )
     sweep.add_argument("--set", help="overrides applied to every variant, e.g. 'total_frames=1e5'")
-    sweep.add_argument("--algo", action="append", choices=_BASELINES,
+    sweep.add_argument("--algo", action="append", choices=tuple(REGISTRY),
                        help="a baseline run on the same levels and seeds with the family's frame "
                        "budget, e.g. qlearning, qlearning-b; repeatable")
     sweep.add_argument("--jobs", type=int, default=1,
                        help="worker processes, one torch thread each (default 1)")
-    sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular")
-    sweep.add_argument("--json", action="store_true")
+    sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular",
+                       help="as erpo train --backend (default tabular)")
+    sweep.add_argument("--json", action="store_true",
+                       help="print the runs, the summary and the per-level summary as one JSON object")
     _add_threads_option(sweep)
     sweep.set_defaults(func=_sweep)
 
@@ -386,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     envs.set_defaults(func=_envs)
 
     bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput [--json] ...'")
-    bench.add_argument("which", choices=("throughput",))
+    bench.add_argument("which", choices=("throughput",), help="the benchmark")
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="see erpo bench throughput --help")
     bench.set_defaults(func=_bench)
     return parser
@@ -404,6 +363,46 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         torch.set_num_threads(args.num_threads)
     return args.func(args)
+
+
+def _add_schema_options(parser: argparse.ArgumentParser) -> None:
+    """An option per field of the schema (:class:`~erpo_torchrl.options.ERPOConfig`), its help
+    and its real default (per family, and per baseline for the shared ones) from there."""
+    for option in options():
+        flag = "--" + option.name.replace("_", "-")
+        # argparse lists the choices itself
+        allowed = "" if option.choices or option.type is bool else f"; {option.allowed()}"
+        text = f"{option.help}{allowed}; default: {_default_text(option)}"
+        text = text.replace("%", "%%")  # argparse formats help with %
+        if option.type is bool:
+            parser.add_argument(flag, action="store_const", const=True, help=text)
+        else:
+            parser.add_argument(flag, type=option.type, choices=option.choices, help=text)
+
+
+def _default_text(option: Option) -> str:
+    """The default of an option in words: ERPO's, then each family's that differs, then (for
+    the options every algorithm takes) each baseline's."""
+    text = _with_families(option.default, {f: v.get(option.name, option.default)
+                                           for f, v in FAMILY_DEFAULTS.items()})
+    if option.name in _SHARED:
+        per_algo: dict[str, list[str]] = {}
+        for baseline in REGISTRY.values():
+            content = hparam_file(baseline.hparams)
+            families = {f: v.get(option.name, content["defaults"][option.name])
+                        for f, v in (content.get("families") or {}).items()}
+            value = _with_families(content["defaults"][option.name], families)
+            per_algo.setdefault(value, []).append(baseline.name)
+        text = "erpo " + text + "; " + "; ".join(
+            f"{', '.join(names)} {value}" for value, names in per_algo.items()
+        )
+    return text
+
+
+def _with_families(default, per_family: dict) -> str:
+    """``"default (Family value, ...)"`` for the families whose value differs."""
+    differ = [f"{family} {value}" for family, value in per_family.items() if value != default]
+    return f"{default}" + (f" ({', '.join(differ)})" if differ else "")
 
 
 def _add_threads_option(parser: argparse.ArgumentParser) -> None:

@@ -21,7 +21,7 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
 from erpo_torchrl.builders import BACKENDS, EnvMaker, make_base_policy, make_erpo_collector
-from erpo_torchrl.configs import ERPOConfig, default_config
+from erpo_torchrl.options import ERPOConfig, default_config
 from erpo_torchrl.envs import get_level, tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.modules import TabularPolicy
@@ -293,7 +293,7 @@ def adapt(
         ``stopped_by``, ``config`` and ``policy`` (the adapted TabularPolicy).
 
     Examples:
-        >>> from erpo_torchrl.configs import ERPOConfig
+        >>> from erpo_torchrl.options import ERPOConfig
         >>> from erpo_torchrl.run import adapt
         >>> result = adapt("erpo/FrozenLake-L1-v0", config=ERPOConfig(total_frames=1_000))
         >>> result["frames"] >= 1_000, result["optimal_return"] > result["base_return"]

@@ -8,7 +8,7 @@ import statistics
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 
-from erpo_torchrl.configs import ERPOConfig, default_config, preset
+from erpo_torchrl.options import ERPOConfig, default_config, preset
 from erpo_torchrl.envs import get_level
 
 __all__ = ["label", "parse_seeds", "parse_variant", "summarise", "sweep"]
@@ -31,7 +31,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def parse_variant(text: str) -> dict:
     """``"counting=occurrence,alpha=1"`` -> ``{"counting": "occurrence", "alpha": 1.0}``, typed by
-    the fields of :class:`~erpo_torchrl.configs.ERPOConfig`. The empty string is the defaults."""
+    the fields of :class:`~erpo_torchrl.options.ERPOConfig`. The empty string is the defaults."""
     fields = {f.name: f.type for f in dataclasses.fields(ERPOConfig)}
     casts = {"int": int, "float": float, "str": str, "bool": _boolean}
     variant = {}

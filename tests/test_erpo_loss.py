@@ -16,7 +16,8 @@ from helpers import batch
 
 
 # the paper's rule: whole-episode returns as the fitness (credit="episode")
-EpisodeCreditLoss = partial(ERPOLoss, credit="episode")
+# the paper's credit, updating on every finished episode and stepping w by 0.05
+EpisodeCreditLoss = partial(ERPOLoss, credit="episode", episodes_per_batch=1, nu=0.05)
 
 
 def make_policy(n_states=3, n_actions=2, **kwargs):

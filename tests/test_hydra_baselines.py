@@ -25,7 +25,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from erpo_torchrl.baselines import train_baseline
 from erpo_torchrl.baselines.common import HPARAM_FILES, load_hparams
 from erpo_torchrl.cli import main as erpo_main
-from erpo_torchrl.trainers import configs as C
+from erpo_torchrl import hydra_configs as C
 
 ROOT = Path(__file__).resolve().parents[1]
 ALGOS = C.BASELINE_ALGOS

@@ -19,14 +19,15 @@ from torchrl.collectors import Collector, MultiSyncCollector
 
 from erpo_torchrl.baselines.common import load_hparams
 from erpo_torchrl.cli import main as erpo_main
-from erpo_torchrl.configs import ERPOConfig, default_config
+from erpo_torchrl.options import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.builders import EnvMaker
 from erpo_torchrl.run import adapt
 from erpo_torchrl.trainers import ERPOTrainer
-from erpo_torchrl.trainers import configs as C
+from erpo_torchrl import hydra_configs as C
+from erpo_torchrl.hydra_configs import erpo as CE
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = ROOT / "trainers" / "erpo" / "train.py"
@@ -234,8 +235,8 @@ def test_clear_errors_for_bad_envs_and_nodes():
 def test_collector_nodes_give_the_class_workers_and_changed_fields():
     cfg = _erpo(["collector=multi_sync", "collector.num_workers=2"])
     make_env = instantiate(cfg.env)
-    settings = C._collector_settings(instantiate(cfg.collector), make_env)
+    settings = CE._collector_settings(instantiate(cfg.collector), make_env)
     assert settings == (MultiSyncCollector, 2, None, {})
     cfg = _erpo(["collector.frames_per_batch=600", "collector.max_frames_per_traj=50"])
-    settings = C._collector_settings(instantiate(cfg.collector), make_env)
+    settings = CE._collector_settings(instantiate(cfg.collector), make_env)
     assert settings == (Collector, 1, 600, {"max_frames_per_traj": 50})

@@ -254,7 +254,7 @@ def test_the_run_defaults_are_the_objectives_defaults():
     import inspect
 
     from erpo_torchrl.cli import build_parser
-    from erpo_torchrl.configs import ERPOConfig
+    from erpo_torchrl.options import ERPOConfig
 
     signature = inspect.signature(ERPOLoss).parameters
     config = ERPOConfig()

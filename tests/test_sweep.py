@@ -5,7 +5,7 @@ import json
 import pytest
 
 from erpo_torchrl.cli import main
-from erpo_torchrl.configs import PRESETS
+from erpo_torchrl.options import PRESETS
 from erpo_torchrl.run import adapt
 from erpo_torchrl.sweep import label, parse_variant, summarise, sweep
 

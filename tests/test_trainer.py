@@ -108,7 +108,7 @@ def test_trainer_refuses_a_loss_that_is_not_erpo():
 
 
 def test_stop_at_optimum_ends_the_run_where_the_greedy_policy_becomes_optimal():
-    from erpo_torchrl.configs import default_config
+    from erpo_torchrl.options import default_config
     from erpo_torchrl.run import adapt
 
     config = default_config("FrozenLake").replace(stop_at_optimum=True)

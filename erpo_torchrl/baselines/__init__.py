@@ -19,14 +19,76 @@ values, per family).
 
 from __future__ import annotations
 
-from torchrl.record.loggers import Logger
+import importlib
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["BASELINES", "train_baseline"]
+if TYPE_CHECKING:  # the registry imports no torch: `erpo --help` reads it
+    from torchrl.record.loggers import Logger
 
-BASELINES = (
-    "ppo", "a2c", "dqn", "ppo-b", "a2c-b", "dqn-b", "ppo-dr", "ppo-bc", "qlearning",
-    "qlearning-b", "sb3-ppo", "sb3-a2c", "sb3-dqn",
-)
+__all__ = ["BASELINES", "Baseline", "REGISTRY", "train_baseline"]
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """One baseline of ``erpo train --algo``.
+
+    Attributes:
+        name: its ``--algo`` name.
+        summary: what it is, in a few words.
+        module: the module of :mod:`erpo_torchrl.baselines` holding its training function.
+        function: that function's name; it takes ``(env_id, *, seed, hparams, logger,
+            progress_bar)`` (and ``backend`` where ``backend`` is true) and the ``keywords``.
+        hparams: the algorithm whose hyperparameter file it reads (``hparams/<hparams>.yaml``).
+        backend: whether it runs on this project's envs (``--backend``); the stable-baselines3
+            references run on gymnasium's own.
+        keywords: fixed keyword arguments of the function.
+    """
+
+    name: str
+    summary: str
+    module: str
+    function: str
+    hparams: str
+    backend: bool = True
+    keywords: dict[str, Any] = field(default_factory=dict)
+
+    def train_function(self):
+        """The training function (its module imported now: it imports torch)."""
+        return getattr(importlib.import_module(f"{__name__}.{self.module}"), self.function)
+
+
+# The one table of the baselines: ``erpo train --algo``, ``erpo sweep --algo`` and their help
+# read it.
+REGISTRY: dict[str, Baseline] = {
+    b.name: b
+    for b in (
+        Baseline("ppo", "TorchRL's ClipPPOLoss and PPOTrainer", "ppo", "train_ppo", "ppo"),
+        Baseline("a2c", "TorchRL's A2CLoss and A2CTrainer", "a2c", "train_a2c", "a2c"),
+        Baseline("dqn", "TorchRL's DQNLoss and DQNTrainer", "dqn", "train_dqn", "dqn"),
+        Baseline("ppo-b", "ppo trained on level 0 first", "warm_start", "train_warm_started",
+                 "ppo", keywords={"algo": "ppo-b"}),
+        Baseline("a2c-b", "a2c trained on level 0 first", "warm_start", "train_warm_started",
+                 "a2c", keywords={"algo": "a2c-b"}),
+        Baseline("dqn-b", "dqn trained on level 0 first", "warm_start", "train_warm_started",
+                 "dqn", keywords={"algo": "dqn-b"}),
+        Baseline("ppo-dr", "PPO on a mixture of the family's levels", "ppo_dr", "train_ppo_dr",
+                 "ppo"),
+        Baseline("ppo-bc", "PPO whose actor starts as the cloned base policy", "ppo_bc",
+                 "train_ppo_bc", "ppo"),
+        Baseline("qlearning", "tabular Q-learning from zeros", "qlearning", "train_qlearning",
+                 "qlearning", keywords={"warm_start": False}),
+        Baseline("qlearning-b", "tabular Q-learning from the base level's Q*", "qlearning",
+                 "train_qlearning", "qlearning", keywords={"warm_start": True}),
+        Baseline("sb3-ppo", "stable-baselines3's PPO", "sb3", "train_sb3", "ppo", backend=False,
+                 keywords={"algo": "sb3-ppo"}),
+        Baseline("sb3-a2c", "stable-baselines3's A2C", "sb3", "train_sb3", "a2c", backend=False,
+                 keywords={"algo": "sb3-a2c"}),
+        Baseline("sb3-dqn", "stable-baselines3's DQN", "sb3", "train_sb3", "dqn", backend=False,
+                 keywords={"algo": "sb3-dqn"}),
+    )
+}
+BASELINES = tuple(REGISTRY)
 
 
 def train_baseline(
@@ -70,31 +132,11 @@ def train_baseline(
         raise ValueError(f"seed must be an integer, got {seed!r}.")
     if hparams is not None and not isinstance(hparams, dict):
         raise ValueError(f"hparams must be a dict of hyperparameters or None, got {hparams!r}.")
-    run = dict(seed=seed, hparams=hparams, logger=logger, progress_bar=progress_bar)
-    if algo.startswith("sb3-"):
-        from erpo_torchrl.baselines.sb3 import train_sb3
-
-        return train_sb3(env_id, algo, **run)
-    run["backend"] = backend
-    if algo in ("qlearning", "qlearning-b"):
-        from erpo_torchrl.baselines.qlearning import train_qlearning
-
-        return train_qlearning(env_id, warm_start=algo == "qlearning-b", **run)
-    if algo.endswith("-b"):
-        from erpo_torchrl.baselines.warm_start import train_warm_started
-
-        return train_warm_started(env_id, algo, **run)
-    if algo == "ppo-dr":
-        from erpo_torchrl.baselines.ppo_dr import train_ppo_dr
-
-        return train_ppo_dr(env_id, **run)
-    if algo == "ppo-bc":
-        from erpo_torchrl.baselines.ppo_bc import train_ppo_bc
-
-        return train_ppo_bc(env_id, **run)
-    from erpo_torchrl.baselines.a2c import train_a2c
-    from erpo_torchrl.baselines.dqn import train_dqn
-    from erpo_torchrl.baselines.ppo import train_ppo
-
-    train = {"ppo": train_ppo, "a2c": train_a2c, "dqn": train_dqn}[algo]
-    return train(env_id, **run)[0]
+    baseline = REGISTRY[algo]
+    run = dict(seed=seed, hparams=hparams, logger=logger, progress_bar=progress_bar,
+               **baseline.keywords)
+    if baseline.backend:
+        run["backend"] = backend
+    result = baseline.train_function()(env_id, **run)
+    # the deep baselines' functions also return their trainer
+    return result[0] if isinstance(result, tuple) else result

@@ -13,11 +13,9 @@ from __future__ import annotations
 import copy
 import math
 import time
-from importlib import resources
 from typing import Any, Callable
 
 import torch
-import yaml
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -26,6 +24,7 @@ from torchrl.modules import OneHotCategorical, ProbabilisticActor, ValueOperator
 
 from erpo_torchrl.envs import base_policy, get_level, level_ids, tabular_model
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
+from erpo_torchrl.baselines.hparams import HPARAM_FILES, load_hparams
 from erpo_torchrl.builders import BACKENDS, make_env_for
 from erpo_torchrl.tabular import TabularModel, evaluate_policy
 from erpo_torchrl.trainers import ExactEvaluation, is_converged
@@ -47,51 +46,6 @@ __all__ = [
     "start_evaluation",
     "tabulate",
 ]
-
-# The hyperparameter file of each algorithm (the -B, -DR and -BC variants and the SB3
-# references read the file of the algorithm they vary), under erpo_torchrl/baselines/hparams/.
-HPARAM_FILES = {"ppo": "ppo.yaml", "a2c": "a2c.yaml", "dqn": "dqn.yaml", "qlearning": "qlearning.yaml"}
-
-
-def load_hparams(
-    algo: str, family: str, *, variant: str | None = None, overrides: dict | None = None
-) -> dict[str, Any]:
-    """The hyperparameters of ``algo`` on ``family``: the file's ``defaults``, then its
-    ``families[family]`` entry, then its ``variants[variant]`` entry, then ``overrides``.
-
-    Args:
-        algo: one of the keys of :data:`HPARAM_FILES` (``"ppo"``, ``"a2c"``, ``"dqn"``,
-            ``"qlearning"``).
-        family: an environment family, e.g. ``"FrozenLake"``; a family the file does not name
-            gets the defaults.
-        variant: a section of the file's ``variants`` (e.g. ``"ppo-bc"``), if any.
-        overrides: values that replace the file's; every key must be one the file defines.
-
-    Raises:
-        ValueError: for an unknown ``algo`` or an override key the file does not define.
-
-    Examples:
-        >>> from erpo_torchrl.baselines.common import load_hparams
-        >>> hp = load_hparams("ppo", "FrozenLake")
-        >>> hp["n_steps"], hp["learning_rate"], hp["batch_size"]  # the appendix's FrozenLake values
-        (512, 0.00025, 64)
-    """
-    if algo not in HPARAM_FILES:
-        raise ValueError(f"algo must be one of {sorted(HPARAM_FILES)}, got {algo!r}.")
-    text = resources.files("erpo_torchrl.baselines.hparams").joinpath(HPARAM_FILES[algo]).read_text()
-    content = yaml.safe_load(text)
-    hparams = dict(content["defaults"])
-    hparams.update((content.get("families") or {}).get(family) or {})
-    if variant is not None:
-        hparams.update((content.get("variants") or {}).get(variant) or {})
-    for key, value in (overrides or {}).items():
-        if key not in hparams:
-            raise ValueError(
-                f"{key!r} is not a hyperparameter of {algo}; known: {', '.join(sorted(hparams))}."
-            )
-        hparams[key] = value
-    return hparams
-
 
 def positive_int(hparams: dict, name: str) -> int:
     """``hparams[name]`` checked to be a positive integer (a clear error naming it if not)."""

@@ -1,4 +1,8 @@
-"""Environment families of the benchmark, registered in gymnasium on import."""
+"""Environment families of the benchmark, registered in gymnasium on import.
+
+Registering imports gymnasium (and minigrid) only; the batched TorchRL env, ``TabularEnv``, is
+imported when first used.
+"""
 
 from erpo_torchrl.envs import cliffwalking  # noqa: F401  (registers the CliffWalking family)
 from erpo_torchrl.envs import distributionshift  # noqa: F401  (registers DistributionShift)
@@ -15,7 +19,6 @@ from erpo_torchrl.envs.registry import (
     register_level,
     tabular_model,
 )
-from erpo_torchrl.envs.tabular_env import TabularEnv, make_tabular_env
 
 __all__ = [
     "LayoutError",
@@ -30,3 +33,11 @@ __all__ = [
     "register_level",
     "tabular_model",
 ]
+
+
+def __getattr__(name: str):
+    if name in ("TabularEnv", "make_tabular_env"):
+        from erpo_torchrl.envs import tabular_env
+
+        return getattr(tabular_env, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -9,10 +9,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-import gymnasium as gym
-import torch
+from typing import TYPE_CHECKING
 
-from erpo_torchrl.tabular import TabularModel, value_iteration
+import gymnasium as gym
+
+if TYPE_CHECKING:  # the registry imports no torch: `erpo --help` reads the families
+    import torch
+
+    from erpo_torchrl.tabular import TabularModel
 
 __all__ = [
     "LevelSpec",
@@ -142,6 +146,8 @@ def get_level(env_id: str) -> LevelSpec:
 @lru_cache(maxsize=None)
 def tabular_model(env_id: str) -> TabularModel:
     """The exact tabular model of a registered level (cached)."""
+    from erpo_torchrl.tabular import TabularModel
+
     spec = get_level(env_id)
     return TabularModel.from_toy_text(spec.make(), gamma=spec.gamma, max_steps=spec.max_steps)
 
@@ -154,4 +160,6 @@ def base_policy(env_id: str) -> torch.Tensor:
 
 @lru_cache(maxsize=None)
 def _base_policy(base_id: str) -> torch.Tensor:
+    from erpo_torchrl.tabular import value_iteration
+
     return value_iteration(tabular_model(base_id)).policy.float()

@@ -13,9 +13,11 @@ returns metrics only. ``docs/algorithm.md`` states every option and why its defa
 
 from __future__ import annotations
 
+import inspect
 import math
+import textwrap
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -25,7 +27,7 @@ from torchrl.objectives import LossModule
 
 from erpo_torchrl.modules.tabular_policy import TabularPolicy
 from erpo_torchrl.objectives.episodes import EpisodeAssembler, flat_steps, per_step
-from erpo_torchrl.objectives.replicator import AlphaScope, Counting, replicator_update_on_keys
+from erpo_torchrl.objectives.replicator import replicator_update_on_keys
 from erpo_torchrl.objectives.selection import (
     behaviour_policy,
     confident_values,
@@ -33,13 +35,9 @@ from erpo_torchrl.objectives.selection import (
     ratio_update,
 )
 from erpo_torchrl.objectives.transition_model import TransitionModel
+from erpo_torchrl.options import check_number, check_option, options
 
 __all__ = ["ERPOLoss"]
-
-FitnessTransform = Literal["shift", "none"]
-StoppingRule = Literal["patience", "paper", "never"]
-Credit = Literal["episode", "model"]
-Selection = Literal["ratio", "exponential"]
 
 
 class ERPOLoss(LossModule):
@@ -74,55 +72,9 @@ class ERPOLoss(LossModule):
         actor_network (TabularPolicy): the policy to adapt; it holds ``pi_star``, ``pi_new``, ``w``.
 
     Keyword Args:
-        alpha (float): replicator gain, > 0. Default: 3 (the paper's FrozenLake value).
-        nu (float): decrease of ``w`` after each update, in ``(0, 1)``. Default: 0.05.
-        epsilon (float): ``w`` threshold of the stopping rule, in ``(0, 1)``. Default: 0.01.
-        delta (float): improvement threshold of the stopping rule, >= 0. Default: 1e-3.
-        gamma (float): discount of the fitness (discounted return), in ``(0, 1]``. Default: 0.99.
-        counting ("unique" or "occurrence"): one update per visited pair per batch, or one per
-            occurrence. Default: ``"unique"``.
-        fitness_transform ("shift" or "none"): ``"shift"`` subtracts the batch's lowest return
-            from every return (needed for negative rewards, and a baseline as in the replicator
-            equation); ``"none"`` uses returns as they are and refuses negative ones.
-            Default: ``"shift"``.
-        alpha_scope ("informative" or "visited"): where ``alpha`` applies, see
-            :func:`replicator_update`. Default: ``"informative"``.
-        min_prob (float): probability floor of updated rows, in ``[0, 1 / n_actions)``.
-            Default: 1e-3.
-        stopping ("patience", "paper" or "never"): the stopping rule. ``"paper"`` stops once
-            ``w <= epsilon`` and the batch mean return improved by at most ``delta`` over the
-            previous batch. ``"patience"`` stops once ``w <= epsilon`` and the mean return over the
-            last ``window`` batches has not beaten its best by more than ``delta`` for
-            ``patience`` informative updates (updates that changed some pair). ``"never"`` leaves
-            the end to the frame budget. Default: ``"never"``: measured, both rules stop some runs
-            before the optimum is reached (``docs/results.md``).
-        window (int): batches averaged by the patience rule. Default: 20.
-        patience (int): informative updates without improvement before the patience rule stops.
-            Default: 100.
-        episodes_per_batch (int): an update waits until at least this many episodes have finished
-            (the paper's episodes per batch); until then they are carried over. Default: 1.
-        max_pending_steps (int): most steps of unfinished episodes the carry-over buffer may hold
-            (it grows up to this as needed). Default: 10,000,000.
-        credit ("model" or "episode"): the fitness of a pair: its action value on the empirical
-            transition model, or the mean return of the episodes containing it. ``alpha``,
-            ``counting``, ``fitness_transform``, ``alpha_scope``, ``episodes_per_batch`` and
-            ``max_pending_steps`` apply to ``"episode"`` only (and ``alpha`` to
-            ``selection="ratio"``); the options below to ``"model"`` only. Default: ``"model"``.
-        selection ("exponential" or "ratio"): the step on the values: ``pi * exp(eta * A / regret)``
-            (:func:`~erpo_torchrl.objectives.selection.exponential_update`), or the paper's
-            ``pi * alpha * f(s, a) / f(s)`` on shifted values. Default: ``"exponential"``.
-        eta (float): selection strength of the exponential step, > 0. Default: 1.
-        sweeps (int): Bellman backups per update of each value estimate (warm-started from the
-            last update's), >= 1. Default: 20.
-        confidence (float): select on confidence bounds ``Q -/+ confidence * standard error``
-            (:func:`~erpo_torchrl.objectives.selection.confident_values`), >= 0; 0 selects on
-            ``Q``. Default: 2.
-        optimism (float): share of the sampling given to the action of an optimistic (R-max)
-            planner on the model, which heads for untried pairs, in ``[0, 1]``. Default: 0.5.
-        exploration (float): ``c`` of the sampling floor ``c / sqrt(1 + visits of the state)`` of
-            every action, >= 0. Default: 0.3.
-        prior (float): weight of ``pi_star`` in the table the improvement starts from (the rest
-            is ``pi_new``), in ``[0, 1)``. Default: 0.9.
+        gamma (float): discount of the fitness (discounted returns and values), in ``(0, 1]``;
+            a run passes its environment's. Default: 0.99.
+        <options>
 
     Examples:
         >>> import torch
@@ -131,8 +83,8 @@ class ERPOLoss(LossModule):
         >>> from erpo_torchrl.objectives import ERPOLoss
         >>> policy = TabularPolicy(2, 2, observation_encoding="categorical",
         ...                        action_encoding="categorical")
-        >>> loss = ERPOLoss(policy, credit="episode", alpha=1.0, fitness_transform="none",
-        ...                 min_prob=0.0)
+        >>> loss = ERPOLoss(policy, credit="episode", episodes_per_batch=1, alpha=1.0,
+        ...                 fitness_transform="none", min_prob=0.0)
         >>> batch = TensorDict({  # two one-step episodes from state 0: action 1 pays, action 0 not
         ...     "observation": torch.tensor([0, 0]), "action": torch.tensor([0, 1]),
         ...     ("collector", "traj_ids"): torch.tensor([0, 1]),
@@ -181,93 +133,46 @@ class ERPOLoss(LossModule):
     tensor_keys: _AcceptedKeys
 
     def __init__(
-        self,
-        actor_network: TabularPolicy,
-        *,
-        alpha: float = 3.0,
-        nu: float = 0.05,
-        epsilon: float = 0.01,
-        delta: float = 1e-3,
-        gamma: float = 0.99,
-        counting: Counting = "unique",
-        fitness_transform: FitnessTransform = "shift",
-        alpha_scope: AlphaScope = "informative",
-        min_prob: float = 1e-3,
-        stopping: StoppingRule = "never",
-        window: int = 20,
-        patience: int = 100,
-        episodes_per_batch: int = 1,
-        max_pending_steps: int = 10_000_000,
-        credit: Credit = "model",
-        selection: Selection = "exponential",
-        eta: float = 1.0,
-        sweeps: int = 20,
-        confidence: float = 2.0,
-        optimism: float = 0.5,
-        exploration: float = 0.3,
-        prior: float = 0.9,
+        self, actor_network: TabularPolicy, *, gamma: float = 0.99, **options: Any
     ) -> None:
         if not isinstance(actor_network, TabularPolicy):
             raise TypeError(
                 f"actor_network must be a TabularPolicy, got {type(actor_network).__name__}."
             )
-        _check_range("alpha", alpha, low=0.0, low_open=True)
-        _check_range("nu", nu, low=0.0, high=1.0, low_open=True, high_open=True)
-        _check_range("epsilon", epsilon, low=0.0, high=1.0, low_open=True, high_open=True)
-        _check_range("delta", delta, low=0.0)
-        _check_range("gamma", gamma, low=0.0, high=1.0, low_open=True)
-        _check_choice("counting", counting, ("unique", "occurrence"))
-        _check_choice("fitness_transform", fitness_transform, ("shift", "none"))
-        _check_choice("alpha_scope", alpha_scope, ("informative", "visited"))
-        _check_choice("stopping", stopping, ("patience", "paper", "never"))
-        _check_choice("credit", credit, ("episode", "model"))
-        _check_choice("selection", selection, ("ratio", "exponential"))
-        _check_range("eta", eta, low=0.0, low_open=True)
-        _check_range("exploration", exploration, low=0.0)
-        _check_range("optimism", optimism, low=0.0, high=1.0)
-        _check_range("prior", prior, low=0.0, high=1.0, high_open=True)
-        _check_range("confidence", confidence, low=0.0)
-        _check_range(
-            "min_prob", min_prob, low=0.0, high=1.0 / actor_network.n_actions, high_open=True
-        )
-        for name, value in (
-            ("window", window),
-            ("patience", patience),
-            ("episodes_per_batch", episodes_per_batch),
-            ("max_pending_steps", max_pending_steps),
-            ("sweeps", sweeps),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        unknown = sorted(set(options) - set(_OPTION_DEFAULTS))
+        if unknown:
+            raise TypeError(f"ERPOLoss got unknown options {unknown}; its options: "
+                            f"gamma, {', '.join(_OPTION_DEFAULTS)}.")
+        settings = {**_OPTION_DEFAULTS, **options}
+        for name, value in settings.items():
+            check_option(name, value)
+        check_number("gamma", gamma, low=0.0, high=1.0, low_open=True)
+        check_number("min_prob", settings["min_prob"], low=0.0,
+                     high=1.0 / actor_network.n_actions, high_open=True)
         super().__init__()
         self.actor_network = actor_network
-        self.alpha, self.nu, self.epsilon, self.delta = float(alpha), float(nu), epsilon, delta
         self.gamma = float(gamma)
-        self.counting, self.fitness_transform = counting, fitness_transform
-        self.alpha_scope, self.min_prob = alpha_scope, float(min_prob)
-        self.stopping, self.window, self.patience = stopping, window, patience
-        self.episodes_per_batch, self.max_pending_steps = episodes_per_batch, max_pending_steps
-        self.credit, self.selection, self.eta, self.sweeps = credit, selection, float(eta), sweeps
-        self.confidence, self.optimism = float(confidence), float(optimism)
-        self.exploration, self.prior = float(exploration), float(prior)
-        if credit == "model":
-            n_states, n_actions = actor_network.pi_new.shape
+        for name, value in settings.items():  # self.alpha, self.credit, ...
+            setattr(self, name, float(value) if isinstance(_OPTION_DEFAULTS[name], float) else value)
+        n_states, n_actions = actor_network.pi_new.shape
+        if self.credit == "model":
             self.transitions = TransitionModel(n_states, n_actions)
             self.register_buffer("state_values", torch.zeros(n_states, dtype=torch.float64))
             # the policy being improved, before the exploration floor is added for sampling
-            start = prior * actor_network.pi_star + (1 - prior) * actor_network.pi_new
+            start = self.prior * actor_network.pi_star + (1 - self.prior) * actor_network.pi_new
             self.register_buffer("preference", start.detach().clone())
-            self.register_buffer("optimistic_state_values", torch.zeros(n_states, dtype=torch.float64))
+            self.register_buffer("optimistic_state_values",
+                                 torch.zeros(n_states, dtype=torch.float64))
         # the paper's credit assembles whole episodes; the model's reads transitions
         self.assembler = (
-            EpisodeAssembler(table_shape=actor_network.pi_new.shape, gamma=self.gamma,
-                             episodes_per_batch=episodes_per_batch,
-                             max_pending_steps=max_pending_steps)
-            if credit == "episode" else None
+            EpisodeAssembler(table_shape=(n_states, n_actions), gamma=self.gamma,
+                             episodes_per_batch=self.episodes_per_batch,
+                             max_pending_steps=self.max_pending_steps)
+            if self.credit == "episode" else None
         )
         # stopping-rule state, as buffers so that checkpoints carry it
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
-        self.register_buffer("recent_returns", torch.zeros(window, dtype=torch.float64))
+        self.register_buffer("recent_returns", torch.zeros(self.window, dtype=torch.float64))
         self.register_buffer("best_average", torch.tensor(-math.inf, dtype=torch.float64))
         self.register_buffer("stale_updates", torch.zeros((), dtype=torch.long))
         self.register_buffer("stop_flag", torch.zeros((), dtype=torch.bool))
@@ -502,19 +407,32 @@ class ERPOLoss(LossModule):
         )
 
 
-def _check_range(name, value, *, low=None, high=None, low_open=False, high_open=False) -> None:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number, got {value!r}.") from None
-    lo_ok = low is None or (value > low if low_open else value >= low)
-    hi_ok = high is None or (value < high if high_open else value <= high)
-    if not (lo_ok and hi_ok and math.isfinite(value)):
-        lo = "" if low is None else ("(" if low_open else "[") + f"{low:g}"
-        hi = "inf)" if high is None else f"{high:g}" + (")" if high_open else "]")
-        raise ValueError(f"{name} must be in {lo or '(-inf'}, {hi}, got {value}.")
+def _documented_options(doc: str) -> str:
+    """``doc`` with its ``<options>`` line replaced by the schema's options of scope ``"loss"``
+    (name, type, help, allowed values, default), as Google-style keyword arguments."""
+    lines = []
+    for option in options("loss"):
+        text = f"{option.name} ({option.type.__name__}): {option.help}; {option.allowed()}. " \
+               f"Default: {option.default!r}."
+        lines += textwrap.wrap(text, 92, initial_indent=" " * 8, subsequent_indent=" " * 12)
+    return doc.replace("        <options>\n", "\n".join(lines) + "\n")
 
 
-def _check_choice(name, value, allowed) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}.")
+def _signature() -> inspect.Signature:
+    """``ERPOLoss.__init__``'s signature with every option of the schema, for ``help`` and
+    IDEs (the constructor takes them as ``**options``)."""
+    keyword = inspect.Parameter.KEYWORD_ONLY
+    return inspect.Signature(
+        [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD),
+         inspect.Parameter("actor_network", inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                           annotation=TabularPolicy),
+         inspect.Parameter("gamma", keyword, default=0.99, annotation=float)]
+        + [inspect.Parameter(o.name, keyword, default=o.default, annotation=o.type)
+           for o in options("loss")],
+        return_annotation=None,
+    )
+
+
+_OPTION_DEFAULTS = {o.name: o.default for o in options("loss")}
+ERPOLoss.__doc__ = _documented_options(ERPOLoss.__doc__)
+ERPOLoss.__init__.__signature__ = _signature()

@@ -13,7 +13,7 @@ import hydra
 
 # registers the baselines' configs (trainer: baseline_dqn, ...) and ERPO's (env: erpo_*) beside
 # TorchRL's (trainer: ppo, dqn, a2c, ...)
-from erpo_torchrl.trainers.configs import train_from_config
+from erpo_torchrl.hydra_configs import train_from_config
 
 
 @hydra.main(config_path="config", config_name="config", version_base="1.3")

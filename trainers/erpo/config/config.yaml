@@ -2,7 +2,7 @@
 #
 #   python trainers/erpo/train.py env=erpo_frozenlake env.level=2 trainer.total_frames=200000
 #
-# Hyperparameters left null take the family's defaults (erpo_torchrl.configs.default_config);
+# Hyperparameters left null take the family's defaults (erpo_torchrl.options.default_config);
 # docs/configs.md lists every group, field and command line.
 
 defaults:

@@ -1,0 +1,134 @@
+"""What every ``trainers/<algo>/train.py`` does with its composed config, and run names."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from erpo_torchrl.envs import get_level, level_ids
+from erpo_torchrl.hydra_configs.baselines import BASELINE_ALGOS, BaselineRun, baseline_config_name
+from erpo_torchrl.trainers.erpo import ERPOTrainer
+
+__all__ = [
+    "run_name",
+    "train_from_config",
+]
+
+_MODULE = __name__
+
+
+_train_log = logging.getLogger("erpo.train")
+
+
+def _log_result(result: dict[str, Any]) -> None:
+    if result["optimal_return"] is not None:
+        ftc = result["frames_to_converge"]
+        _train_log.info(
+            "%s: greedy return %.4f, optimal V* %.4f, base policy %.4f, training policy %.4f; "
+            "frames to converge %s",
+            "converged" if result["converged"] else "NOT converged",
+            result["greedy_return"],
+            result["optimal_return"],
+            result["base_return"],
+            result["final_return"],
+            ftc if ftc is not None else "never",
+        )
+    _train_log.info(
+        "frames %d, %d updates, stopped by the %s, %.1f s",
+        result["frames"],
+        result["updates"],
+        result["stopped_by"],
+        result["wall_s"],
+    )
+    _train_log.info("result: %s", json.dumps(result))
+
+
+def train_from_config(cfg: DictConfig, *, result_file: str | Path | None = "result.json") -> dict:
+    """What ``trainers/<algo>/train.py`` does with its composed config: instantiates
+    ``cfg.trainer``, trains it, logs the result and writes it to ``result_file``.
+
+    The result has the fields of ``erpo train --json`` (the policy tables left out). The log
+    (logger ``erpo.train``; Hydra writes it to the run directory's ``train.log``) gives the
+    run's settings, a summary against ``V*`` and the line ``result: {...}`` (the result as
+    JSON). ``cfg.num_threads``, if set, is the number of torch threads.
+
+    Args:
+        cfg: a composed config whose ``trainer`` instantiates to an
+            :class:`~erpo_torchrl.trainers.ERPOTrainer` (``trainer: erpo``) or a
+            :class:`BaselineRun` (``trainer: baseline_ppo``, ``baseline_a2c``,
+            ``baseline_dqn``).
+
+    Keyword Args:
+        result_file: where the result is written as JSON, relative to the working directory
+            (Hydra's run directory with ``hydra.job.chdir``); ``None``: nowhere.
+            Default: ``"result.json"``.
+
+    Raises:
+        TypeError: a trainer node that instantiates to something else.
+    """
+    # TorchRL logs every storage allocation at INFO; keep the log to the run's results
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    if cfg.get("num_threads") is not None:
+        torch.set_num_threads(cfg.num_threads)
+    trainer = instantiate(cfg.trainer)
+    if isinstance(trainer, BaselineRun):
+        _train_log.info(
+            "%s, %s, seed %d, %s backend: %s",
+            trainer.env_id, trainer.algo, trainer.seed, trainer.backend, trainer.config,
+        )
+        result = trainer.train()
+    elif isinstance(trainer, ERPOTrainer) and hasattr(trainer, "erpo_run"):
+        run = trainer.erpo_run
+        _train_log.info(
+            "%s, seed %d, %s backend: %s", run.env_id, run.seed, run.backend, run.config
+        )
+        start = time.perf_counter()
+        trainer.train()
+        result = run.result(wall_s=time.perf_counter() - start)
+    else:
+        raise TypeError(
+            "cfg.trainer must instantiate to an ERPO trainer (trainer: erpo) or a baseline run "
+            f"(trainer: {', '.join(map(baseline_config_name, BASELINE_ALGOS))}), got {trainer!r}."
+        )
+    result = {k: v for k, v in result.items() if k not in ("policy", "initial_policy")}
+    _log_result(result)
+    if result_file is not None:
+        with open(result_file, "w") as f:
+            json.dump(result, f, indent=1)
+    return result
+
+
+
+
+def run_name(env: Any, seed: Any, algo: str = "erpo") -> str:
+    """The experiment name of a run, as ``erpo train`` names it:
+    ``<algo>_<family>_L<level>_seed<seed>`` (the layout file's stem instead of ``L<level>`` with
+    a layout), or
+    ``<algo>_<gym id>_seed<seed>`` (a registered level's id named as its family's config would
+    name it). Registered as the OmegaConf resolver ``erpo_run_name``
+    (``${erpo_run_name:${env},${trainer.seed}}`` for ERPO,
+    ``${erpo_run_name:${env},${trainer.seed},ppo}`` for a baseline).
+
+    Examples:
+        >>> from erpo_torchrl.hydra_configs import run_name
+        >>> run_name({"family": "Taxi", "level": 2}, 0), run_name({"env_id": "FrozenLake-v1"}, 1)
+        ('erpo_Taxi_L2_seed0', 'erpo_FrozenLake-v1_seed1')
+        >>> run_name({"family": "Taxi", "level": 2}, 0, "dqn")
+        'dqn_Taxi_L2_seed0'
+    """
+    if env.get("family") is not None:
+        layout = env.get("layout")
+        level = Path(layout).stem if layout is not None else f"L{env['level']}"
+        return f"{algo}_{env['family']}_{level}_seed{seed}"
+    env_id = str(env["env_id"])
+    if env_id in level_ids() and get_level(env_id).level >= 0:
+        spec = get_level(env_id)
+        return f"{algo}_{spec.family}_L{spec.level}_seed{seed}"
+    return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"

@@ -1,0 +1,366 @@
+"""Hydra nodes of ERPO: the policy (``model: tabular_policy``), the objective (``loss: erpo``,
+its fields derived from the schema of :mod:`erpo_torchrl.options`) and the trainer
+(``trainer: erpo``), which builds the run with :func:`erpo_torchrl.run.build_run`."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+from dataclasses import dataclass
+from typing import Any, Optional
+
+from hydra.utils import get_class, to_absolute_path
+from torchrl.collectors import BaseCollector, Collector
+from torchrl.trainers.algorithms.configs import collectors as _torchrl_collectors
+from torchrl.trainers.algorithms.configs.common import ConfigBase
+from torchrl.trainers.algorithms.configs.objectives import LossConfig
+from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
+
+from erpo_torchrl.builders import EnvMaker, make_base_policy
+from erpo_torchrl.collectors import TabularCollector
+from erpo_torchrl.hydra_configs.envs import family_defaults
+from erpo_torchrl.modules import TabularPolicy
+from erpo_torchrl.modules.tabular_policy import discrete_encoding
+from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.options import ERPOConfig, options
+from erpo_torchrl.run import ERPORun, build_run, make_loss, make_policy
+from erpo_torchrl.trainers.erpo import ERPOTrainer
+
+__all__ = [
+    "ERPOLossConfig",
+    "ERPOTrainerConfig",
+    "make_erpo_loss",
+    "make_erpo_run",
+    "make_erpo_trainer",
+    "make_tabular_policy",
+    "TabularPolicyConfig",
+]
+
+_MODULE = __name__
+
+
+@dataclass
+class TabularPolicyConfig(ConfigBase):
+    """The ERPO training policy (``model: tabular_policy``), a
+    :class:`~erpo_torchrl.modules.TabularPolicy`; a partial that takes the env.
+
+    Attributes:
+        w: initial weight of the base policy in the training policy; ``None`` is the family's
+            default.
+        pi_star: the base policy: ``"base"`` (the family's level-0 optimum by value iteration;
+            registered levels only), ``"uniform"``, or the path of a ``[n_states, n_actions]``
+            table saved with ``torch.save`` (or a ``.npy`` file). Default: ``"base"``.
+    """
+
+    w: float | None = None
+    pi_star: str = "base"
+    _partial_: bool = True
+    _target_: str = f"{_MODULE}.make_tabular_policy"
+
+    def __post_init__(self) -> None:
+        pass
+
+
+def _pi_star_source(pi_star: str) -> str:
+    return pi_star if pi_star in ("base", "uniform") else to_absolute_path(str(pi_star))
+
+
+def make_tabular_policy(
+    create_env_fn: EnvMaker, *, w: float | None = None, pi_star: str = "base"
+) -> TabularPolicy:
+    """The tabular policy over an env's states and actions (the target of
+    :class:`TabularPolicyConfig`), built as :func:`~erpo_torchrl.run.build_run` builds it.
+
+    Examples:
+        >>> from hydra.utils import instantiate
+        >>> from erpo_torchrl.hydra_configs import ERPOEnvConfig, TabularPolicyConfig
+        >>> make_env = instantiate(ERPOEnvConfig(family="FrozenLake", level=1, num_envs=1))
+        >>> policy = instantiate(TabularPolicyConfig(w=0.5))(make_env)
+        >>> policy.n_states, policy.n_actions, float(policy.w)
+        (100, 4, 0.5)
+    """
+    env = create_env_fn()
+    obs_spec = env.observation_spec_unbatched["observation"]
+    n_states, _ = discrete_encoding(obs_spec, "observation")
+    n_actions, _ = discrete_encoding(env.action_spec_unbatched, "action")
+    table = make_base_policy(
+        _pi_star_source(pi_star),
+        env_id=create_env_fn.env_id,
+        n_states=n_states,
+        n_actions=n_actions,
+    )
+    w = w if w is not None else family_defaults(create_env_fn).w
+    return make_policy(env, pi_star=table, w=w)
+
+
+def _loss_config() -> type:
+    """``ERPOLossConfig``: a field per option of the schema's ``loss`` node (``None``: the
+    family's default), ``gamma``, and the partial's ``_target_``."""
+    fields = [(o.name, Optional[o.type], dataclasses.field(default=None))
+              for o in options() if o.node == "loss"]
+    fields += [
+        ("gamma", Optional[float], dataclasses.field(default=None)),
+        ("_partial_", bool, dataclasses.field(default=True)),
+        ("_target_", str, dataclasses.field(default=f"{_MODULE}.make_erpo_loss")),
+    ]
+    return dataclasses.make_dataclass(
+        "ERPOLossConfig", fields, bases=(LossConfig,), namespace={"__module__": _MODULE, "__doc__": """
+    The ERPO objective (``loss: erpo``), :class:`~erpo_torchrl.objectives.ERPOLoss`; a partial
+    that takes the policy.
+
+    Its fields are derived from the schema (:class:`~erpo_torchrl.options.ERPOConfig`, the
+    options whose node is ``loss``); ``None`` is the family's default. ``gamma`` is the fitness
+    discount, ``None`` the level's (the exact evaluation always uses the level's).
+    """},
+    )
+
+
+ERPOLossConfig = _loss_config()
+_LOSS_OPTIONS = tuple(o.name for o in options() if o.node == "loss")
+
+
+def make_erpo_loss(
+    actor_network: TabularPolicy,
+    *,
+    create_env_fn: EnvMaker | None = None,
+    gamma: float | None = None,
+    **options: Any,
+) -> ERPOLoss:
+    """The ERPO objective of a policy (the target of :class:`ERPOLossConfig`), built as
+    :func:`~erpo_torchrl.run.build_run` builds it.
+
+    Args:
+        actor_network (TabularPolicy): the policy to adapt.
+
+    Keyword Args:
+        create_env_fn (EnvMaker, optional): the env, whose family gives the defaults and
+            whose level gives ``gamma``; without it, ``ERPOConfig()``'s defaults.
+        gamma (float, optional): the fitness discount.
+        **options: the other fields of :class:`ERPOLossConfig` (``None``: the default).
+    """
+    unknown = set(options) - set(_LOSS_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown ERPO loss options {sorted(unknown)}; allowed: {_LOSS_OPTIONS}.")
+    defaults = family_defaults(create_env_fn) if create_env_fn is not None else ERPOConfig()
+    config = defaults.replace(**options)
+    if gamma is None and create_env_fn is not None and create_env_fn.spec is not None:
+        gamma = create_env_fn.spec.gamma
+    return make_loss(actor_network, config=config, gamma=gamma)
+
+
+
+
+@dataclass
+class ERPOTrainerConfig(TrainerConfig):
+    """The ERPO trainer (``trainer: erpo``), :class:`~erpo_torchrl.trainers.ERPOTrainer`.
+
+    Attributes:
+        create_env_fn: the env node (``${env}``), an :class:`ERPOEnvConfig` or
+            :class:`ERPOGymEnvConfig`.
+        actor_network: the policy node (``${model}``), a :class:`TabularPolicyConfig`.
+        loss_module: the objective node (``${loss}``), an :class:`ERPOLossConfig`.
+        collector: a TorchRL collector node instantiated as a partial (``collector: sync``,
+            ``multi_sync`` or ``multi_async``, with ``_partial_: true``). Its class (``sync``'s
+            ``Collector`` runs as :class:`~erpo_torchrl.collectors.TabularCollector`, as in
+            ``erpo train``: the same batches, fused on the tabular backend), ``num_workers`` and
+            ``frames_per_batch`` (``None``: the family's default) are read;
+            every other field that differs from TorchRL's default goes to the collector.
+            ``create_env_fn`` must be the trainer's env or unset, ``policy`` unset (the
+            collector runs the trainer's policy), and ``total_frames`` is ignored (the trainer
+            counts).
+        logger: a TorchRL logger (``logger: csv``, ``tensorboard``, ...) or ``None``.
+        total_frames: frame budget; ``None`` is the family's default.
+        eval_interval: exact evaluation after every this many batches; ``None``: the default.
+        stop_at_optimum: stop once the exact evaluation finds the greedy policy within 1% of
+            V*; ``None``: the default (no).
+        seed: seeds torch, then the trainer. Default: 0.
+        progress_bar: show a progress bar; ``None``: when stderr is a terminal.
+        save_trainer_file: a checkpoint directory (``torchrl.checkpoint``), or ``None``.
+        save_trainer_interval: frames between two checkpoints; ``None``: the trainer's default.
+        log_interval: frames between two writes of a metric; ``None``: the trainer's default.
+    """
+
+    create_env_fn: Any = None
+    actor_network: Any = None
+    loss_module: Any = None
+    collector: Any = None
+    logger: Any = None
+    total_frames: int | None = None
+    eval_interval: int | None = None
+    stop_at_optimum: bool | None = None
+    seed: int = 0
+    progress_bar: bool | None = None
+    save_trainer_file: str | None = None
+    save_trainer_interval: int | None = None
+    log_interval: int | None = None
+    _target_: str = f"{_MODULE}.make_erpo_trainer"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+
+def _partial_settings(node: Any, factory, what: str) -> dict[str, Any]:
+    """The settings of a node instantiated as a partial of ``factory`` (``{}`` for ``None``)."""
+    if node is None:
+        return {}
+    if isinstance(node, functools.partial) and node.func is factory and not node.args:
+        return dict(node.keywords)
+    raise TypeError(
+        f"{what} must be a config of {factory.__name__} instantiated as a partial "
+        f"(_partial_: true) or None, got {node!r}."
+    )
+
+
+def _collector_config_defaults(cls: type) -> dict[str, Any]:
+    """The field defaults of TorchRL's config of collector class ``cls`` (``{}`` if none)."""
+    configs = (
+        _torchrl_collectors.CollectorConfig,
+        _torchrl_collectors.MultiSyncCollectorConfig,
+        _torchrl_collectors.MultiAsyncCollectorConfig,
+        _torchrl_collectors.AsyncCollectorConfig,
+    )
+    for config in configs:
+        if get_class(config._target_) is cls:
+            return {
+                f.name: f.default
+                for f in dataclasses.fields(config)
+                if f.default is not dataclasses.MISSING
+            }
+    return {}
+
+
+def _collector_settings(collector: Any, env: EnvMaker) -> tuple[Any, int, Any, dict]:
+    """``(collector class, num_workers, frames_per_batch, other keyword arguments)`` of a
+    collector node instantiated as a partial."""
+    if collector is None:
+        return None, 1, None, {}
+    if isinstance(collector, BaseCollector) or not isinstance(collector, functools.partial):
+        raise TypeError(
+            "trainer.collector must be a TorchRL collector config instantiated as a partial "
+            "(_partial_: true), such as collector=sync or collector=multi_sync: ERPO builds the "
+            f"collector around its own policy. Got {collector!r}."
+        )
+    cls, settings = collector.func, dict(collector.keywords)
+    defaults = _collector_config_defaults(cls)
+    create_env_fn = settings.pop("create_env_fn", None)
+    if create_env_fn is not None and create_env_fn != env:
+        raise ValueError(
+            "collector.create_env_fn must be the trainer's env (${env}) or unset, got "
+            f"{create_env_fn!r}."
+        )
+    for name in ("policy", "policy_factory"):
+        if settings.pop(name, None) is not None:
+            raise ValueError(
+                f"collector.{name} must be unset: the collector runs the trainer's tabular policy."
+            )
+    settings.pop("total_frames", None)  # the trainer's frame budget counts
+    frames_per_batch = settings.pop("frames_per_batch", None)
+    num_workers = settings.pop("num_workers", None) or 1
+    kwargs = {
+        name: value
+        for name, value in settings.items()
+        if name not in defaults or value != defaults[name]
+    }
+    return cls, num_workers, frames_per_batch, kwargs
+
+
+def make_erpo_run(
+    *,
+    create_env_fn: EnvMaker,
+    actor_network: Any = None,
+    loss_module: Any = None,
+    collector: Any = None,
+    logger: Any = None,
+    total_frames: int | None = None,
+    eval_interval: int | None = None,
+    stop_at_optimum: bool | None = None,
+    seed: int = 0,
+    progress_bar: bool | None = None,
+    save_trainer_file: str | None = None,
+    save_trainer_interval: int | None = None,
+    log_interval: int | None = None,
+) -> ERPORun:
+    """The :class:`~erpo_torchrl.run.ERPORun` of instantiated config nodes (arguments as the
+    fields of :class:`ERPOTrainerConfig`), built by :func:`~erpo_torchrl.run.build_run`.
+
+    The hyperparameters are ``default_config(family)`` with every setting that is not ``None``
+    replaced, so the run equals ``adapt`` (and ``erpo train``) with the same settings.
+    """
+    if not isinstance(create_env_fn, EnvMaker):
+        raise TypeError(
+            "trainer.create_env_fn must be an ERPO env (env=erpo_<family> or env=erpo_gym), got "
+            f"{create_env_fn!r}."
+        )
+    env = create_env_fn
+    policy_settings = _partial_settings(actor_network, make_tabular_policy, "trainer.actor_network")
+    if not env.has_model and policy_settings.get("pi_star", "base") == "base":
+        raise ValueError(
+            f"{env.env_id!r} is not a level of an ERPO family, so it has no base policy: set "
+            "model.pi_star=uniform, or model.pi_star=FILE (a [n_states, n_actions] table saved "
+            "with torch.save, or a .npy file)."
+        )
+    loss_settings = _partial_settings(loss_module, make_erpo_loss, "trainer.loss_module")
+    gamma = loss_settings.pop("gamma", None)
+    loss_settings.pop("create_env_fn", None)
+    unknown = set(loss_settings) - set(_LOSS_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown ERPO loss options {sorted(unknown)}; allowed: {_LOSS_OPTIONS}.")
+    collector_cls, num_workers, frames_per_batch, collector_kwargs = _collector_settings(
+        collector, env
+    )
+    if collector_cls is Collector:
+        collector_cls = TabularCollector  # erpo train's collector: the same batches, fused
+    config = family_defaults(env).replace(
+        total_frames=total_frames,
+        eval_interval=eval_interval,
+        stop_at_optimum=stop_at_optimum,
+        num_envs=env.num_envs,
+        frames_per_batch=frames_per_batch,
+        w=policy_settings.get("w"),
+        **loss_settings,
+    )
+    trainer_kwargs = {
+        name: value
+        for name, value in (
+            ("save_trainer_interval", save_trainer_interval),
+            ("log_interval", log_interval),
+        )
+        if value is not None
+    }
+    return build_run(
+        env,
+        seed=seed,
+        config=config,
+        logger=logger,
+        num_workers=num_workers,
+        checkpoint_path=save_trainer_file,
+        progress_bar=sys.stderr.isatty() if progress_bar is None else progress_bar,
+        pi_star=_pi_star_source(policy_settings.get("pi_star", "base")),
+        gamma=gamma,
+        collector_cls=collector_cls,
+        collector_kwargs=collector_kwargs,
+        trainer_kwargs=trainer_kwargs,
+    )
+
+
+def make_erpo_trainer(**kwargs: Any) -> ERPOTrainer:
+    """The ERPO trainer of instantiated config nodes (the target of :class:`ERPOTrainerConfig`;
+    arguments as in :func:`make_erpo_run`).
+
+    The trainer's ``erpo_run`` attribute is its :class:`~erpo_torchrl.run.ERPORun`, whose
+    ``result(wall_s=...)`` after training is the result of ``adapt``.
+
+    Examples:
+        >>> from hydra.utils import instantiate
+        >>> from erpo_torchrl.hydra_configs import ERPOEnvConfig, ERPOTrainerConfig
+        >>> trainer = instantiate(ERPOTrainerConfig(
+        ...     create_env_fn=ERPOEnvConfig(family="FrozenLake", level=1), total_frames=600,
+        ...     progress_bar=False))
+        >>> trainer.train()
+        >>> trainer.erpo_run.result(wall_s=0.0)["frames"]
+        600
+    """
+    run = make_erpo_run(**kwargs)
+    run.trainer.erpo_run = run
+    return run.trainer
