@@ -15,6 +15,7 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.envs.utils import set_exploration_type
 
+from erpo_torchrl import compat
 from erpo_torchrl.envs.tabular_env import TabularEnv
 from erpo_torchrl.modules.tabular_policy import TabularPolicy
 
@@ -68,7 +69,7 @@ class TabularCollector(Collector):
 
     def fuses(self) -> bool:
         """Whether the next rollout runs fused (else it is ``Collector``'s own)."""
-        env, policy = self.env, self._wrapped_policy
+        env, policy = self.env, compat.acting_policy(self)
         return (
             isinstance(env, TabularEnv)
             and isinstance(policy, TabularPolicy)
@@ -78,22 +79,20 @@ class TabularCollector(Collector):
             and policy.observation_key == "observation"
             and policy.action_key == env.action_key
             and not env.run_type_checks
-            and env._post_step_mdp_hooks is None
-            and not env.__dict__.get("_torchrl_native_autoreset", False)
+            and not compat.takes_generic_step(env)
             and self.replay_buffer is None
             and not self.track_traj_ids
-            and self._use_buffers
             and not self.reset_at_each_iter
-            and not self._should_use_random_frames()
+            and compat.rollout_is_plain(self)
             and self.pre_collect_hook is None
             and self.interruptor is None
             and not (self.compiled_policy or self.cudagraphed_policy)
-            and not (self._cast_to_policy_device or self._cast_to_env_device)
-            and not self._carrier_has_no_device
-            and not self._compact_next_keys
-            and self.storing_device in (None, env.device)
-            and set(self._carrier.keys()) == set(_ROOT_FLAGS) | {"observation"}
-            and set(self._final_rollout.keys(True, True)) == _BATCH_KEYS
+            # one device for all: Collector then casts nothing and its carrier has that device
+            and env.device is not None
+            and env.device == self.env_device == self.policy_device == self.storing_device
+            and not self.compact_obs
+            and set(compat.carrier(self).keys()) == set(_ROOT_FLAGS) | {"observation"}
+            and set(compat.batch_buffer(self).keys(True, True)) == _BATCH_KEYS
         )
 
     @torch.no_grad()
@@ -102,7 +101,7 @@ class TabularCollector(Collector):
         if not self.fuses():
             return super().rollout()
         env, policy = self.env, self.policy
-        state = self._carrier.get("observation")
+        state = compat.carrier(self).get("observation")
         steps = []
         with set_exploration_type(self.exploration_type):
             for _ in range(self.frames_per_batch):
@@ -110,11 +109,11 @@ class TabularCollector(Collector):
                 reached, reward, terminated, truncated, done, next_state = env._advance(action)
                 steps.append((state, action, reached, reward, done, terminated, truncated))
                 state = next_state
-        batch = self._final_rollout
+        batch = compat.batch_buffer(self)
         # the batch is [copies, time]: each entry's steps stacked along dim 1, in place
         for key, values in zip(_STEP_KEYS, zip(*steps)):
             torch.stack(values, 1, out=batch.get(key))
         for key in _ROOT_FLAGS:
             batch.get(key).fill_(False)
-        self._carrier = env._root(state)  # what Collector carries to the next batch
-        return self._maybe_set_truncated(batch)
+        compat.set_carrier(self, env._root(state))  # what Collector carries to the next batch
+        return compat.mark_last_step_truncated(self, batch)

@@ -12,10 +12,11 @@ from __future__ import annotations
 import operator
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
+from erpo_torchrl import compat
 from erpo_torchrl.envs.registry import tabular_model
 from erpo_torchrl.tabular import TabularModel
 
@@ -282,9 +283,9 @@ class TabularEnv(EnvBase):
     def _step_output(
         self, observation, reward, terminated, truncated, done=None
     ) -> TensorDictBase:
-        # _new_unsafe skips the checks of every entry's shape and device, as TorchRL's own
-        # GymLikeEnv._step does: every tensor here is built with the env's batch size and device
-        return TensorDict._new_unsafe(
+        # unchecked, as TorchRL's own GymLikeEnv._step builds its output: every tensor here is
+        # built with the env's batch size and device
+        return compat.unchecked_tensordict(
             {
                 "observation": observation,
                 "reward": reward,
@@ -296,6 +297,7 @@ class TabularEnv(EnvBase):
             device=self.device,
         )
 
+    @compat.overrides_step_proc_data
     def _step_proc_data(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         # EnvBase reshapes the reward and fills missing done keys here; _step already returns
         # every done key and a reward of the spec's shape, so that pass would only cost time.
@@ -326,6 +328,7 @@ class TabularEnv(EnvBase):
     # of its own: for exactly these, step_mdp's result is the next observation and done flags.
     _PLAIN_KEYS = frozenset({"observation", "action", "done", "terminated", "truncated"})
 
+    @compat.overrides_step_and_maybe_reset
     def _step_and_maybe_reset(
         self, tensordict: TensorDictBase
     ) -> tuple[TensorDictBase, TensorDictBase]:
@@ -333,9 +336,7 @@ class TabularEnv(EnvBase):
         # the reset done here directly: EnvBase's partial reset goes through reset(),
         # _reset_proc_data and a masked TensorDict.where over every key, which costs more than
         # the whole step of all copies. Hooks and native auto-reset take the generic path.
-        if self._post_step_mdp_hooks is not None or self.__dict__.get(
-            "_torchrl_native_autoreset", False
-        ):
+        if compat.takes_generic_step(self):
             return super()._step_and_maybe_reset(tensordict)
         if tensordict.device != self.device:
             tensordict = tensordict.to(self.device)
@@ -343,13 +344,16 @@ class TabularEnv(EnvBase):
             # anything else in the tensordict (partial steps, a preset "next", trajectory ids,
             # policy outputs) goes through EnvBase.step and step_mdp, which know what to keep
             tensordict = self.step(tensordict)
-            tensordict_ = self._step_mdp(tensordict)
+            tensordict_ = self.step_mdp(tensordict)
         else:
             # EnvBase.step and step_mdp cost twice the step itself here; for the plain keys
             # their result is known: "next" set on the input, and a root of the next
             # observation and done flags
-            if tensordict.batch_size != self.batch_size:
-                self._assert_tensordict_shape(tensordict)
+            if tensordict.batch_size != self.batch_size:  # as EnvBase.step checks
+                raise RuntimeError(
+                    "Expected a tensordict with shape==env.batch_size, "
+                    f"got {tensordict.batch_size} and {self.batch_size}"
+                )
             reached, reward, terminated, truncated, done, state = self._advance(
                 self._action_index(tensordict)
             )
@@ -401,7 +405,7 @@ class TabularEnv(EnvBase):
         """The root of a step: the observation, and done flags cleared (finished copies have
         been restarted)."""
         flag = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
-        return TensorDict._new_unsafe(  # as in _step_output
+        return compat.unchecked_tensordict(  # as in _step_output
             {
                 "observation": observation,
                 "done": flag,
