@@ -75,12 +75,12 @@ _require(TensorDict, "_new_unsafe")
 
 
 def unchecked_tensordict(
-    source: dict[str, torch.Tensor], batch_size: torch.Size, device: torch.device | None
+    source: dict[str, torch.Tensor], batch_size: torch.Size, device: torch.device | None = None
 ) -> TensorDict:
     """A TensorDict of ``source``, without the checks of each entry's shape and device.
 
     TorchRL's own envs build their step outputs this way. The caller guarantees that every
-    entry has the leading ``batch_size`` and lives on ``device``.
+    entry has the leading ``batch_size`` and lives on ``device`` (``None``: no device).
 
     Waits for: a public unchecked constructor of ``TensorDict`` (tensordict 0.14 has only the
     private ``TensorDict._new_unsafe``; the public constructor checks every entry).
