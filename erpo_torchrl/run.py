@@ -20,6 +20,7 @@ from torchrl.collectors import BaseCollector
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
+from erpo_torchrl import compat
 from erpo_torchrl.builders import BACKENDS, EnvMaker, make_base_policy, make_erpo_collector
 from erpo_torchrl.options import ERPOConfig, default_config
 from erpo_torchrl.envs import get_level, tabular_model
@@ -148,7 +149,7 @@ def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
     """What ended a run: ``"stopping rule"``, ``"exact optimum reached"`` or ``"frame budget"``."""
     if loss.should_stop:
         return "stopping rule"
-    if getattr(trainer, "_stop_reason", None) == ExactEvaluation.STOP_REASON:
+    if compat.stop_reason(trainer) == ExactEvaluation.STOP_REASON:
         return ExactEvaluation.STOP_REASON
     return "frame budget"
 

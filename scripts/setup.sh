@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Creates .venv (if missing) and installs erpo-torchrl into it, with the test extras.
-# torch is installed first at a version torchrl 0.14.1 supports, so that pip does not pick the
+# torch is installed first at a version torchrl supports, so that pip does not pick the
 # newest torch for the package's open range. Set TORCH_SPEC to choose another build or version,
 # e.g. TORCH_SPEC="torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu".
 # pip's output goes to .venv/setup.log; it is printed if the set-up fails.
@@ -17,5 +17,6 @@ log=.venv/setup.log
     # shellcheck disable=SC2086
     .venv/bin/python -m pip install --quiet ${TORCH_SPEC:-torch==2.13.0}
   fi
-  .venv/bin/python -m pip install --quiet -e ".[dev]"
+  # the versions the whole test suite is run with (pyproject.toml states the range that works)
+  .venv/bin/python -m pip install --quiet -e ".[dev]" -c scripts/tested-versions.txt
 } >"$log" 2>&1 || { cat "$log" >&2; echo "set-up failed (log: $log)" >&2; exit 1; }

@@ -24,6 +24,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import ReplayBuffer, TensorStorage
 
+from erpo_torchrl import compat
 from erpo_torchrl.objectives.replicator import (
     discounted_returns,
     episode_returns,
@@ -147,7 +148,7 @@ class EpisodeAssembler:
                     device=device,
                 )
             self._workspace[name] = buffer
-        return TensorDict._new_unsafe(  # buffer[:n], without TensorDict indexing's checks
+        return compat.unchecked_tensordict(  # buffer[:n], without TensorDict indexing's checks
             {key: value[:n] for key, value in buffer.items()},
             batch_size=torch.Size([n]),
             device=buffer.device,
@@ -290,9 +291,7 @@ class EpisodeAssembler:
         times slower."""
         end = start + steps.shape[0]
         self.pending.storage.set(slice(start, end), steps)
-        writer = self.pending.writer
-        cursor = end % self.pending.storage.max_size
-        writer.load_state_dict({**writer.state_dict(), "_cursor": cursor})
+        compat.set_writer_cursor(self.pending.writer, end % self.pending.storage.max_size)
 
     def whole_rows(self, streams: TensorDict) -> Episodes:
         """The episodes of rows of steps that all end in them (a logged dataset); nothing is
@@ -463,7 +462,7 @@ def per_step(value: torch.Tensor, lead: torch.Size, reduce) -> torch.Tensor:
 
 def _take(steps: TensorDict, index: torch.Tensor) -> TensorDict:
     """The steps at ``index`` (an index select per entry: cheaper than indexing by a mask)."""
-    return TensorDict._new_unsafe(
+    return compat.unchecked_tensordict(
         {key: value.index_select(0, index) for key, value in steps.items()},
         batch_size=torch.Size([index.numel()]),
         device=steps.device,
@@ -473,7 +472,7 @@ def _take(steps: TensorDict, index: torch.Tensor) -> TensorDict:
 def flat_steps(steps: TensorDict) -> TensorDict:
     """``[R, T]`` steps as ``[R * T]``, row-major (views): TensorDict.reshape, without its
     checks of every entry."""
-    return TensorDict._new_unsafe(
+    return compat.unchecked_tensordict(
         {key: value.reshape(-1) for key, value in steps.items()},
         batch_size=torch.Size([steps.numel()]),
         device=steps.device,

@@ -25,6 +25,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 from torchrl.objectives import LossModule
 
+from erpo_torchrl import compat
 from erpo_torchrl.modules.tabular_policy import TabularPolicy
 from erpo_torchrl.objectives.episodes import EpisodeAssembler, flat_steps, per_step
 from erpo_torchrl.objectives.replicator import replicator_update_on_keys
@@ -218,7 +219,7 @@ class ERPOLoss(LossModule):
         reward = per_step(batch.get(("next", keys.reward)), lead, torch.sum)
         done = per_step(batch.get(("next", keys.done)), lead, torch.any)
         # unchecked: every entry is one of the batch's, reshaped to the same [R, T]
-        return TensorDict._new_unsafe(
+        return compat.unchecked_tensordict(
             {
                 "state": policy.state_index(batch.get(keys.observation)).reshape(shape),
                 "action": policy.action_index(batch.get(keys.action)).reshape(shape),
@@ -390,7 +391,7 @@ class ERPOLoss(LossModule):
             mean, low, high = (torch.tensor(math.nan) for _ in range(3))
         # every entry is a scalar built here: the checks of a TensorDict's constructor would
         # cost more than the metrics themselves on a small batch
-        return TensorDict._new_unsafe(
+        return compat.unchecked_tensordict(
             {
                 "fitness_mean": mean,
                 "fitness_min": low,
