@@ -116,7 +116,7 @@ def _random_policy(env) -> RandomPolicy:
     Built on the action leaf spec rather than left to the collector, which builds it on the
     composite ``full_action_spec``: a composite draw goes through ``TensorDict.from_dict``, and
     with pandas absent that calls ``importlib.util.find_spec("pandas")`` (a file-system search)
-    on every step, about a quarter of a 1024-copy tabular step. Same actions, same distribution.
+    on every step, a large share of a 1024-copy tabular step. Same actions, same distribution.
     """
     return RandomPolicy(env.action_spec, action_key=env.action_key)
 
@@ -218,9 +218,8 @@ def throughput(
     The torch thread count is set to ``num_threads`` for the run (``None`` keeps torch's own,
     the machine's cores unless set otherwise) and the global torch random state is seeded with
     ``seed``; both are restored on return. The collectors' per-step tensors are too small for
-    torch to split among threads, so the thread count weighs on the ERPO update only: on the
-    project's 2-core machine, two threads made the update of a 614,400-frame batch about a third
-    faster when replayed alone, less inside the loop (``docs/performance.md``).
+    torch to split among threads, so the thread count weighs on the ERPO update only
+    (``docs/performance.md`` gives what a second thread brings).
 
     Args:
         env_id: a registered level (its gymnasium id).

@@ -278,8 +278,8 @@ def make_erpo_collector(
             default for more) or ``MultiAsyncCollector``.
         **kwargs: more keyword arguments of the collector class. For ``Collector``,
             ``track_traj_ids`` is ``False`` unless given: ERPOLoss finds episodes from the done
-            flags of each row of a batch, and the collector's trajectory ids would cost about a
-            third of every step. The multi-process collectors always write trajectory ids (and
+            flags of each row of a batch, and the collector's trajectory ids would add to the cost
+            of every step (``docs/performance.md``). The multi-process collectors always write trajectory ids (and
             take no ``track_traj_ids``): ERPOLoss goes by them there.
     """
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:

@@ -2,8 +2,8 @@
 
 TorchRL's :class:`~torchrl.collectors.Collector` runs every step as a call of the policy and a
 call of the env on TensorDicts, then stacks the TensorDicts of a batch's steps. On a
-:class:`~erpo_torchrl.envs.tabular_env.TabularEnv` of 30 copies, that costs about six times the
-transition itself, which is a dozen small tensor ops. :class:`TabularCollector` is that
+:class:`~erpo_torchrl.envs.tabular_env.TabularEnv` of 30 copies, that costs several times the
+transition itself, which is a dozen small tensor ops (``docs/performance.md`` measures both). :class:`TabularCollector` is that
 ``Collector`` with one method replaced: its rollout draws the policy's actions and steps the env
 on plain tensors, and writes each entry of the batch with one stack.
 """
@@ -46,8 +46,8 @@ class TabularCollector(Collector):
     and the env's transition with its restart of finished copies, on plain tensors, and writes
     every entry of the batch with one stack. The batch is the one ``Collector`` yields: the same
     keys, shapes and dtypes, and the same values, since the same draws are taken from the same
-    generators in the same order (tested step for step). A step then costs about a fifth of
-    what it costs through TensorDicts.
+    generators in the same order (tested step for step). A step then costs a fraction of
+    what it costs through TensorDicts (``erpo bench throughput``).
 
     Any other case takes ``Collector``'s own rollout, checked at every batch: other envs or
     policies, one-hot encodings, env transforms or hooks, a replay buffer, trajectory ids,

@@ -346,7 +346,7 @@ class TabularEnv(EnvBase):
             tensordict = self.step(tensordict)
             tensordict_ = self.step_mdp(tensordict)
         else:
-            # EnvBase.step and step_mdp cost twice the step itself here; for the plain keys
+            # EnvBase.step and step_mdp cost more than the step itself here; for the plain keys
             # their result is known: "next" set on the input, and a root of the next
             # observation and done flags
             if tensordict.batch_size != self.batch_size:  # as EnvBase.step checks

@@ -250,7 +250,7 @@ def evaluate_policy(
 # backups between two convergence checks of evaluate_policy
 _CHECK_EVERY = 8
 # backups per step of evaluate_policy (a power of two dividing _CHECK_EVERY), on models of at
-# most _BLOCK_MAX_STATES states (measured: half the time on the 100-state FrozenLake levels, a
-# quarter on CliffWalking; a 500-state Taxi table would cost more in squarings than it saves)
+# most _BLOCK_MAX_STATES states (faster on the FrozenLake and CliffWalking levels; a 500-state
+# Taxi table would cost more in squarings than it saves: docs/performance.md)
 _BLOCK = 8
 _BLOCK_MAX_STATES = 128
