@@ -35,6 +35,7 @@ __all__ = [
     "MLP",
     "EpochMinibatches",
     "UpdateCounter",
+    "actor_critic_loss",
     "actor_table",
     "env_sizes",
     "epsilon_greedy_table",
@@ -225,6 +226,26 @@ def make_actor_critic(env: EnvBase, *, hidden: list[int]) -> tuple[Probabilistic
     )
     critic = ValueOperator(MLP(n_states, 1, hidden=hidden, output_gain=1.0), in_keys=["observation"])
     return actor, critic
+
+
+def actor_critic_loss(loss_cls: type, actor, critic, *, ent_coef: float, vf_coef: float, **kwargs):
+    """TorchRL's ``loss_cls`` (``ClipPPOLoss``, ``A2CLoss``) with stable-baselines3's terms: an
+    entropy bonus only with a positive ``ent_coef``, the critic's L2 loss weighted by
+    ``vf_coef``; ``kwargs`` are the algorithm's own options.
+
+    The loss works on the networks' own parameters, not functional copies: a third of the cost
+    per step, and the actor the collector runs is the one being trained.
+    """
+    return loss_cls(
+        actor,
+        critic,
+        entropy_bonus=ent_coef > 0,
+        entropy_coeff=ent_coef,
+        critic_coeff=vf_coef,
+        loss_critic_type="l2",
+        functional=False,
+        **kwargs,
+    )
 
 
 def actor_table(actor, n_states: int) -> torch.Tensor:

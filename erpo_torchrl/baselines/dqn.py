@@ -10,34 +10,25 @@ steps to frames is stable-baselines3's: ``gradient_steps`` per ``num_envs * trai
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
-from torchrl.record.loggers import Logger
 from torchrl.trainers.algorithms import DQNTrainer
 
 from erpo_torchrl.baselines.common import (
-    EnvFactory,
     MLP,
     UpdateCounter,
-    check_level_size,
     env_sizes,
     epsilon_greedy_table,
-    evaluation_for,
-    load_hparams,
     positive_float,
     positive_int,
-    resolve_env_factory,
     tabulate,
-    train_and_report,
     unit_float,
 )
-from erpo_torchrl.envs import get_level, tabular_model
+from erpo_torchrl.baselines.skeleton import BaselineRun
+from erpo_torchrl.builders import make_collector
 
 __all__ = ["make_q_network", "train_dqn"]
 
@@ -61,18 +52,7 @@ def _compact_observations(batch):
 
 
 def train_dqn(
-    env_id: str,
-    *,
-    seed: int = 0,
-    hparams: dict | None = None,
-    logger: Logger | None = None,
-    backend: str = "tabular",
-    progress_bar: bool = False,
-    q_network: QValueActor | None = None,
-    algo: str = "dqn",
-    make_env: EnvFactory | None = None,
-    stop_when_converged: bool = False,
-    total_frames: int | None = None,
+    env_id: str, *, q_network: QValueActor | None = None, algo: str = "dqn", **options
 ) -> tuple[dict, QValueActor]:
     """Trains DQN on ``env_id`` and evaluates it exactly every ``eval_interval_frames`` frames.
 
@@ -91,10 +71,8 @@ def train_dqn(
         >>> result["frames"], result["updates"]
         (2048, 40)
     """
-    spec = get_level(env_id)
-    hp = load_hparams("dqn", spec.family, overrides=hparams)
-    if total_frames is not None:
-        hp["total_frames"] = total_frames
+    run = BaselineRun(env_id=env_id, algo=algo, **options)
+    hp = run.load_hparams("dqn")
     names = ("num_envs", "buffer_size", "batch_size", "train_freq", "gradient_steps",
              "target_update_interval", "total_frames", "eval_interval_frames", "frames_per_batch")
     num_envs, buffer_size, batch_size, train_freq, gradient_steps, target_interval, budget, \
@@ -114,12 +92,8 @@ def train_dqn(
             f"frames_per_batch must be a multiple of num_envs * train_freq = {frames_per_update}, "
             f"got {frames_per_batch}."
         )
-    model = tabular_model(env_id)
-    check_level_size(env_id, model)
-    make_env = resolve_env_factory(env_id, backend, make_env)
 
-    torch.manual_seed(seed)
-    env = make_env(num_envs)
+    env, model = run.build_env(num_envs)
     if q_network is None:
         q_network = make_q_network(env, hidden=hp["hidden"])
     greedy = EGreedyModule(
@@ -136,49 +110,23 @@ def train_dqn(
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(min(buffer_size, budget)), batch_size=batch_size
     )
-    # make_collector's settings, plus uniformly random actions for the first learning_starts
-    # frames (the trainer makes no update before them either)
-    collector = Collector(
-        env, policy, frames_per_batch=frames_per_batch, total_frames=-1, device=env.device,
-        auto_register_policy_transforms=False, init_random_frames=learning_starts,
-    )
+    # uniformly random actions for the first learning_starts frames (the trainer makes no
+    # update before them either)
+    collector = make_collector(env, policy, frames_per_batch, init_random_frames=learning_starts)
 
     def table() -> torch.Tensor:  # the epsilon-greedy policy at the current epsilon
         q_values = tabulate(q_network, model.n_states, "action_value")
         return epsilon_greedy_table(q_values, float(greedy.eps))
 
-    evaluation = evaluation_for(
-        env_id, table, eval_interval_frames=eval_interval, frames_per_batch=frames_per_batch,
-        stop_at_optimum=stop_when_converged,
+    evaluation = run.evaluation(
+        table, eval_interval_frames=eval_interval, frames_per_batch=frames_per_batch
     )
-    counter = UpdateCounter()
-    hooks = [counter, evaluation]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "DQNTrainer is an experimental feature"
-        warnings.simplefilter("ignore", FutureWarning)  # hook stages TorchRL plans to rename
-        trainer = DQNTrainer(
-            collector=collector,
-            total_frames=budget,
-            frame_skip=1,
-            optim_steps_per_batch=frames_per_batch // frames_per_update * gradient_steps,
-            loss_module=loss,
-            optimizer=optimizer,
-            logger=logger,
-            clip_grad_norm=True,
-            clip_norm=max_grad_norm,
-            progress_bar=progress_bar,
-            seed=seed,
-            log_interval=0,  # every metric of every batch
-            replay_buffer=buffer,
-            target_net_updater=target_updater,
-            greedy_module=greedy,
-            log_rewards=False,
-        )
-    trainer.register_op("batch_process", _compact_observations)
-    for hook in hooks:
-        hook.register(trainer)
-    result = train_and_report(
-        trainer, evaluation, updates=lambda: counter.updates,
-        env_id=env_id, algo=algo, seed=seed, backend=backend, hparams=hp,
+    result = run.train(
+        DQNTrainer, hparams=hp, evaluation=evaluation, update_counter=UpdateCounter(),
+        batch_process=_compact_observations,
+        collector=collector, total_frames=budget, loss_module=loss, optimizer=optimizer,
+        optim_steps_per_batch=frames_per_batch // frames_per_update * gradient_steps,
+        clip_norm=max_grad_norm, replay_buffer=buffer, target_net_updater=target_updater,
+        greedy_module=greedy, log_rewards=False,
     )
     return result, q_network

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict
-from torchrl.record.loggers import Logger
 
 from erpo_torchrl.baselines.common import (
     actor_table,
@@ -51,15 +50,16 @@ def behaviour_clone(actor, target: torch.Tensor, *, steps: int, learning_rate: f
 
 
 def train_ppo_bc(
-    env_id: str,
-    *,
-    seed: int = 0,
-    hparams: dict | None = None,
-    logger: Logger | None = None,
-    backend: str = "tabular",
-    progress_bar: bool = False,
+    env_id: str, *, seed: int = 0, hparams: dict | None = None, backend: str = "tabular", **options
 ) -> dict:
     """Clones the base policy into PPO's actor, then trains PPO on ``env_id``.
+
+    Args:
+        env_id: the new level.
+        seed: seeds the cloned actor, then PPO.
+        hparams: overrides of ``hparams/ppo.yaml`` and its ``ppo-bc`` variant (its keys only).
+        backend: the backend of the env PPO trains on.
+        **options: PPO's other options (:func:`~erpo_torchrl.baselines.ppo.train_ppo`).
 
     Returns:
         PPO's result dict with ``algo`` ``"ppo-bc"``, ``pretrain_frames`` 0 and
@@ -85,8 +85,8 @@ def train_ppo_bc(
     behaviour_clone(actor, target, steps=steps, learning_rate=learning_rate)
     bc_return = evaluate_policy(tabular_model(env_id), actor_table(actor, pi_star.shape[0]))
     result = train_ppo(
-        env_id, seed=seed, hparams=hparams, logger=logger, backend=backend,
-        progress_bar=progress_bar, actor=actor, critic=critic, algo="ppo-bc", variant="ppo-bc",
+        env_id, seed=seed, hparams=hparams, backend=backend, actor=actor, critic=critic,
+        algo="ppo-bc", variant="ppo-bc", **options,
     )[0]
     result["pretrain_frames"] = 0
     result["bc_return"] = bc_return

@@ -21,7 +21,6 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, OneHot
 from torchrl.envs import GymWrapper, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import Transform
-from torchrl.record.loggers import Logger
 
 from erpo_torchrl.baselines.common import actor_table, family_levels
 from erpo_torchrl.baselines.ppo import train_ppo
@@ -113,16 +112,13 @@ def make_mixture_env(env_ids: list[str], *, backend: str, num_envs: int):
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
 
 
-def train_ppo_dr(
-    env_id: str,
-    *,
-    seed: int = 0,
-    hparams: dict | None = None,
-    logger: Logger | None = None,
-    backend: str = "tabular",
-    progress_bar: bool = False,
-) -> dict:
+def train_ppo_dr(env_id: str, *, backend: str = "tabular", **options) -> dict:
     """PPO on the mixture of ``env_id``'s family levels, evaluated exactly on each of them.
+
+    Args:
+        env_id: the level the result's returns and ``frames_to_converge`` refer to.
+        backend: the backend of the mixture env.
+        **options: PPO's other options (:func:`~erpo_torchrl.baselines.ppo.train_ppo`).
 
     Returns:
         PPO's result dict (returns and ``frames_to_converge`` on ``env_id``) with ``algo``
@@ -135,8 +131,6 @@ def train_ppo_dr(
         >>> result["algo"], sorted(result["per_level"])[0]
         ('ppo-dr', 'erpo/FrozenLake-L0-v0')
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
     levels = family_levels(env_id)
     if env_id not in levels:
         levels = [*levels, env_id]  # a user's layout joins its family's levels
@@ -144,8 +138,7 @@ def train_ppo_dr(
         return make_mixture_env(levels, backend=backend, num_envs=num_envs)
 
     result, actor, _ = train_ppo(
-        env_id, seed=seed, hparams=hparams, logger=logger, backend=backend,
-        progress_bar=progress_bar, algo="ppo-dr", make_env=make_env,
+        env_id, algo="ppo-dr", backend=backend, make_env=make_env, **options
     )
     per_level = {}
     for level in levels:

@@ -27,19 +27,19 @@ def train_warm_started(
     env_id: str,
     algo: str,
     *,
-    seed: int = 0,
     hparams: dict | None = None,
     logger: Logger | None = None,
-    backend: str = "tabular",
     progress_bar: bool = False,
+    **options,
 ) -> dict:
     """Pretrains ``algo``'s base algorithm on level 0, then trains it on ``env_id``.
 
     Args:
         env_id: the new level.
         algo: ``"ppo-b"``, ``"a2c-b"`` or ``"dqn-b"``.
-        seed, hparams, logger, backend, progress_bar: as for the base algorithm (``logger``
-            records the training on the new level only).
+        hparams: overrides of the base algorithm's file (its keys only), on both levels.
+        logger, progress_bar: as for the base algorithm, for the training on the new level only.
+        **options: the base algorithm's other options (``seed``, ``backend``), on both levels.
 
     Returns:
         The base algorithm's result dict on ``env_id``, with ``algo``, ``pretrain_frames`` and
@@ -61,7 +61,7 @@ def train_warm_started(
     # the same settings on both levels: the same budget unless pretrain_frames says otherwise
     pretrain_budget = hp["total_frames"] if hp["pretrain_frames"] is None else hp["pretrain_frames"]
     positive_int({"pretrain_frames": pretrain_budget}, "pretrain_frames")
-    common = dict(seed=seed, hparams=hparams, backend=backend)
+    common = dict(hparams=hparams, **options)
     pretrained = train(spec.base_id, stop_when_converged=True, total_frames=pretrain_budget, **common)
     pre_result, networks = pretrained[0], pretrained[1:]
     if base_algo == "dqn":
