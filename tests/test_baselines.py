@@ -122,8 +122,30 @@ def test_bad_values_are_named():
         train_baseline("erpo/FrozenLake-L1-v0", "ppo", hparams={"batch_size": 100})
     with pytest.raises(ValueError, match="algo must be one of ppo, a2c"):
         train_baseline("erpo/FrozenLake-L1-v0", "sac")
-    with pytest.raises(ValueError, match="backend must be one of"):
-        train_baseline("erpo/FrozenLake-L1-v0", "qlearning", backend="ray")
+    for algo in ("qlearning", "ppo", "ppo-dr", "dqn-b"):
+        with pytest.raises(ValueError, match="backend must be one of"):
+            train_baseline("erpo/FrozenLake-L1-v0", algo, backend="ray")
+
+
+def test_qlearning_pushes_its_table_and_epsilon_to_a_collector_with_its_own_copy():
+    # the collector's policy is another module than the objective's: the trainer pushes the
+    # table and the annealed epsilon after every batch (a collector sharing it needs no push)
+    import copy
+
+    from erpo_torchrl.baselines.qlearning import LinearEpsilon, QLearningLoss, QLearningTrainer
+    from erpo_torchrl.builders import make_collector, make_env_for
+
+    torch.manual_seed(0)
+    policy = QTablePolicy(72, 4, epsilon=1.0)  # CliffWalking: a reward at every step
+    own = copy.deepcopy(policy)
+    collector = make_collector(make_env_for("erpo/CliffWalking-L1-v0", num_envs=4), own, 256)
+    assert collector.policy is own
+    schedule = LinearEpsilon(policy, initial=1.0, final=0.1, frames=512)
+    trainer = QLearningTrainer(collector=collector, total_frames=1024,
+                               loss_module=QLearningLoss(policy), epsilon_schedule=schedule, seed=0)
+    trainer.train()
+    assert policy.q.abs().sum() > 0 and torch.equal(own.q, policy.q)
+    assert float(own.epsilon) == float(policy.epsilon) == pytest.approx(0.1)
 
 
 @pytest.mark.parametrize("algo", BASELINES)

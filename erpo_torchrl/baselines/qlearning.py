@@ -9,31 +9,26 @@ epsilon by the frames collected. ``qlearning-b`` starts from ``Q*`` of the famil
 
 from __future__ import annotations
 
-import warnings
-from functools import partial
 from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
-from torchrl.record.loggers import Logger
-from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
+from torchrl.trainers import OptimizationStepper, Trainer
 
 from erpo_torchrl.baselines.common import (
-    check_level_size,
+    env_sizes,
     epsilon_greedy_table,
-    evaluation_for,
-    load_hparams,
     positive_float,
     positive_int,
-    train_and_report,
     unit_float,
 )
+from erpo_torchrl.baselines.skeleton import BaselineRun, quiet_trainer_warnings
+from erpo_torchrl.builders import make_collector
 from erpo_torchrl.envs import get_level, tabular_model
-from erpo_torchrl.modules.tabular_policy import discrete_encoding
-from erpo_torchrl.builders import BACKENDS, make_collector, make_env_for
 from erpo_torchrl.tabular import value_iteration
+from erpo_torchrl.trainers.erpo import TableTrainer
 
 __all__ = ["QLearningLoss", "QLearningTrainer", "QTablePolicy", "train_qlearning"]
 
@@ -185,80 +180,56 @@ class LinearEpsilon:
         trainer.register_op("post_steps", self)
 
 
-class QLearningTrainer(Trainer):
-    """TorchRL's ``Trainer`` loop for :class:`QLearningLoss`.
+class QLearningTrainer(TableTrainer):
+    """TorchRL's ``Trainer`` loop for :class:`QLearningLoss`, on the set-up of ERPO's
+    (:class:`~erpo_torchrl.trainers.erpo.TableTrainer`).
 
     Per batch: one table update, then epsilon annealed by the frames collected
-    (:class:`LinearEpsilon`), then the table and epsilon pushed to the collector's policy with
-    TorchRL's ``UpdateWeights``.
+    (:class:`LinearEpsilon`), then the table and epsilon pushed to the collector's policy
+    (:meth:`~erpo_torchrl.trainers.erpo.TableTrainer.push_table`).
 
     Keyword Args:
-        collector: a TorchRL collector running (a copy of) ``loss_module.actor_network``.
-        total_frames (int): frame budget.
         loss_module (QLearningLoss): the objective.
         epsilon_schedule (LinearEpsilon): the exploration schedule.
-        logger (Logger, optional): a TorchRL logger.
         progress_bar (bool): show a progress bar. Default: False.
-        seed (int, optional): seeds torch, numpy and the collector.
         hooks (list, optional): more hooks with a ``register(trainer)`` method.
+        **kwargs: the other arguments of :class:`~erpo_torchrl.trainers.erpo.TableTrainer`:
+            ``collector`` (running (a copy of) ``loss_module.actor_network``), ``total_frames``,
+            ``logger``, ``seed`` (seeds torch, numpy and the collector), ...
     """
 
     def __init__(
         self,
         *,
-        collector,
-        total_frames: int,
         loss_module: QLearningLoss,
         epsilon_schedule: LinearEpsilon,
-        logger: Logger | None = None,
         progress_bar: bool = False,
-        seed: int | None = None,
         hooks: list[Any] | None = None,
+        **kwargs,
     ) -> None:
         if not isinstance(loss_module, QLearningLoss):
             raise TypeError(f"loss_module must be a QLearningLoss, got {type(loss_module).__name__}.")
         super().__init__(
-            collector=collector,
-            total_frames=total_frames,
-            frame_skip=1,
-            optim_steps_per_batch=1,
-            loss_module=loss_module,
-            optimizer=None,
-            optimization_stepper=_TableStepper(),
-            logger=logger,
-            progress_bar=progress_bar,
-            seed=seed,
-            log_interval=0,
+            loss_module=loss_module, optimization_stepper=_TableStepper(),
+            progress_bar=progress_bar, **kwargs,
         )
-        epsilon_schedule.register(self)
-        weights = partial(TensorDict.from_module, loss_module.actor_network)
-        update_weights = UpdateWeights(collector, 1, policy_weights_getter=weights)
-        self.register_op("post_steps", update_weights)
+        epsilon_schedule.register(self)  # before the push, which carries the new epsilon
+        self.push_table()
         for hook in hooks or ():
             hook.register(self)
 
 
-def train_qlearning(
-    env_id: str,
-    *,
-    seed: int = 0,
-    warm_start: bool = False,
-    hparams: dict | None = None,
-    logger: Logger | None = None,
-    backend: str = "tabular",
-    progress_bar: bool = False,
-) -> dict:
+def train_qlearning(env_id: str, *, warm_start: bool = False, **options) -> dict:
     """Tabular Q-learning on ``env_id``, from zeros or (``warm_start``) from ``Q*`` of the
     family's base level; evaluated exactly every ``eval_interval_frames`` frames.
 
     Args:
         env_id: a registered level.
-        seed: seeds torch and the collector.
         warm_start: start from the base level's ``Q*`` (``--algo qlearning-b``).
-        hparams: overrides of ``hparams/qlearning.yaml`` (its keys only).
-        logger: a TorchRL logger, or ``None``.
-        backend: ``"tabular"`` (the batched env) or ``"gym"`` (``GymEnv``).
-        progress_bar: show a progress bar.
+        **options: the run's other options, those of
+            :class:`~erpo_torchrl.baselines.skeleton.BaselineRun`: ``seed`` (seeds torch and the
+            collector), ``hparams`` (overrides of ``hparams/qlearning.yaml``), ``logger``,
+            ``backend`` and ``progress_bar``.
 
     Returns:
         The dict of :func:`~erpo_torchrl.baselines.common.make_result`, ``algo`` ``"qlearning"``
@@ -270,11 +241,8 @@ def train_qlearning(
         >>> result["frames"], result["algo"]
         (2048, 'qlearning')
     """
-    algo = "qlearning-b" if warm_start else "qlearning"
-    spec = get_level(env_id)
-    hp = load_hparams("qlearning", spec.family, variant=algo, overrides=hparams)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
+    run = BaselineRun(env_id=env_id, algo="qlearning-b" if warm_start else "qlearning", **options)
+    hp = run.load_hparams("qlearning", variant=run.algo)
     num_envs = positive_int(hp, "num_envs")
     frames_per_batch = positive_int(hp, "frames_per_batch")
     total_frames = positive_int(hp, "total_frames")
@@ -287,29 +255,24 @@ def train_qlearning(
         raise ValueError(
             f"frames_per_batch must be a multiple of num_envs ({num_envs}), got {frames_per_batch}."
         )
-    model = tabular_model(env_id)
-    check_level_size(env_id, model)
 
-    torch.manual_seed(seed)
-    env = make_env_for(env_id, backend=backend, num_envs=num_envs)
-    n_states, _ = discrete_encoding(env.observation_spec_unbatched["observation"], "observation")
-    n_actions, _ = discrete_encoding(env.action_spec_unbatched, "action")
-    q0 = value_iteration(tabular_model(spec.base_id)).q_values if warm_start else None
+    env, _ = run.build_env(num_envs)
+    n_states, n_actions = env_sizes(env)
+    q0 = value_iteration(tabular_model(get_level(env_id).base_id)).q_values if warm_start else None
     policy = QTablePolicy(n_states, n_actions, q=q0, epsilon=eps0)
     loss = QLearningLoss(policy, learning_rate=learning_rate, gamma=gamma)
     collector = make_collector(env, policy, frames_per_batch)
-    evaluation = evaluation_for(env_id, policy.table, eval_interval_frames=eval_interval,
-                                frames_per_batch=frames_per_batch)
+    evaluation = run.evaluation(
+        policy.table, eval_interval_frames=eval_interval, frames_per_batch=frames_per_batch
+    )
     schedule = LinearEpsilon(policy, initial=eps0, final=eps1, frames=exploration_frames)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
+    with quiet_trainer_warnings():
         trainer = QLearningTrainer(
             collector=collector, total_frames=total_frames, loss_module=loss,
-            epsilon_schedule=schedule, logger=logger, progress_bar=progress_bar, seed=seed,
-            hooks=[evaluation],
+            epsilon_schedule=schedule, logger=run.logger, progress_bar=run.progress_bar,
+            seed=run.seed, hooks=[evaluation],
         )
-    return train_and_report(
-        trainer, evaluation, updates=lambda: loss.updates,
-        env_id=env_id, algo=algo, seed=seed, backend=backend, hparams=hp,
+    return run.report(
+        trainer, evaluation, hparams=hp, updates=lambda: loss.updates,
         pretrain_frames=0 if warm_start else None,
     )

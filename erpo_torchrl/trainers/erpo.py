@@ -1,4 +1,5 @@
-"""ERPOTrainer: TorchRL's Trainer loop driving the loss-free ERPO objective."""
+"""ERPOTrainer: TorchRL's Trainer loop driving the loss-free ERPO objective, on
+:class:`TableTrainer`, the set-up it shares with the trainer of tabular Q-learning."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
 from erpo_torchrl.objectives.erpo import ERPOLoss
 
-__all__ = ["ERPOOptimizationStepper", "ERPOTrainer"]
+__all__ = ["ERPOOptimizationStepper", "ERPOTrainer", "TableTrainer"]
 
 
 class ERPOOptimizationStepper(OptimizationStepper):
@@ -32,16 +33,98 @@ class ERPOOptimizationStepper(OptimizationStepper):
         return metrics
 
 
-class ERPOTrainer(Trainer):
+class TableTrainer(Trainer):
+    """TorchRL's ``Trainer`` loop for an objective that edits its policy's table in place.
+
+    The set-up that ERPO's trainer and tabular Q-learning's
+    (:class:`~erpo_torchrl.baselines.qlearning.QLearningTrainer`) share: each collected batch goes
+    to the objective once, through ``optimization_stepper`` (no optimizer, no backward pass);
+    :meth:`push_table` keeps the collector's policy in step with the objective's.
+
+    Keyword Args:
+        collector (BaseCollector): a TorchRL collector running the objective's ``actor_network``
+            (or a copy of it).
+        total_frames (int): frame budget.
+        loss_module: the objective; its ``actor_network`` holds the table.
+        optimization_stepper (OptimizationStepper): makes the update of a batch.
+        logger (Logger, optional): a TorchRL logger.
+        progress_bar (bool): show a tqdm progress bar. Default: True.
+        seed (int, optional): seeds torch, numpy and the collector.
+        log_interval (int): frames between two writes of a metric to the logger. Default: 0
+            (every batch).
+        **trainer_kwargs: further arguments of TorchRL's ``Trainer`` (its checkpointing).
+    """
+
+    def __init__(
+        self,
+        *,
+        collector: BaseCollector,
+        total_frames: int,
+        loss_module,
+        optimization_stepper: OptimizationStepper,
+        logger: Logger | None = None,
+        progress_bar: bool = True,
+        seed: int | None = None,
+        log_interval: int = 0,
+        **trainer_kwargs,
+    ) -> None:
+        if isinstance(total_frames, bool) or not isinstance(total_frames, int) or total_frames < 1:
+            raise ValueError(f"total_frames must be a positive integer, got {total_frames!r}.")
+        super().__init__(
+            collector=collector,
+            total_frames=total_frames,
+            frame_skip=1,
+            optim_steps_per_batch=1,
+            loss_module=loss_module,
+            optimizer=None,
+            optimization_stepper=optimization_stepper,
+            logger=logger,
+            progress_bar=progress_bar,
+            seed=seed,
+            log_interval=log_interval,
+            **trainer_kwargs,
+        )
+
+    def push_table(self, *, weight_update_map: dict[str, str] | None = None) -> None:
+        """Has the policy's table pushed to the collector after every batch, by TorchRL's
+        :class:`~torchrl.trainers.UpdateWeights` (also once before the first batch, so that
+        workers in other processes start from the trainer's table).
+
+        A collector in this process that runs the objective's own policy module sees every
+        update as it happens: nothing is pushed to it.
+
+        Args:
+            weight_update_map (dict, optional): for collectors configured with weight sync
+                schemes, the map from scheme destinations to trainer paths, as in TorchRL's
+                on-policy trainers. Default ``{"policy": "loss_module.actor_network"}``.
+        """
+        collector, actor_network = self.collector, self.loss_module.actor_network
+        schemes = getattr(collector, "_weight_sync_schemes", None)
+        if getattr(collector, "policy", None) is actor_network and not schemes:
+            return  # the collector acts with the very table the objective updates
+        if schemes:
+            update_weights = UpdateWeights(
+                collector,
+                1,
+                weight_update_map=weight_update_map or {"policy": "loss_module.actor_network"},
+                trainer=self,
+            )
+        else:
+            update_weights = UpdateWeights(
+                collector, 1, policy_weights_getter=partial(TensorDict.from_module, actor_network)
+            )
+        self.register_op("post_steps", update_weights)
+        # workers in other processes hold a copy of the policy: start them from our table
+        self.register_op("setup", update_weights)
+
+
+class ERPOTrainer(TableTrainer):
     """The ERPO trainer, beside TorchRL's PPOTrainer, DQNTrainer and A2CTrainer.
 
     Each collected batch goes to :class:`~erpo_torchrl.objectives.ERPOLoss` once (through
     :class:`ERPOOptimizationStepper`), then the policy's table (``pi_star``, ``pi_new``, ``w``)
-    is pushed to the collector with TorchRL's :class:`~torchrl.trainers.UpdateWeights` (also
-    once before the first batch, so that workers in other processes start from the trainer's
-    table). A collector in this process that runs the objective's own policy module sees every
-    update as it happens: nothing is pushed to it. Training ends on the objective's stopping
-    rule or when ``total_frames`` are collected.
+    is pushed to the collector (:meth:`TableTrainer.push_table`). Training ends on the
+    objective's stopping rule or when ``total_frames`` are collected.
 
     Keyword Args:
         collector (BaseCollector): a TorchRL collector running the objective's ``actor_network``
@@ -59,8 +142,7 @@ class ERPOTrainer(Trainer):
         save_trainer_file (str or Path, optional): where to save the checkpoint.
         save_trainer_interval (int): frames between two saves. Default: 10,000.
         weight_update_map (dict, optional): for collectors configured with weight sync schemes,
-            the map from scheme destinations to trainer paths, as in TorchRL's on-policy trainers.
-            Default ``{"policy": "loss_module.actor_network"}`` when the collector has schemes.
+            see :meth:`TableTrainer.push_table`.
         hooks (list, optional): more trainer hooks, each with a ``register(trainer)`` method
             (e.g. :class:`~erpo_torchrl.trainers.ExactEvaluation`).
 
@@ -101,17 +183,12 @@ class ERPOTrainer(Trainer):
     ) -> None:
         if not isinstance(loss_module, ERPOLoss):
             raise TypeError(f"loss_module must be an ERPOLoss, got {type(loss_module).__name__}.")
-        if isinstance(total_frames, bool) or not isinstance(total_frames, int) or total_frames < 1:
-            raise ValueError(f"total_frames must be a positive integer, got {total_frames!r}.")
         if save_trainer_file is not None and checkpoint is None:
             checkpoint = Checkpoint()
         super().__init__(
             collector=collector,
             total_frames=total_frames,
-            frame_skip=1,
-            optim_steps_per_batch=1,
             loss_module=loss_module,
-            optimizer=None,
             optimization_stepper=ERPOOptimizationStepper(),
             logger=logger,
             progress_bar=progress_bar,
@@ -121,26 +198,7 @@ class ERPOTrainer(Trainer):
             save_trainer_file=save_trainer_file,
             save_trainer_interval=save_trainer_interval,
         )
-        schemes = getattr(collector, "_weight_sync_schemes", None)
-        if getattr(collector, "policy", None) is loss_module.actor_network and not schemes:
-            update_weights = None  # the collector acts with the very table the objective updates
-        elif schemes:
-            update_weights = UpdateWeights(
-                collector,
-                1,
-                weight_update_map=weight_update_map or {"policy": "loss_module.actor_network"},
-                trainer=self,
-            )
-        else:
-            update_weights = UpdateWeights(
-                collector,
-                1,
-                policy_weights_getter=partial(TensorDict.from_module, loss_module.actor_network),
-            )
-        if update_weights is not None:
-            self.register_op("post_steps", update_weights)
-            # workers in other processes hold a copy of the policy: start them from our table
-            self.register_op("setup", update_weights)
+        self.push_table(weight_update_map=weight_update_map)
         self.register_op("pre_steps_log", self._log_batch_reward)
         for hook in hooks or ():
             hook.register(self)
