@@ -13,19 +13,20 @@ States, actions, reward and the layout format are those of
 ``Discrete(9 * 9 * 4)``, the actions left, right and forward, reward 1 on reaching the goal and 0
 otherwise, with the discount ``gamma = 0.99`` making shorter paths better. The cap is minigrid's
 default for the size, ``4 * width * height = 324`` steps.
+
+Examples:
+    >>> from erpo_torchrl.envs.distributionshift import make_distributionshift
+    >>> env = make_distributionshift(level=1)
+    >>> int(env.observation_space.n), int(env.action_space.n)
+    (324, 3)
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from functools import partial
 
-from erpo_torchrl.envs.layouts import LayoutError, level_layout
-from erpo_torchrl.envs.minigrid_grid import (
-    MiniGridLayout,
-    TabularMiniGrid,
-    read_minigrid_layout,
-)
-from erpo_torchrl.envs.registry import register_family
+from erpo_torchrl.envs.layouts import LayoutError
+from erpo_torchrl.envs.minigrid_grid import read_minigrid_layout, register_minigrid_family
 
 __all__ = [
     "DISTRIBUTIONSHIFT_GAMMA",
@@ -38,38 +39,11 @@ DISTRIBUTIONSHIFT_GAMMA = 0.99
 # minigrid's default cap for a 9x9 grid; the longest optimal path (level 3) is 17 steps
 DISTRIBUTIONSHIFT_MAX_STEPS = 4 * 9 * 9
 
-
-def read_distributionshift_layout(path: str | Path) -> MiniGridLayout:
-    """Reads and checks a DistributionShift layout (format in
-    :mod:`erpo_torchrl.envs.minigrid_grid`).
-
-    Raises:
-        LayoutError: as :func:`~erpo_torchrl.envs.minigrid_grid.read_minigrid_layout`.
-    """
-    return read_minigrid_layout(path, family="DistributionShift")
-
-
-def make_distributionshift(
-    *, level: int | None = None, layout: str | Path | None = None, **kwargs
-) -> TabularMiniGrid:
-    """Builds a DistributionShift env from a shipped level or a layout file of the same format.
-
-    Examples:
-        >>> from erpo_torchrl.envs.distributionshift import make_distributionshift
-        >>> env = make_distributionshift(level=1)
-        >>> int(env.observation_space.n), int(env.action_space.n)
-        (324, 3)
-    """
-    layout = level_layout("distributionshift", level, layout)
-    return TabularMiniGrid(
-        read_distributionshift_layout(layout), max_steps=DISTRIBUTIONSHIFT_MAX_STEPS, **kwargs
-    )
-
-
-register_family(
-    "DistributionShift",
-    make_distributionshift,
-    gamma=DISTRIBUTIONSHIFT_GAMMA,
-    max_steps=DISTRIBUTIONSHIFT_MAX_STEPS,
+# builds a DistributionShift env from a shipped level or a layout file of the same format:
+# make_distributionshift(level=k) or make_distributionshift(layout=path)
+make_distributionshift = register_minigrid_family(
+    "DistributionShift", gamma=DISTRIBUTIONSHIFT_GAMMA, max_steps=DISTRIBUTIONSHIFT_MAX_STEPS
 )
+# reads and checks a DistributionShift layout (format in erpo_torchrl.envs.minigrid_grid)
+read_distributionshift_layout = partial(read_minigrid_layout, family="DistributionShift")
 __all__ += ["LayoutError"]

@@ -38,7 +38,9 @@ at the edge), and a goal must be reachable from the start without crossing lava 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
@@ -49,7 +51,15 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Goal, Lava, Wall
 from minigrid.minigrid_env import MiniGridEnv
 
-from erpo_torchrl.envs.layouts import LayoutError, _where, find_cells, read_layout, reachable
+from erpo_torchrl.envs.layouts import (
+    LayoutError,
+    _where,
+    find_cells,
+    level_layout,
+    read_layout,
+    reachable,
+)
+from erpo_torchrl.envs.registry import register_family
 
 __all__ = [
     "ACTION_NAMES",
@@ -60,7 +70,9 @@ __all__ = [
     "LayoutMiniGridEnv",
     "MiniGridLayout",
     "TabularMiniGrid",
+    "make_minigrid_level",
     "read_minigrid_layout",
+    "register_minigrid_family",
 ]
 
 # minigrid's action indices (minigrid.core.actions.Actions) of the three actions kept
@@ -330,3 +342,46 @@ class TabularMiniGrid(gym.Env):
     def close(self) -> None:
         self.minigrid.close()
         super().close()
+
+
+def make_minigrid_level(
+    family: str,
+    *,
+    max_steps: int,
+    level: int | None = None,
+    layout: str | Path | None = None,
+    **kwargs,
+) -> TabularMiniGrid:
+    """Builds a level of the minigrid family ``family`` from a shipped level or a layout file.
+
+    Args:
+        family: the family's name; its shipped levels are ``envs/<family in lower case>/L*.txt``.
+        max_steps: the family's cap (:class:`TabularMiniGrid`'s ``max_steps``).
+        level: a shipped level, 0..3; or
+        layout: a layout file of the same format (exactly one of ``level`` and ``layout``).
+        **kwargs: further arguments of :class:`TabularMiniGrid` (``render_mode``).
+
+    Raises:
+        ValueError: both or neither of ``level`` and ``layout``, or a level outside 0..3.
+        LayoutError: as :func:`read_minigrid_layout`.
+
+    Examples:
+        >>> from erpo_torchrl.envs.minigrid_grid import make_minigrid_level
+        >>> env = make_minigrid_level("WallsLava", max_steps=256, level=3)
+        >>> int(env.observation_space.n), int(env.action_space.n)
+        (256, 3)
+    """
+    path = level_layout(family.lower(), level, layout)
+    return TabularMiniGrid(read_minigrid_layout(path, family=family), max_steps=max_steps, **kwargs)
+
+
+def register_minigrid_family(
+    family: str, *, gamma: float, max_steps: int
+) -> Callable[..., TabularMiniGrid]:
+    """Registers the levels of a minigrid family
+    (:func:`~erpo_torchrl.envs.registry.register_family`) and returns its builder,
+    :func:`make_minigrid_level` for the family: ``make(level=k)`` or ``make(layout=path)``.
+    """
+    make = partial(make_minigrid_level, family, max_steps=max_steps)
+    register_family(family, make, gamma=gamma, max_steps=max_steps)
+    return make

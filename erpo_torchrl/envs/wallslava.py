@@ -13,19 +13,20 @@ States, actions, reward and the layout format are those of
 ``Discrete(8 * 8 * 4)``, the actions left, right and forward, reward 1 on reaching the goal and 0
 otherwise, with the discount ``gamma = 0.99`` making shorter paths better. The cap is minigrid's
 default for the size, ``4 * width * height = 256`` steps.
+
+Examples:
+    >>> from erpo_torchrl.envs.wallslava import make_wallslava
+    >>> env = make_wallslava(level=3)
+    >>> int(env.observation_space.n), int(env.action_space.n)
+    (256, 3)
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from functools import partial
 
-from erpo_torchrl.envs.layouts import LayoutError, level_layout
-from erpo_torchrl.envs.minigrid_grid import (
-    MiniGridLayout,
-    TabularMiniGrid,
-    read_minigrid_layout,
-)
-from erpo_torchrl.envs.registry import register_family
+from erpo_torchrl.envs.layouts import LayoutError
+from erpo_torchrl.envs.minigrid_grid import read_minigrid_layout, register_minigrid_family
 
 __all__ = ["WALLSLAVA_GAMMA", "WALLSLAVA_MAX_STEPS", "make_wallslava", "read_wallslava_layout"]
 
@@ -33,32 +34,11 @@ WALLSLAVA_GAMMA = 0.99
 # minigrid's default cap for an 8x8 grid; the longest optimal path (level 3) is 14 steps
 WALLSLAVA_MAX_STEPS = 4 * 8 * 8
 
-
-def read_wallslava_layout(path: str | Path) -> MiniGridLayout:
-    """Reads and checks a WallsLava layout (format in :mod:`erpo_torchrl.envs.minigrid_grid`).
-
-    Raises:
-        LayoutError: as :func:`~erpo_torchrl.envs.minigrid_grid.read_minigrid_layout`.
-    """
-    return read_minigrid_layout(path, family="WallsLava")
-
-
-def make_wallslava(
-    *, level: int | None = None, layout: str | Path | None = None, **kwargs
-) -> TabularMiniGrid:
-    """Builds a WallsLava env from a shipped level or a layout file of the same format.
-
-    Examples:
-        >>> from erpo_torchrl.envs.wallslava import make_wallslava
-        >>> env = make_wallslava(level=3)
-        >>> int(env.observation_space.n), int(env.action_space.n)
-        (256, 3)
-    """
-    layout = level_layout("wallslava", level, layout)
-    return TabularMiniGrid(read_wallslava_layout(layout), max_steps=WALLSLAVA_MAX_STEPS, **kwargs)
-
-
-register_family(
-    "WallsLava", make_wallslava, gamma=WALLSLAVA_GAMMA, max_steps=WALLSLAVA_MAX_STEPS
+# builds a WallsLava env from a shipped level or a layout file of the same format:
+# make_wallslava(level=k) or make_wallslava(layout=path)
+make_wallslava = register_minigrid_family(
+    "WallsLava", gamma=WALLSLAVA_GAMMA, max_steps=WALLSLAVA_MAX_STEPS
 )
+# reads and checks a WallsLava layout (format in erpo_torchrl.envs.minigrid_grid)
+read_wallslava_layout = partial(read_minigrid_layout, family="WallsLava")
 __all__ += ["LayoutError"]
