@@ -22,7 +22,7 @@ from erpo_torchrl.baselines.common import (
     positive_int,
     unit_float,
 )
-from erpo_torchrl.baselines.skeleton import BaselineRun
+from erpo_torchrl.baselines.skeleton import BaselineSetup
 from erpo_torchrl.builders import make_collector
 
 __all__ = ["train_a2c"]
@@ -45,7 +45,7 @@ def train_a2c(
         >>> result["frames"], result["updates"]  # batches of 8 copies * 250 steps
         (2000, 1)
     """
-    run = BaselineRun(env_id=env_id, algo=algo, **options)
+    run = BaselineSetup(env_id=env_id, algo=algo, **options)
     hp = run.load_hparams("a2c")
     num_envs, n_steps = positive_int(hp, "num_envs"), positive_int(hp, "n_steps")
     budget, eval_interval = positive_int(hp, "total_frames"), positive_int(hp, "eval_interval_frames")

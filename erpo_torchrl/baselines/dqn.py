@@ -27,7 +27,7 @@ from erpo_torchrl.baselines.common import (
     tabulate,
     unit_float,
 )
-from erpo_torchrl.baselines.skeleton import BaselineRun
+from erpo_torchrl.baselines.skeleton import BaselineSetup
 from erpo_torchrl.builders import make_collector
 
 __all__ = ["make_q_network", "train_dqn"]
@@ -71,7 +71,7 @@ def train_dqn(
         >>> result["frames"], result["updates"]
         (2048, 40)
     """
-    run = BaselineRun(env_id=env_id, algo=algo, **options)
+    run = BaselineSetup(env_id=env_id, algo=algo, **options)
     hp = run.load_hparams("dqn")
     names = ("num_envs", "buffer_size", "batch_size", "train_freq", "gradient_steps",
              "target_update_interval", "total_frames", "eval_interval_frames", "frames_per_batch")

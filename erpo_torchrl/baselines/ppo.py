@@ -26,7 +26,7 @@ from erpo_torchrl.baselines.common import (
     positive_int,
     unit_float,
 )
-from erpo_torchrl.baselines.skeleton import BaselineRun
+from erpo_torchrl.baselines.skeleton import BaselineSetup
 from erpo_torchrl.builders import make_collector
 
 __all__ = ["train_ppo"]
@@ -55,7 +55,7 @@ def train_ppo(
         algo: the name reported in the result.
         variant: the section of ``variants`` in ``hparams/ppo.yaml`` to apply (e.g. ``"ppo-bc"``).
         **options: the run's other options, those of
-            :class:`~erpo_torchrl.baselines.skeleton.BaselineRun`: ``seed``, ``hparams``
+            :class:`~erpo_torchrl.baselines.skeleton.BaselineSetup`: ``seed``, ``hparams``
             (overrides of ``hparams/ppo.yaml``), ``logger``, ``backend``, ``progress_bar``,
             ``make_env`` (PPO-DR's mixture of levels), ``stop_when_converged`` (pretraining)
             and ``total_frames``.
@@ -71,7 +71,7 @@ def train_ppo(
         >>> result["frames"], result["algo"]
         (1024, 'ppo')
     """
-    run = BaselineRun(env_id=env_id, algo=algo, **options)
+    run = BaselineSetup(env_id=env_id, algo=algo, **options)
     hp = run.load_hparams("ppo", variant=variant)
     num_envs, n_steps = positive_int(hp, "num_envs"), positive_int(hp, "n_steps")
     batch_size, n_epochs = positive_int(hp, "batch_size"), positive_int(hp, "n_epochs")

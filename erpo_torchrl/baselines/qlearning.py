@@ -24,7 +24,7 @@ from erpo_torchrl.baselines.common import (
     positive_int,
     unit_float,
 )
-from erpo_torchrl.baselines.skeleton import BaselineRun, quiet_trainer_warnings
+from erpo_torchrl.baselines.skeleton import BaselineSetup, quiet_trainer_warnings
 from erpo_torchrl.builders import make_collector
 from erpo_torchrl.envs import get_level, tabular_model
 from erpo_torchrl.tabular import value_iteration
@@ -227,7 +227,7 @@ def train_qlearning(env_id: str, *, warm_start: bool = False, **options) -> dict
         env_id: a registered level.
         warm_start: start from the base level's ``Q*`` (``--algo qlearning-b``).
         **options: the run's other options, those of
-            :class:`~erpo_torchrl.baselines.skeleton.BaselineRun`: ``seed`` (seeds torch and the
+            :class:`~erpo_torchrl.baselines.skeleton.BaselineSetup`: ``seed`` (seeds torch and the
             collector), ``hparams`` (overrides of ``hparams/qlearning.yaml``), ``logger``,
             ``backend`` and ``progress_bar``.
 
@@ -241,7 +241,7 @@ def train_qlearning(env_id: str, *, warm_start: bool = False, **options) -> dict
         >>> result["frames"], result["algo"]
         (2048, 'qlearning')
     """
-    run = BaselineRun(env_id=env_id, algo="qlearning-b" if warm_start else "qlearning", **options)
+    run = BaselineSetup(env_id=env_id, algo="qlearning-b" if warm_start else "qlearning", **options)
     hp = run.load_hparams("qlearning", variant=run.algo)
     num_envs = positive_int(hp, "num_envs")
     frames_per_batch = positive_int(hp, "frames_per_batch")

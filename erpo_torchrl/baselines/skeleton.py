@@ -3,7 +3,7 @@
 PPO, A2C and DQN differ in their networks, losses and TorchRL trainers, tabular Q-learning in
 its table and trainer; how a run reads its hyperparameters, builds the training env after
 seeding, evaluates its policy exactly, builds and trains its trainer and reports the result is
-the same for all of them, and is written once, in :class:`BaselineRun`.
+the same for all of them, and is written once, in :class:`BaselineSetup`.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from erpo_torchrl.envs import get_level, tabular_model
 from erpo_torchrl.tabular import TabularModel
 from erpo_torchrl.trainers import ExactEvaluation
 
-__all__ = ["BaselineRun", "quiet_trainer_warnings"]
+__all__ = ["BaselineSetup", "quiet_trainer_warnings"]
 
 
 @contextmanager
@@ -44,7 +44,7 @@ def quiet_trainer_warnings() -> Iterator[None]:
 
 
 @dataclass(frozen=True, kw_only=True)
-class BaselineRun:
+class BaselineSetup:
     """The options of one baseline run, and the steps of set-up its algorithm shares with the
     others.
 
@@ -65,8 +65,8 @@ class BaselineRun:
         ValueError: for an unknown ``backend``.
 
     Examples:
-        >>> from erpo_torchrl.baselines.skeleton import BaselineRun
-        >>> run = BaselineRun(env_id="erpo/FrozenLake-L1-v0", algo="a2c", total_frames=1000)
+        >>> from erpo_torchrl.baselines.skeleton import BaselineSetup
+        >>> run = BaselineSetup(env_id="erpo/FrozenLake-L1-v0", algo="a2c", total_frames=1000)
         >>> hp = run.load_hparams("a2c")
         >>> hp["total_frames"], hp["n_steps"]  # the budget given, the file's FrozenLake value
         (1000, 250)

@@ -14,6 +14,7 @@ from torchrl.collectors import BaseCollector
 from torchrl.record.loggers import Logger
 from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
+from erpo_torchrl import compat
 from erpo_torchrl.objectives.erpo import ERPOLoss
 
 __all__ = ["ERPOOptimizationStepper", "ERPOTrainer", "TableTrainer"]
@@ -99,7 +100,7 @@ class TableTrainer(Trainer):
                 on-policy trainers. Default ``{"policy": "loss_module.actor_network"}``.
         """
         collector, actor_network = self.collector, self.loss_module.actor_network
-        schemes = getattr(collector, "_weight_sync_schemes", None)
+        schemes = compat.weight_sync_schemes(collector)
         if getattr(collector, "policy", None) is actor_network and not schemes:
             return  # the collector acts with the very table the objective updates
         if schemes:
