@@ -7,7 +7,6 @@ import json
 import logging
 import sys
 from functools import partial
-from pathlib import Path
 
 # building the parser reads these two tables only: no torch, no TorchRL
 from erpo_torchrl.baselines import REGISTRY
@@ -22,8 +21,8 @@ _SHARED = ("total_frames", "num_envs")
 
 def _train(args: argparse.Namespace) -> int:
     from erpo_torchrl.options import default_config, preset
-    from erpo_torchrl.envs import get_level, register_layout
     from erpo_torchrl.builders import make_logger
+    from erpo_torchrl.envs import get_level, register_layout, run_name
     from erpo_torchrl.run import adapt
 
     try:
@@ -46,8 +45,7 @@ def _train(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
-    level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
-    name = f"erpo_{spec.family}_{level}_seed{args.seed}"
+    name = run_name("erpo", env_id, args.seed)
     try:
         logger = make_logger(args.logger, args.log_dir, name)
         result = adapt(
@@ -108,6 +106,7 @@ _ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     from erpo_torchrl.baselines import train_baseline
     from erpo_torchrl.builders import make_logger
+    from erpo_torchrl.envs import run_name
 
     given = [name for name in _ERPO_ONLY if getattr(args, name, None) is not None]
     if args.num_workers != 1:
@@ -119,8 +118,7 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
         return 2
     hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
                if v is not None}
-    level = f"L{spec.level}" if args.layout is None else Path(args.layout).stem
-    name = f"{args.algo}_{spec.family}_{level}_seed{args.seed}"
+    name = run_name(args.algo, env_id, args.seed)
     try:
         logger = make_logger(args.logger, args.log_dir, name)
         result = train_baseline(

@@ -17,6 +17,7 @@ from erpo_torchrl.envs.registry import (
     level_ids,
     register_layout,
     register_level,
+    run_name,
     tabular_model,
 )
 
@@ -31,6 +32,7 @@ __all__ = [
     "read_layout",
     "register_layout",
     "register_level",
+    "run_name",
     "tabular_model",
 ]
 

@@ -26,6 +26,7 @@ __all__ = [
     "register_family",
     "register_layout",
     "register_level",
+    "run_name",
     "tabular_model",
 ]
 
@@ -163,3 +164,20 @@ def _base_policy(base_id: str) -> torch.Tensor:
     from erpo_torchrl.tabular import value_iteration
 
     return value_iteration(tabular_model(base_id)).policy.float()
+
+
+def run_name(algo: str, env_id: str, seed: object) -> str:
+    """The experiment name of a run: ``<algo>_<family>_L<level>_seed<seed>`` for a level (the
+    layout file's stem instead of ``L<level>`` for a user's layout), else
+    ``<algo>_<gymnasium id>_seed<seed>``; ``erpo train`` and the Hydra entry points use it.
+
+    Examples:
+        >>> from erpo_torchrl.envs import run_name
+        >>> run_name("erpo", "erpo/Taxi-L2-v0", 0), run_name("dqn", "FrozenLake-v1", 1)
+        ('erpo_Taxi_L2_seed0', 'dqn_FrozenLake-v1_seed1')
+    """
+    if env_id in _LEVELS:
+        spec = _LEVELS[env_id]
+        level = f"L{spec.level}" if spec.level >= 0 else Path(spec.kwargs["layout"]).stem
+        return f"{algo}_{spec.family}_{level}_seed{seed}"
+    return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"

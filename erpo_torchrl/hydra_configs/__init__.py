@@ -62,7 +62,7 @@ from erpo_torchrl.hydra_configs.baselines import (
     make_dqn_baseline,
     make_ppo_baseline,
 )
-from erpo_torchrl.hydra_configs.entry import run_name, train_from_config
+from erpo_torchrl.hydra_configs.entry import hydra_main, run_name, train_from_config
 from erpo_torchrl.hydra_configs.envs import (
     ERPOEnvConfig,
     ERPOGymEnvConfig,
@@ -106,6 +106,7 @@ __all__ = [
     "make_erpo_trainer",
     "make_ppo_baseline",
     "make_tabular_policy",
+    "hydra_main",
     "register_configs",
     "run_name",
     "train_from_config",

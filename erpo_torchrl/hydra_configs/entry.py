@@ -8,11 +8,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import hydra
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from erpo_torchrl.envs import get_level, level_ids
+from erpo_torchrl.envs import run_name as registry_run_name
 from erpo_torchrl.hydra_configs.baselines import BASELINE_ALGOS, BaselineRun, baseline_config_name
 from erpo_torchrl.trainers.erpo import ERPOTrainer
 
@@ -125,10 +126,19 @@ def run_name(env: Any, seed: Any, algo: str = "erpo") -> str:
     """
     if env.get("family") is not None:
         layout = env.get("layout")
-        level = Path(layout).stem if layout is not None else f"L{env['level']}"
-        return f"{algo}_{env['family']}_{level}_seed{seed}"
-    env_id = str(env["env_id"])
-    if env_id in level_ids() and get_level(env_id).level >= 0:
-        spec = get_level(env_id)
-        return f"{algo}_{spec.family}_L{spec.level}_seed{seed}"
-    return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
+        if layout is not None:
+            return f"{algo}_{env['family']}_{Path(layout).stem}_seed{seed}"
+        return registry_run_name(algo, f"erpo/{env['family']}-L{env['level']}-v0", seed)
+    return registry_run_name(algo, str(env["env_id"]), seed)
+
+def hydra_main(script: str):
+    """The ``main`` of a ``trainers/<algo>/train.py``: ``hydra.main`` over the ``config`` folder
+    beside ``script`` (its ``config.yaml``), running :func:`train_from_config` on the composed
+    config."""
+    config_path = str(Path(script).resolve().parent / "config")
+
+    @hydra.main(config_path=config_path, config_name="config", version_base="1.3")
+    def main(cfg: DictConfig) -> None:
+        train_from_config(cfg)
+
+    return main

@@ -1,25 +1,8 @@
-"""A2C, the baseline of ``erpo train ENV_ID --algo a2c``, with TorchRL's trainer configs
-(Hydra), in the style of TorchRL's sota trainers; TorchRL's A2CLoss and A2CTrainer.
-
-    python trainers/a2c/train.py env=erpo_frozenlake env.level=2 trainer.total_frames=200000
-    python trainers/a2c/train.py --help
-
-Runs ``erpo_torchrl.baselines.train_baseline`` (one code path with ``erpo train --algo a2c``),
-logs its result (the same fields as ``erpo train --algo a2c --json``) and writes it to
-``result.json`` in the run's directory. See docs/configs.md.
+"""A2C, ``erpo train ENV_ID --algo a2c`` (TorchRL's A2CLoss and A2CTrainer), from Hydra:
+``python trainers/a2c/train.py env=erpo_taxi env.level=1``. See docs/configs.md.
 """
 
-import hydra
-
-# registers the baselines' configs (trainer: baseline_a2c, ...) and ERPO's (env: erpo_*) beside
-# TorchRL's (trainer: ppo, dqn, a2c, ...)
-from erpo_torchrl.hydra_configs import train_from_config
-
-
-@hydra.main(config_path="config", config_name="config", version_base="1.3")
-def main(cfg) -> None:
-    train_from_config(cfg)
-
+from erpo_torchrl.hydra_configs import hydra_main
 
 if __name__ == "__main__":
-    main()
+    hydra_main(__file__)()  # Hydra composes config/config.yaml beside this file

@@ -36,3 +36,5 @@ hydra:
   job:
     # every run (and every job of a --multirun sweep) writes into its own directory
     chdir: true
+    # the log is train.log, after the script (the task function lives in erpo_torchrl)
+    name: train
