@@ -48,3 +48,10 @@ def assert_model_matches_env(env_id):
             assert model.rewards[s, a, s_next] == reward
             assert bool(model.terminated[s, a, s_next]) == terminated
             assert not truncated
+
+
+def write_layout(tmp_path, text):
+    """A layout file ``layout.txt`` holding ``text``, under ``tmp_path``."""
+    path = tmp_path / "layout.txt"
+    path.write_text(text)
+    return path

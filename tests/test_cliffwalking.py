@@ -15,7 +15,7 @@ from erpo_torchrl.envs.cliffwalking import (
 )
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
-from helpers import assert_model_matches_env
+from helpers import assert_model_matches_env, write_layout
 
 LEVEL_IDS = [f"erpo/CliffWalking-L{k}-v0" for k in range(4)]
 
@@ -111,12 +111,6 @@ def test_ansi_render_marks_the_agent():
     assert env.render().splitlines()[-1] == "x" + "C" * 10 + "G"
 
 
-def write(tmp_path, text):
-    path = tmp_path / "layout.txt"
-    path.write_text(text)
-    return path
-
-
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -133,11 +127,11 @@ def write(tmp_path, text):
 )
 def test_malformed_layouts_are_refused_with_line_and_column(tmp_path, text, message):
     with pytest.raises(LayoutError, match=message):
-        read_cliffwalking_layout(write(tmp_path, text))
+        read_cliffwalking_layout(write_layout(tmp_path, text))
 
 
 def test_a_user_layout_builds_an_env(tmp_path):
-    env = make_cliffwalking(layout=write(tmp_path, "....\nSCCG\n"))
+    env = make_cliffwalking(layout=write_layout(tmp_path, "....\nSCCG\n"))
     assert isinstance(env, CliffWalkingGrid) and env.observation_space.n == 8
     with pytest.raises(ValueError, match="exactly one of level"):
         make_cliffwalking(level=1, layout="x.txt")

@@ -11,7 +11,7 @@ from erpo_torchrl.envs import LayoutError, base_policy, get_level, level_ids, ta
 from erpo_torchrl.envs.frozenlake import make_frozenlake, read_frozenlake_layout
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
-from helpers import assert_model_matches_env
+from helpers import assert_model_matches_env, write_layout
 
 DETERMINISTIC = [f"erpo/FrozenLake-L{k}-v0" for k in range(4)]
 SLIPPERY = [f"erpo/FrozenLakeSlippery-L{k}-v0" for k in range(4)]
@@ -73,12 +73,6 @@ def test_slippery_model_matches_sampled_frequencies():
         assert stats.chisquare(observed, expected).pvalue > 1e-3
 
 
-def write(tmp_path, text):
-    path = tmp_path / "layout.txt"
-    path.write_text(text)
-    return path
-
-
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -93,11 +87,11 @@ def write(tmp_path, text):
 )
 def test_malformed_layouts_are_refused_with_line_and_column(tmp_path, text, message):
     with pytest.raises(LayoutError, match=message):
-        read_frozenlake_layout(write(tmp_path, text))
+        read_frozenlake_layout(write_layout(tmp_path, text))
 
 
 def test_a_user_layout_builds_an_env(tmp_path):
-    env = make_frozenlake(layout=write(tmp_path, "SFH\nFFF\nHFG\n"))
+    env = make_frozenlake(layout=write_layout(tmp_path, "SFH\nFFF\nHFG\n"))
     assert env.observation_space.n == 9
     with pytest.raises(ValueError, match="exactly one of level"):
         make_frozenlake(level=1, layout="x.txt")

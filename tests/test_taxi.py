@@ -25,6 +25,8 @@ from erpo_torchrl.envs.taxi import (
 )
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
+from helpers import write_layout
+
 LEVELS = [f"erpo/Taxi-L{k}-v0" for k in range(4)]
 
 # gymnasium's Taxi map in this project's format (its walls between columns, none between rows)
@@ -48,12 +50,6 @@ GYMNASIUM_MAP = """\
 def optimal_return(env_id):
     """V* of a level (cached: value iteration on 500 states is the slow part of these tests)."""
     return value_iteration(tabular_model(env_id)).optimal_return
-
-
-def write(tmp_path, text):
-    path = tmp_path / "layout.txt"
-    path.write_text(text)
-    return path
 
 
 def test_every_level_is_registered_with_its_cap():
@@ -98,7 +94,7 @@ def test_model_matches_the_env_step_by_step(env_id):
 
 
 def test_gymnasium_map_reproduces_gymnasiums_taxi(tmp_path):
-    ours = make_taxi(layout=write(tmp_path, GYMNASIUM_MAP))
+    ours = make_taxi(layout=write_layout(tmp_path, GYMNASIUM_MAP))
     theirs = TaxiEnv()  # the class itself: gymnasium 1.4 moved the id on to Taxi-v4
     assert ours.observation_space == theirs.observation_space
     np.testing.assert_allclose(ours.initial_state_distrib, theirs.initial_state_distrib)
@@ -181,11 +177,11 @@ def test_levels_get_harder():
 )
 def test_malformed_layouts_are_refused_with_line_and_column(tmp_path, text, message):
     with pytest.raises(LayoutError, match=message):
-        read_taxi_layout(write(tmp_path, text))
+        read_taxi_layout(write_layout(tmp_path, text))
 
 
 def test_a_user_layout_builds_an_env(tmp_path):
-    env = make_taxi(layout=write(tmp_path, "+-+-+-+\n|R: :G|\n+ +-+ +\n|Y: :B|\n+-+-+-+\n"))
+    env = make_taxi(layout=write_layout(tmp_path, "+-+-+-+\n|R: :G|\n+ +-+ +\n|Y: :B|\n+-+-+-+\n"))
     assert env.observation_space.n == 2 * 3 * 5 * 4
     with pytest.raises(ValueError, match="exactly one of level"):
         make_taxi(level=1, layout="x.txt")
