@@ -138,6 +138,17 @@ def test_set_fields_replace_the_files_values(algo):
 @pytest.mark.parametrize("algo", ALGOS)
 def test_train_py_config_equals_erpo_train(algo, capsys):
     """One code path: the config and ``erpo train --algo`` give the same result."""
+    # erpo train runs on one torch thread (--num-threads 1): so must the config's run, whose
+    # float sums would otherwise be split differently
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _check_config_equals_cli(algo, capsys)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _check_config_equals_cli(algo, capsys):
     hparams = SMALL_CLI[algo]
     result = _run(algo, ["env=erpo_cliffwalking", "trainer.seed=2", *_overrides(hparams)]).train()
     flags = ["--seed", "2"]

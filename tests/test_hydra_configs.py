@@ -111,17 +111,19 @@ def test_every_family_env_config_composes_and_instantiates(family):
     assert make_env.env_id == f"erpo/{family}-L2-v0" and make_env.family == family
     env = make_env()
     assert env.batch_size == torch.Size([3])
-    loss = instantiate(cfg.loss)(TabularPolicy.from_env(env), create_env_fn=make_env)
+    # the loss node is plain settings (nothing to instantiate), which the trainer reads
+    assert instantiate(cfg.loss) == cfg.loss
+    loss = C.make_erpo_loss(TabularPolicy.from_env(env), create_env_fn=make_env, **cfg.loss)
     assert isinstance(loss, ERPOLoss) and loss.alpha == default_config(family).alpha
 
 
 def test_model_and_loss_nodes_build_what_build_run_builds():
     cfg = _erpo(["model.w=0.5", "loss.alpha=2", "loss.counting=occurrence"])
     make_env = instantiate(cfg.env)
-    policy = instantiate(cfg.model)(make_env)
+    policy = C.make_tabular_policy(make_env, **cfg.model)
     assert float(policy.w) == 0.5 and policy.n_states == 100
     assert torch.equal(policy.pi_star, base_policy(make_env.env_id))
-    loss = instantiate(cfg.loss)(policy, create_env_fn=make_env)
+    loss = C.make_erpo_loss(policy, create_env_fn=make_env, **cfg.loss)
     assert (loss.alpha, loss.counting, loss.gamma) == (2.0, "occurrence", make_env.spec.gamma)
     assert loss.nu == default_config("FrozenLake").nu
 
@@ -226,8 +228,12 @@ def test_clear_errors_for_bad_envs_and_nodes():
     with pytest.raises(ValueError, match=r"unknown family 'Nope'; the families are: .*Taxi"):
         C.make_erpo_env(family="Nope")
     make_env = C.make_erpo_env(family="Taxi")
-    with pytest.raises(TypeError, match=r"trainer.loss_module must be a config of make_erpo_loss"):
+    with pytest.raises(TypeError, match=r"trainer.loss_module must be the settings of ERPOLossConfig"):
         C.make_erpo_run(create_env_fn=make_env, loss_module=functools.partial(print))
+    with pytest.raises(TypeError, match=r"trainer.loss_module: unknown settings \['colour'\]"):
+        C.make_erpo_run(create_env_fn=make_env, loss_module={"colour": 1})
+    with pytest.raises(TypeError, match=r"trainer: unknown settings \['colour'\]"):
+        C.make_erpo_run(create_env_fn=make_env, colour=1)
     with pytest.raises(ValueError, match=r"collector.policy must be unset"):
         C.make_erpo_run(create_env_fn=make_env, collector=functools.partial(Collector, policy=abs))
 

@@ -10,11 +10,12 @@ import sys
 from dataclasses import dataclass
 from typing import Any, Optional
 
+from omegaconf import DictConfig, OmegaConf
+
 from hydra.utils import get_class, to_absolute_path
 from torchrl.collectors import BaseCollector, Collector
 from torchrl.trainers.algorithms.configs import collectors as _torchrl_collectors
 from torchrl.trainers.algorithms.configs.common import ConfigBase
-from torchrl.trainers.algorithms.configs.objectives import LossConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
 from erpo_torchrl.builders import EnvMaker, make_base_policy
@@ -42,8 +43,9 @@ _MODULE = __name__
 
 @dataclass
 class TabularPolicyConfig(ConfigBase):
-    """The ERPO training policy (``model: tabular_policy``), a
-    :class:`~erpo_torchrl.modules.TabularPolicy`; a partial that takes the env.
+    """The settings of the ERPO training policy (``model: tabular_policy``), a
+    :class:`~erpo_torchrl.modules.TabularPolicy` over the trainer's env: plain settings, which
+    the trainer reads (:func:`make_tabular_policy` builds the policy from them).
 
     Attributes:
         w: initial weight of the base policy in the training policy; ``None`` is the family's
@@ -55,11 +57,6 @@ class TabularPolicyConfig(ConfigBase):
 
     w: float | None = None
     pi_star: str = "base"
-    _partial_: bool = True
-    _target_: str = f"{_MODULE}.make_tabular_policy"
-
-    def __post_init__(self) -> None:
-        pass
 
 
 def _pi_star_source(pi_star: str) -> str:
@@ -69,14 +66,14 @@ def _pi_star_source(pi_star: str) -> str:
 def make_tabular_policy(
     create_env_fn: EnvMaker, *, w: float | None = None, pi_star: str = "base"
 ) -> TabularPolicy:
-    """The tabular policy over an env's states and actions (the target of
-    :class:`TabularPolicyConfig`), built as :func:`~erpo_torchrl.run.build_run` builds it.
+    """The tabular policy over an env's states and actions from the settings of
+    :class:`TabularPolicyConfig`, built as :func:`~erpo_torchrl.run.build_run` builds it.
 
     Examples:
         >>> from hydra.utils import instantiate
-        >>> from erpo_torchrl.hydra_configs import ERPOEnvConfig, TabularPolicyConfig
+        >>> from erpo_torchrl.hydra_configs import ERPOEnvConfig, make_tabular_policy
         >>> make_env = instantiate(ERPOEnvConfig(family="FrozenLake", level=1, num_envs=1))
-        >>> policy = instantiate(TabularPolicyConfig(w=0.5))(make_env)
+        >>> policy = make_tabular_policy(make_env, w=0.5)
         >>> policy.n_states, policy.n_actions, float(policy.w)
         (100, 4, 0.5)
     """
@@ -96,18 +93,16 @@ def make_tabular_policy(
 
 def _loss_config() -> type:
     """``ERPOLossConfig``: a field per option of the schema's ``loss`` node (``None``: the
-    family's default), ``gamma``, and the partial's ``_target_``."""
+    family's default) and ``gamma``."""
     fields = [(o.name, Optional[o.type], dataclasses.field(default=None))
               for o in options() if o.node == "loss"]
     fields += [
         ("gamma", Optional[float], dataclasses.field(default=None)),
-        ("_partial_", bool, dataclasses.field(default=True)),
-        ("_target_", str, dataclasses.field(default=f"{_MODULE}.make_erpo_loss")),
     ]
     return dataclasses.make_dataclass(
-        "ERPOLossConfig", fields, bases=(LossConfig,), namespace={"__module__": _MODULE, "__doc__": """
-    The ERPO objective (``loss: erpo``), :class:`~erpo_torchrl.objectives.ERPOLoss`; a partial
-    that takes the policy.
+        "ERPOLossConfig", fields, bases=(ConfigBase,), namespace={"__module__": _MODULE, "__doc__": """
+    The settings of the ERPO objective (``loss: erpo``), :class:`~erpo_torchrl.objectives.ERPOLoss`:
+    plain settings, which the trainer reads (:func:`make_erpo_loss` builds the loss from them).
 
     Its fields are derived from the schema (:class:`~erpo_torchrl.options.ERPOConfig`, the
     options whose node is ``loss``); ``None`` is the family's default. ``gamma`` is the fitness
@@ -127,7 +122,7 @@ def make_erpo_loss(
     gamma: float | None = None,
     **options: Any,
 ) -> ERPOLoss:
-    """The ERPO objective of a policy (the target of :class:`ERPOLossConfig`), built as
+    """The ERPO objective of a policy from the settings of :class:`ERPOLossConfig`, built as
     :func:`~erpo_torchrl.run.build_run` builds it.
 
     Args:
@@ -151,8 +146,20 @@ def make_erpo_loss(
 
 
 
+# the schema's options whose node is the trainer's (total_frames, eval_interval, ...), None: the
+# family's default
+_TrainerOptions = dataclasses.make_dataclass(
+    "_TrainerOptions",
+    [(o.name, Optional[o.type], dataclasses.field(default=None))
+     for o in options() if o.node == "trainer"],
+    bases=(TrainerConfig,),
+    namespace={"__module__": _MODULE},
+)
+_TRAINER_OPTIONS = tuple(o.name for o in options() if o.node == "trainer")
+
+
 @dataclass
-class ERPOTrainerConfig(TrainerConfig):
+class ERPOTrainerConfig(_TrainerOptions):
     """The ERPO trainer (``trainer: erpo``), :class:`~erpo_torchrl.trainers.ERPOTrainer`.
 
     Attributes:
@@ -170,10 +177,9 @@ class ERPOTrainerConfig(TrainerConfig):
             collector runs the trainer's policy), and ``total_frames`` is ignored (the trainer
             counts).
         logger: a TorchRL logger (``logger: csv``, ``tensorboard``, ...) or ``None``.
-        total_frames: frame budget; ``None`` is the family's default.
-        eval_interval: exact evaluation after every this many batches; ``None``: the default.
-        stop_at_optimum: stop once the exact evaluation finds the greedy policy within 1% of
-            V*; ``None``: the default (no).
+        total_frames, eval_interval, stop_at_optimum: the options of the schema
+            (:mod:`erpo_torchrl.options`) whose node is the trainer, a field each, derived from
+            there; ``None``: the family's default.
         seed: seeds torch, then the trainer. Default: 0.
         progress_bar: show a progress bar; ``None``: when stderr is a terminal.
         save_trainer_file: a checkpoint directory (``torchrl.checkpoint``), or ``None``.
@@ -186,9 +192,6 @@ class ERPOTrainerConfig(TrainerConfig):
     loss_module: Any = None
     collector: Any = None
     logger: Any = None
-    total_frames: int | None = None
-    eval_interval: int | None = None
-    stop_at_optimum: bool | None = None
     seed: int = 0
     progress_bar: bool | None = None
     save_trainer_file: str | None = None
@@ -200,16 +203,25 @@ class ERPOTrainerConfig(TrainerConfig):
         super().__post_init__()
 
 
-def _partial_settings(node: Any, factory, what: str) -> dict[str, Any]:
-    """The settings of a node instantiated as a partial of ``factory`` (``{}`` for ``None``)."""
+def _node_settings(node: Any, config: type, what: str) -> dict[str, Any]:
+    """The settings of a plain node (``None``: none set), checked against the fields of its
+    config class ``config``."""
     if node is None:
         return {}
-    if isinstance(node, functools.partial) and node.func is factory and not node.args:
-        return dict(node.keywords)
-    raise TypeError(
-        f"{what} must be a config of {factory.__name__} instantiated as a partial "
-        f"(_partial_: true) or None, got {node!r}."
-    )
+    if dataclasses.is_dataclass(node) and isinstance(node, config):
+        settings = dataclasses.asdict(node)
+    elif isinstance(node, DictConfig):
+        settings = OmegaConf.to_container(node, resolve=True)
+    elif isinstance(node, dict):
+        settings = dict(node)
+    else:
+        raise TypeError(f"{what} must be the settings of {config.__name__} (a dict, a config "
+                        f"node or a {config.__name__}) or None, got {node!r}.")
+    allowed = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(set(settings) - allowed)
+    if unknown:
+        raise TypeError(f"{what}: unknown settings {unknown}; allowed: {sorted(allowed)}.")
+    return {name: value for name, value in settings.items() if value is not None}
 
 
 def _collector_config_defaults(cls: type) -> dict[str, Any]:
@@ -272,14 +284,12 @@ def make_erpo_run(
     loss_module: Any = None,
     collector: Any = None,
     logger: Any = None,
-    total_frames: int | None = None,
-    eval_interval: int | None = None,
-    stop_at_optimum: bool | None = None,
     seed: int = 0,
     progress_bar: bool | None = None,
     save_trainer_file: str | None = None,
     save_trainer_interval: int | None = None,
     log_interval: int | None = None,
+    **run_options: Any,
 ) -> ERPORun:
     """The :class:`~erpo_torchrl.run.ERPORun` of instantiated config nodes (arguments as the
     fields of :class:`ERPOTrainerConfig`), built by :func:`~erpo_torchrl.run.build_run`.
@@ -293,28 +303,26 @@ def make_erpo_run(
             f"{create_env_fn!r}."
         )
     env = create_env_fn
-    policy_settings = _partial_settings(actor_network, make_tabular_policy, "trainer.actor_network")
+    unknown = sorted(set(run_options) - set(_TRAINER_OPTIONS))
+    if unknown:
+        raise TypeError(f"trainer: unknown settings {unknown}; the ERPO options of the trainer "
+                        f"node: {list(_TRAINER_OPTIONS)}.")
+    policy_settings = _node_settings(actor_network, TabularPolicyConfig, "trainer.actor_network")
     if not env.has_model and policy_settings.get("pi_star", "base") == "base":
         raise ValueError(
             f"{env.env_id!r} is not a level of an ERPO family, so it has no base policy: set "
             "model.pi_star=uniform, or model.pi_star=FILE (a [n_states, n_actions] table saved "
             "with torch.save, or a .npy file)."
         )
-    loss_settings = _partial_settings(loss_module, make_erpo_loss, "trainer.loss_module")
+    loss_settings = _node_settings(loss_module, ERPOLossConfig, "trainer.loss_module")
     gamma = loss_settings.pop("gamma", None)
-    loss_settings.pop("create_env_fn", None)
-    unknown = set(loss_settings) - set(_LOSS_OPTIONS)
-    if unknown:
-        raise TypeError(f"unknown ERPO loss options {sorted(unknown)}; allowed: {_LOSS_OPTIONS}.")
     collector_cls, num_workers, frames_per_batch, collector_kwargs = _collector_settings(
         collector, env
     )
     if collector_cls is Collector:
         collector_cls = TabularCollector  # erpo train's collector: the same batches, fused
     config = family_defaults(env).replace(
-        total_frames=total_frames,
-        eval_interval=eval_interval,
-        stop_at_optimum=stop_at_optimum,
+        **run_options,
         num_envs=env.num_envs,
         frames_per_batch=frames_per_batch,
         w=policy_settings.get("w"),
