@@ -35,6 +35,16 @@ CONFIGS = {
     "dqn": C.DQNBaselineConfig,
 }
 
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Every run here on one torch thread, as ``erpo train`` runs (``--num-threads 1``): the
+    runs compared with the command's would otherwise sum their floats in other splits."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
 # a few thousand frames that are several updates of each algorithm
 SMALL = {
     "ppo": {"num_envs": 2, "n_steps": 128, "n_epochs": 2, "total_frames": 1024},
@@ -138,17 +148,6 @@ def test_set_fields_replace_the_files_values(algo):
 @pytest.mark.parametrize("algo", ALGOS)
 def test_train_py_config_equals_erpo_train(algo, capsys):
     """One code path: the config and ``erpo train --algo`` give the same result."""
-    # erpo train runs on one torch thread (--num-threads 1): so must the config's run, whose
-    # float sums would otherwise be split differently
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        _check_config_equals_cli(algo, capsys)
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _check_config_equals_cli(algo, capsys):
     hparams = SMALL_CLI[algo]
     result = _run(algo, ["env=erpo_cliffwalking", "trainer.seed=2", *_overrides(hparams)]).train()
     flags = ["--seed", "2"]

@@ -4,10 +4,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Optional
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl.record.loggers import Logger
@@ -15,7 +16,7 @@ from torchrl.trainers.algorithms.configs.envs import EnvConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
 from erpo_torchrl.baselines import train_baseline
-from erpo_torchrl.baselines.hparams import load_hparams
+from erpo_torchrl.baselines.hparams import hparam_file, load_hparams
 from erpo_torchrl.builders import EnvMaker
 from erpo_torchrl.hydra_configs.envs import make_erpo_env, make_erpo_gym_env
 
@@ -245,81 +246,35 @@ class BaselineTrainerConfig(TrainerConfig):
             self.create_env_fn._partial_ = True
 
 
-@dataclass
-class PPOBaselineConfig(BaselineTrainerConfig):
-    """PPO with TorchRL's ``ClipPPOLoss`` and ``PPOTrainer`` (``trainer: baseline_ppo``), as
-    ``erpo train --algo ppo`` (:func:`erpo_torchrl.baselines.ppo.train_ppo`).
-
-    The fields are the hyperparameters of ``hparams/ppo.yaml`` (a batch is
-    ``env.num_envs * n_steps`` frames, then ``n_epochs`` passes of minibatches of
-    ``batch_size``); see :class:`BaselineTrainerConfig` for the others.
-    """
-
-    n_steps: int | None = None
-    learning_rate: float | None = None
-    batch_size: int | None = None
-    n_epochs: int | None = None
-    gamma: float | None = None
-    gae_lambda: float | None = None
-    clip_range: float | None = None
-    normalize_advantage: bool | None = None
-    ent_coef: float | None = None
-    vf_coef: float | None = None
-    max_grad_norm: float | None = None
-    hidden: list[int] | None = None
-    gae_per_epoch: bool | None = None
-    _target_: str = f"{_MODULE}.make_ppo_baseline"
+def _baseline_config(algo: str, summary: str) -> type:
+    """The trainer config of a baseline: a field per hyperparameter of its file
+    (``hparams/<algo>.yaml``), typed as the file's default, ``None`` meaning the file's value;
+    the fields every baseline has are :class:`BaselineTrainerConfig`'s."""
+    shared = {f.name for f in dataclasses.fields(BaselineTrainerConfig)}
+    fields = [
+        (name, Optional[_field_type(value)], dataclasses.field(default=None))
+        for name, value in hparam_file(algo)["defaults"].items()
+        if name not in shared and name not in _NOT_TRAINER_FIELDS
+    ]
+    fields.append(("_target_", str, dataclasses.field(default=f"{_MODULE}.make_{algo}_baseline")))
+    name = f"{algo.upper()}BaselineConfig"
+    doc = (f"{summary} (``trainer: baseline_{algo}``), as ``erpo train --algo {algo}``; a field "
+           f"per hyperparameter of ``hparams/{algo}.yaml`` (derived from it), see "
+           ":class:`BaselineTrainerConfig` for the others.")
+    return dataclasses.make_dataclass(name, fields, bases=(BaselineTrainerConfig,),
+                                      namespace={"__module__": _MODULE, "__doc__": doc})
 
 
-@dataclass
-class A2CBaselineConfig(BaselineTrainerConfig):
-    """A2C with TorchRL's ``A2CLoss`` and ``A2CTrainer`` (``trainer: baseline_a2c``), as
-    ``erpo train --algo a2c`` (:func:`erpo_torchrl.baselines.a2c.train_a2c`).
-
-    The fields are the hyperparameters of ``hparams/a2c.yaml`` (one RMSprop step per batch of
-    ``env.num_envs * n_steps`` frames); see :class:`BaselineTrainerConfig` for the others.
-    """
-
-    n_steps: int | None = None
-    learning_rate: float | None = None
-    rms_prop_eps: float | None = None
-    gamma: float | None = None
-    gae_lambda: float | None = None
-    ent_coef: float | None = None
-    vf_coef: float | None = None
-    max_grad_norm: float | None = None
-    normalize_advantage: bool | None = None
-    hidden: list[int] | None = None
-    _target_: str = f"{_MODULE}.make_a2c_baseline"
+def _field_type(value: Any) -> type:
+    """The config type of a hyperparameter from its default in the file."""
+    if isinstance(value, list):
+        return list[type(value[0])] if value else list
+    return type(value)
 
 
-@dataclass
-class DQNBaselineConfig(BaselineTrainerConfig):
-    """DQN with TorchRL's ``DQNLoss`` and ``DQNTrainer`` (``trainer: baseline_dqn``), as
-    ``erpo train --algo dqn`` (:func:`erpo_torchrl.baselines.dqn.train_dqn`).
-
-    The fields are the hyperparameters of ``hparams/dqn.yaml`` (``gradient_steps`` per
-    ``env.num_envs * train_freq`` frames, ``frames_per_batch`` frames per collector batch); see
-    :class:`BaselineTrainerConfig` for the others.
-    """
-
-    learning_rate: float | None = None
-    buffer_size: int | None = None
-    learning_starts: int | None = None
-    batch_size: int | None = None
-    tau: float | None = None
-    gamma: float | None = None
-    train_freq: int | None = None
-    gradient_steps: int | None = None
-    target_update_interval: int | None = None
-    exploration_fraction: float | None = None
-    exploration_initial_eps: float | None = None
-    exploration_final_eps: float | None = None
-    max_grad_norm: float | None = None
-    hidden: list[int] | None = None
-    frames_per_batch: int | None = None
-    _target_: str = f"{_MODULE}.make_dqn_baseline"
-
+PPOBaselineConfig = _baseline_config("ppo", "PPO with TorchRL's ``ClipPPOLoss`` and ``PPOTrainer``")
+A2CBaselineConfig = _baseline_config("a2c", "A2C with TorchRL's ``A2CLoss`` and ``A2CTrainer``")
+DQNBaselineConfig = _baseline_config("dqn", "DQN with TorchRL's ``DQNLoss`` and ``DQNTrainer``")
 
 BASELINE_CONFIGS = {
     "ppo": PPOBaselineConfig,

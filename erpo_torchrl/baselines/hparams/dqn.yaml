@@ -14,7 +14,7 @@ defaults:
   exploration_fraction: 0.1      # of the frame budget, epsilon annealed linearly
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
-  max_grad_norm: 10
+  max_grad_norm: 10.0
   hidden: [64, 64]        # ReLU (stable-baselines3's QNetwork)
   total_frames: 500000
   eval_interval_frames: 4096
