@@ -55,3 +55,17 @@ def write_layout(tmp_path, text):
     path = tmp_path / "layout.txt"
     path.write_text(text)
     return path
+
+
+def step_every_pair(env, states, *, put):
+    """``(next_state, reward, terminated)`` of every ``(s, a)`` for ``s`` in ``states``,
+    stepping the real env after ``put(env, s)`` has put it in ``s`` (the cap must not end it)."""
+    env.reset(seed=0)
+    out = {}
+    for s in states:
+        for a in range(env.action_space.n):
+            put(env, s)
+            s_next, reward, terminated, truncated, _ = env.step(a)
+            assert not truncated
+            out[s, a] = (s_next, reward, terminated)
+    return out

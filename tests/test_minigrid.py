@@ -31,6 +31,8 @@ from erpo_torchrl.envs.minigrid_grid import (
 from erpo_torchrl.envs.wallslava import WALLSLAVA_MAX_STEPS, make_wallslava
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
+from helpers import step_every_pair
+
 DISTRIBUTIONSHIFT = [f"erpo/DistributionShift-L{k}-v0" for k in range(4)]
 WALLSLAVA = [f"erpo/WallsLava-L{k}-v0" for k in range(4)]
 LEVELS = DISTRIBUTIONSHIFT + WALLSLAVA
@@ -94,17 +96,8 @@ def test_levels_grow_the_lava_and_the_walls():
 def step_every_state(env):
     """``(next_state, reward, terminated)`` of every ``(s, a)`` the agent can be in, stepping the
     real env (its minigrid agent put in ``s``)."""
-    env.reset(seed=0)
-    out = {}
-    for s in range(env.observation_space.n):
-        if env.unwrapped.is_wall(s):
-            continue
-        for a in range(3):
-            env.unwrapped.s = s
-            s_next, reward, terminated, truncated, _ = env.step(a)
-            assert not truncated
-            out[s, a] = (s_next, reward, terminated)
-    return out
+    states = [s for s in range(env.observation_space.n) if not env.unwrapped.is_wall(s)]
+    return step_every_pair(env, states, put=lambda e, s: setattr(e.unwrapped, "s", s))
 
 
 @pytest.mark.parametrize("env_id", LEVELS)

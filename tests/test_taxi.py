@@ -25,7 +25,7 @@ from erpo_torchrl.envs.taxi import (
 )
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
-from helpers import write_layout
+from helpers import step_every_pair, write_layout
 
 LEVELS = [f"erpo/Taxi-L{k}-v0" for k in range(4)]
 
@@ -72,15 +72,7 @@ def test_levels_add_walls():
 
 def step_all(env, n_states):
     """``(next_state, reward, terminated)`` of every (s, a), stepping the env from a set state."""
-    out = {}
-    env.reset(seed=0)
-    for s in range(n_states):
-        for a in range(6):
-            env.s = s
-            s_next, reward, terminated, truncated, _ = env.step(a)
-            assert not truncated
-            out[s, a] = (s_next, reward, terminated)
-    return out
+    return step_every_pair(env, range(n_states), put=lambda e, s: setattr(e, "s", s))
 
 
 @pytest.mark.parametrize("env_id", LEVELS)

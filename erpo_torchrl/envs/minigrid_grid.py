@@ -377,11 +377,12 @@ def make_minigrid_level(
 
 def register_minigrid_family(
     family: str, *, gamma: float, max_steps: int
-) -> Callable[..., TabularMiniGrid]:
+) -> tuple[Callable[..., TabularMiniGrid], Callable[..., MiniGridLayout]]:
     """Registers the levels of a minigrid family
-    (:func:`~erpo_torchrl.envs.registry.register_family`) and returns its builder,
-    :func:`make_minigrid_level` for the family: ``make(level=k)`` or ``make(layout=path)``.
+    (:func:`~erpo_torchrl.envs.registry.register_family`) and returns its builder and its
+    layout reader: :func:`make_minigrid_level` for the family (``make(level=k)`` or
+    ``make(layout=path)``) and :func:`read_minigrid_layout` for the family (``read(path)``).
     """
     make = partial(make_minigrid_level, family, max_steps=max_steps)
     register_family(family, make, gamma=gamma, max_steps=max_steps)
-    return make
+    return make, partial(read_minigrid_layout, family=family)

@@ -8,11 +8,9 @@ instead builds a wall down the middle with one door: the base policy walks into 
 stays there until the cap. Level 3 has level 1's lava and level 2's walls, and the way from the
 door to the goal passes beside the lava.
 
-States, actions, reward and the layout format are those of
-:mod:`erpo_torchrl.envs.minigrid_grid`: the fully observed ``(x, y, direction)`` as one integer in
-``Discrete(8 * 8 * 4)``, the actions left, right and forward, reward 1 on reaching the goal and 0
-otherwise, with the discount ``gamma = 0.99`` making shorter paths better. The cap is minigrid's
-default for the size, ``4 * width * height = 256`` steps.
+The states (``Discrete(8 * 8 * 4)``), actions, reward, discount and layout format are those
+of every minigrid family here, :mod:`erpo_torchrl.envs.minigrid_grid`; the cap is minigrid's
+default for the size, 256 steps.
 
 Examples:
     >>> from erpo_torchrl.envs.wallslava import make_wallslava
@@ -23,22 +21,18 @@ Examples:
 
 from __future__ import annotations
 
-from functools import partial
-
 from erpo_torchrl.envs.layouts import LayoutError
-from erpo_torchrl.envs.minigrid_grid import read_minigrid_layout, register_minigrid_family
+from erpo_torchrl.envs.minigrid_grid import register_minigrid_family
 
-__all__ = ["WALLSLAVA_GAMMA", "WALLSLAVA_MAX_STEPS", "make_wallslava", "read_wallslava_layout"]
+__all__ = ["WALLSLAVA_GAMMA", "WALLSLAVA_MAX_STEPS", "LayoutError", "make_wallslava",
+           "read_wallslava_layout"]
 
 WALLSLAVA_GAMMA = 0.99
 # minigrid's default cap for an 8x8 grid; the longest optimal path (level 3) is 14 steps
 WALLSLAVA_MAX_STEPS = 4 * 8 * 8
 
-# builds a WallsLava env from a shipped level or a layout file of the same format:
-# make_wallslava(level=k) or make_wallslava(layout=path)
-make_wallslava = register_minigrid_family(
+# make_wallslava(level=k) or (layout=path) builds an env; read_wallslava_layout(path)
+# reads and checks a layout (format in erpo_torchrl.envs.minigrid_grid)
+make_wallslava, read_wallslava_layout = register_minigrid_family(
     "WallsLava", gamma=WALLSLAVA_GAMMA, max_steps=WALLSLAVA_MAX_STEPS
 )
-# reads and checks a WallsLava layout (format in erpo_torchrl.envs.minigrid_grid)
-read_wallslava_layout = partial(read_minigrid_layout, family="WallsLava")
-__all__ += ["LayoutError"]
