@@ -17,6 +17,7 @@ imports neither torch nor TorchRL: ``erpo --help`` reads it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -209,6 +210,7 @@ class ERPOConfig:
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
 
 
+@functools.cache
 def options(scope: str | None = None) -> tuple[Option, ...]:
     """The options of the schema, in :class:`ERPOConfig`'s order (of one ``scope`` if given)."""
     found = tuple(
@@ -224,10 +226,10 @@ _TYPES = {"int": int, "float": float, "bool": bool, "str": str}
 
 def check_option(name: str, value: Any) -> None:
     """Checks ``value`` for the option ``name`` (see :meth:`Option.check`)."""
-    for option in options():
-        if option.name == name:
-            return option.check(value)
-    raise TypeError(f"unknown ERPO option {name!r}; the options: {[o.name for o in options()]}.")
+    by_name = {o.name: o for o in options()}
+    if name not in by_name:
+        raise TypeError(f"unknown ERPO option {name!r}; the options: {list(by_name)}.")
+    by_name[name].check(value)
 
 
 # Per family: the paper's appendix values (episodes per batch, w, epsilon, alpha, nu), except

@@ -91,23 +91,25 @@ def make_tabular_policy(
     return make_policy(env, pi_star=table, w=w)
 
 
+_LOSS_CONFIG_DOC = """The settings of the ERPO objective (``loss: erpo``),
+    :class:`~erpo_torchrl.objectives.ERPOLoss`: plain settings, which the trainer reads
+    (:func:`make_erpo_loss` builds the loss from them).
+
+    Its fields are derived from the schema (:class:`~erpo_torchrl.options.ERPOConfig`, the
+    options whose node is ``loss``); ``None`` is the family's default. ``gamma`` is the fitness
+    discount, ``None`` the level's (the exact evaluation always uses the level's).
+    """
+
+
 def _loss_config() -> type:
     """``ERPOLossConfig``: a field per option of the schema's ``loss`` node (``None``: the
     family's default) and ``gamma``."""
     fields = [(o.name, Optional[o.type], dataclasses.field(default=None))
               for o in options() if o.node == "loss"]
-    fields += [
-        ("gamma", Optional[float], dataclasses.field(default=None)),
-    ]
+    fields.append(("gamma", Optional[float], dataclasses.field(default=None)))
     return dataclasses.make_dataclass(
-        "ERPOLossConfig", fields, bases=(ConfigBase,), namespace={"__module__": _MODULE, "__doc__": """
-    The settings of the ERPO objective (``loss: erpo``), :class:`~erpo_torchrl.objectives.ERPOLoss`:
-    plain settings, which the trainer reads (:func:`make_erpo_loss` builds the loss from them).
-
-    Its fields are derived from the schema (:class:`~erpo_torchrl.options.ERPOConfig`, the
-    options whose node is ``loss``); ``None`` is the family's default. ``gamma`` is the fitness
-    discount, ``None`` the level's (the exact evaluation always uses the level's).
-    """},
+        "ERPOLossConfig", fields, bases=(ConfigBase,),
+        namespace={"__module__": _MODULE, "__doc__": _LOSS_CONFIG_DOC},
     )
 
 
