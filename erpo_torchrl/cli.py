@@ -351,7 +351,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    # TorchRL logs every storage allocation at INFO; keep the command's output to its results
+    # TorchRL logs every storage allocation at INFO, on stdout, with a logger it sets up when
+    # imported: import it first, then keep the command's output to its results
+    import torchrl  # noqa: F401
+
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     if getattr(args, "num_threads", None) is not None:
         import torch

@@ -31,6 +31,19 @@ def test_train_json_reports_exact_returns(tmp_path):
         abs(result["greedy_return"] - result["optimal_return"]) <= 0.01 * result["optimal_return"])
 
 
+def test_json_output_is_one_line_with_nothing_else_on_stdout(tmp_path):
+    """TorchRL logs storage allocations at INFO on stdout (DQN's replay buffer): erpo train keeps
+    them off, so that ``--json`` prints one JSON line and nothing else."""
+    out = subprocess.run(
+        [sys.executable, "-m", "erpo_torchrl.cli", "train", "erpo/FrozenLake-L1-v0", "--algo",
+         "dqn", "--total-frames", "2000", "--json", "--logger", "none"],
+        capture_output=True, text=True, check=True, timeout=300, cwd=tmp_path,
+    )
+    lines = out.stdout.splitlines()
+    assert len(lines) == 1, lines[:3]
+    assert json.loads(lines[0])["algo"] == "dqn"
+
+
 def test_train_with_worker_processes(tmp_path):
     # a MultiSyncCollector of two workers: its batches carry trajectory ids, which ERPO goes by
     out = subprocess.run(
