@@ -23,9 +23,10 @@ from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 
 from erpo_torchrl.collectors import TabularCollector
-from erpo_torchrl.envs import base_policy, get_level, level_ids, register_layout
+from erpo_torchrl.envs import base_policy, get_level, level_ids, register_gym_env, register_layout
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.envs.tabular_env import make_tabular_env
+from erpo_torchrl.tabular import load_table
 
 __all__ = [
     "BACKENDS",
@@ -76,6 +77,9 @@ class EnvMaker:
         num_envs (int): env copies stepped together. Default: 1.
         layout (str, optional): the layout file ``env_id`` was registered from, if any.
         base_id (str, optional): the level ``layout`` was registered against.
+        gym_source (tuple, optional): for a user's gymnasium env registered with
+            :func:`~erpo_torchrl.envs.register_gym_env`, ``(gymnasium id, kwargs items,
+            max_steps, gamma)``, to register it again where it is missing.
         categorical_encoding (bool): states and actions as scalar indices rather than one-hot
             vectors. Default: ``True``: ERPO reads indices, and a one-hot step costs more.
 
@@ -92,6 +96,7 @@ class EnvMaker:
     layout: str | None = None
     base_id: str | None = None
     categorical_encoding: bool = True
+    gym_source: tuple | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -120,11 +125,19 @@ class EnvMaker:
             num_envs=num_envs,
             layout=layout,
             base_id=spec.base_id if layout is not None else None,
+            gym_source=(*spec.source, spec.max_steps, spec.gamma) if spec.source else None,
         )
 
     def _ensure_registered(self) -> None:
-        """Registers the layout level ``env_id`` where this process lacks it (a spawned worker)."""
-        if self.layout is None or self.env_id in level_ids():
+        """Registers the layout level or the user's gymnasium env ``env_id`` where this process
+        lacks it (a spawned worker)."""
+        if self.env_id in level_ids():
+            return
+        if self.gym_source is not None:
+            gym_id, kwargs, max_steps, gamma = self.gym_source
+            register_gym_env(gym_id, kwargs=dict(kwargs), max_steps=max_steps, gamma=gamma)
+            return
+        if self.layout is None:
             return
         register_layout(self.base_id, self.layout)
         if self.env_id not in level_ids():
@@ -206,19 +219,11 @@ def make_base_policy(
             )
         return table
     else:
-        path = Path(source)
-        if not path.is_file():
+        if not Path(source).is_file():
             raise ValueError(
                 f"base policy must be 'base', 'uniform' or an existing file, got {str(source)!r}."
             )
-        if path.suffix == ".npy":
-            import numpy as np
-
-            table = torch.from_numpy(np.load(path, allow_pickle=False))
-        else:
-            table = torch.load(path, weights_only=True)
-        if not isinstance(table, torch.Tensor):
-            raise ValueError(f"{path} must hold one tensor, got {type(table).__name__}.")
+        return load_table(source, n_states=n_states, n_actions=n_actions)
     table = table.float()
     if table.shape != (n_states, n_actions):
         raise ValueError(

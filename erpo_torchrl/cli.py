@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from functools import partial
+from pathlib import Path
 
 # building the parser reads these two tables only: no torch, no TorchRL
 from erpo_torchrl.baselines import REGISTRY
@@ -20,17 +21,17 @@ _SHARED = ("total_frames", "num_envs")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from erpo_torchrl.options import default_config, preset
     from erpo_torchrl.builders import make_logger
-    from erpo_torchrl.envs import get_level, register_layout, run_name
+    from erpo_torchrl.envs import get_level, run_name
+    from erpo_torchrl.options import default_config, preset
     from erpo_torchrl.run import adapt
 
     try:
-        env_id = args.env_id if args.layout is None else register_layout(args.env_id, args.layout)
-        spec = get_level(env_id)
-    except (KeyError, FileNotFoundError) as err:
+        env_id = _resolve_env(args)
+    except (KeyError, FileNotFoundError, ValueError) as err:
         print(f"erpo train: {err.args[0]}", file=sys.stderr)
         return 2
+    spec = get_level(env_id)
     if args.algo != "erpo":
         return _train_baseline(args, env_id, spec)
     try:
@@ -58,12 +59,79 @@ def _train(args: argparse.Namespace) -> int:
             checkpoint_path=args.checkpoint,
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
             collector_cls=_collector_classes()[args.collector],
+            pi_star=args.base_policy,
+            policy_path=Path(args.log_dir) / name / "policy.pt",
         )
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
     result.pop("policy")
     _print_result(result, as_json=args.json)
+    return 0
+
+
+def _resolve_env(args: argparse.Namespace) -> str:
+    """The level id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file
+    of its family), else any gymnasium id with a model, registered with its make kwargs."""
+    from erpo_torchrl.envs import level_ids, register_gym_env, register_layout
+
+    kwargs = dict(_env_kwarg(text) for text in args.env_kwarg or [])
+    if getattr(args, "layout", None) is not None:
+        return register_layout(args.env_id, args.layout)
+    if args.env_id in level_ids() and not kwargs and args.max_steps is None and args.gamma is None:
+        return args.env_id
+    if args.env_id.startswith("erpo/"):
+        level_ids_text = ", ".join(i for i in level_ids() if not i.startswith("erpo-user/"))
+        raise KeyError(f"unknown environment id {args.env_id!r}; known ids: {level_ids_text}.")
+    return register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
+                            gamma=0.99 if args.gamma is None else args.gamma)
+
+
+def _env_kwarg(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--env-kwarg``, the value read as JSON where it is JSON (``false``,
+    ``8``, ``["SFF", "FHF"]``), else as a string."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ValueError(f"--env-kwarg must be KEY=VALUE, got {text!r}.")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from erpo_torchrl.envs import get_level, tabular_model
+    from erpo_torchrl.tabular import evaluate_policy, load_table, table_sha256, value_iteration
+    from erpo_torchrl.trainers import is_converged
+
+    try:
+        env_id = _resolve_env(args)
+        model = tabular_model(env_id)
+        table = load_table(args.policy, n_states=model.n_states, n_actions=model.n_actions)
+    except (KeyError, FileNotFoundError, ValueError) as err:
+        print(f"erpo eval: {err.args[0]}", file=sys.stderr)
+        return 2
+    greedy = torch.nn.functional.one_hot(table.argmax(-1), model.n_actions).float()
+    optimal = value_iteration(model).optimal_return
+    result = {
+        "env": args.env_id if env_id.startswith("erpo-user/") else env_id,
+        "policy_path": str(args.policy),
+        "return": evaluate_policy(model, table),
+        "greedy_return": evaluate_policy(model, greedy),
+        "optimal_return": optimal,
+        "converged": is_converged(evaluate_policy(model, greedy), optimal),
+        "table_sha256": table_sha256(table),
+        "gamma": get_level(env_id).gamma,
+        "max_steps": get_level(env_id).max_steps,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{result['env']}: policy {result['policy_path']}: return {result['return']:.4f}, "
+              f"greedy {result['greedy_return']:.4f}, optimal V* {optimal:.4f} (exact, on the "
+              f"model; gamma {result['gamma']}, cap {result['max_steps']})")
     return 0
 
 
@@ -94,6 +162,7 @@ def _print_result(result: dict, *, as_json: bool) -> None:
         + f", {result['updates']} updates"
         + (f", stopped by the {stopped_by}" if stopped_by is not None else "")
         + f", {result['wall_s']:.1f} s"
+        + (f"\n  adapted policy: {result['policy_path']}" if result.get("policy_path") else "")
     )
 
 
@@ -107,10 +176,17 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     from erpo_torchrl.baselines import train_baseline
     from erpo_torchrl.builders import make_logger
     from erpo_torchrl.envs import run_name
+    from erpo_torchrl.tabular import save_table
 
+    if spec.source is not None:
+        print(f"erpo train: the baselines run on the families' levels (erpo envs), not on a "
+              f"user's env ({args.env_id}).", file=sys.stderr)
+        return 2
     given = [name for name in _ERPO_ONLY if getattr(args, name, None) is not None]
     if args.num_workers != 1:
         given.append("num_workers")
+    if args.base_policy != "base":
+        given.append("base_policy")
     if given:
         options = ", ".join("--" + name.replace("_", "-") for name in given)
         print(f"erpo train: {options}: options of --algo erpo only, not of {args.algo}.",
@@ -133,7 +209,8 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
-    result.pop("policy")
+    result["policy_path"] = str(save_table(Path(args.log_dir) / name / "policy.pt",
+                                           result.pop("policy")))
     result.pop("initial_policy")
     _print_result(result, as_json=args.json)
     return 0
@@ -252,7 +329,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Adapts the base policy of ENV_ID's family (value iteration on level 0) to "
         "ENV_ID with ERPO; every return printed is exact, computed on the level's tabular model.",
     )
-    train.add_argument("env_id", help="e.g. erpo/FrozenLake-L2-v0")
+    train.add_argument("env_id", help="a level (e.g. erpo/FrozenLake-L2-v0; erpo envs lists them), "
+                       "or any gymnasium id with discrete spaces and a model (a toy-text P "
+                       "table), e.g. FrozenLake8x8-v1 or my_module:MyEnv-v0")
+    _add_user_env_options(train)
+    train.add_argument(
+        "--base-policy", default="base",
+        help="the policy that was optimal before the change: base (value iteration on the "
+        "family's level 0; the default, levels only), uniform, or a file of a [n_states, "
+        "n_actions] table (.npy, or a torch.save'd tensor or dict with a 'policy' entry, such as "
+        "a run's policy.pt; no pickle is read)")
     train.add_argument(
         "--layout",
         help="a layout file of ENV_ID's family (same format and size as envs/<family>/L0.txt): "
@@ -330,6 +416,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threads_option(sweep)
     sweep.set_defaults(func=_sweep)
 
+    evaluate = sub.add_parser(
+        "eval", help="evaluate a policy table exactly on an env's model",
+        description="Evaluates a policy table (a run's policy.pt, or any table file) exactly on "
+        "ENV_ID's tabular model: its return, its greedy policy's return, and V*.",
+    )
+    evaluate.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
+    evaluate.add_argument("--policy", required=True,
+                          help="the table file (.npy, or a torch.save'd tensor or dict with a "
+                          "'policy' entry, such as a run's policy.pt)")
+    _add_user_env_options(evaluate)
+    evaluate.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    evaluate.set_defaults(func=_eval)
+
     envs = sub.add_parser(
         "envs", help="list every family and level with its exact V*, base and random returns"
     )
@@ -404,6 +503,18 @@ def _with_families(default, per_family: dict) -> str:
     """``"default (Family value, ...)"`` for the families whose value differs."""
     differ = [f"{family} {value}" for family, value in per_family.items() if value != default]
     return f"{default}" + (f" ({', '.join(differ)})" if differ else "")
+
+
+def _add_user_env_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a user's gymnasium env: its make kwargs, cap and discount."""
+    parser.add_argument("--env-kwarg", action="append", metavar="KEY=VALUE",
+                        help="a keyword argument of gymnasium.make for a gymnasium id, the value "
+                        "read as JSON where it is (false, 8, [\"SFF\", \"FHG\"]); repeatable")
+    parser.add_argument("--max-steps", type=int,
+                        help="episode cap of a gymnasium id (default: the id's own TimeLimit)")
+    parser.add_argument("--gamma", type=float,
+                        help="discount of a gymnasium id's returns (default 0.99; a level has "
+                        "its family's)")
 
 
 def _add_threads_option(parser: argparse.ArgumentParser) -> None:

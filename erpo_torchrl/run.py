@@ -28,10 +28,12 @@ from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.tabular import TabularModel, evaluate_policy
+from erpo_torchrl.tabular import TabularModel, evaluate_policy, save_table, table_sha256
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
 
-__all__ = ["ERPORun", "adapt", "build_run", "make_loss", "make_policy", "make_trainer"]
+__all__ = [
+    "ERPORun", "adapt", "build_run", "make_loss", "make_policy", "make_trainer", "save_policy",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -135,6 +137,7 @@ class ERPORun:
             "base_return": exact["base_return"],
             "converged": exact["converged"],
             "min_greedy_return": exact["min_greedy_return"],
+            "table_sha256": table_sha256(self.policy.training_policy()),
             "updates": int(loss.updates),
             "stopped_by": _stopped_by(trainer, loss),
             "gamma": self.spec.gamma if self.spec is not None else loss.gamma,
@@ -143,6 +146,16 @@ class ERPORun:
             "config": vars(self.config),
             "policy": self.policy,
         }
+
+
+def save_policy(run: ERPORun, path: str | Path) -> Path:
+    """Writes the adapted policy of ``run`` to ``path`` as plain tensors
+    (:func:`~erpo_torchrl.tabular.save_table`): ``"policy"``, the table the run reports
+    (``w * pi_star + (1 - w) * pi_new``, whose digest is the result's ``table_sha256``), and
+    ``"pi_new"``, ``"pi_star"`` and ``"w"``. ``erpo eval --policy`` and ``--base-policy`` read it."""
+    policy = run.policy
+    return save_table(path, policy.training_policy(), pi_new=policy.pi_new,
+                      pi_star=policy.pi_star, w=policy.w)
 
 
 def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
@@ -276,8 +289,12 @@ def adapt(
     checkpoint_path: str | Path | None = None,
     progress_bar: bool = False,
     collector_cls: type[BaseCollector] | None = None,
+    pi_star: str | Path | torch.Tensor = "base",
+    policy_path: str | Path | None = None,
 ) -> dict:
-    """Adapts the base policy of ``env_id``'s family (value iteration on level 0) to ``env_id``.
+    """Adapts a base policy to ``env_id``: by default its family's (value iteration on level 0),
+    or ``pi_star`` (see :func:`~erpo_torchrl.builders.make_base_policy`: a table or a table
+    file, as for a user's env registered with :func:`~erpo_torchrl.envs.register_gym_env`).
 
     Collection runs through a TorchRL collector (:class:`~erpo_torchrl.collectors.TabularCollector`,
     TorchRL's ``Collector`` with the tabular backend's steps fused, or ``collector_cls``;
@@ -291,7 +308,9 @@ def adapt(
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
         ``final_return`` (the training policy), ``greedy_return`` (its greedy policy),
         ``optimal_return`` (V*), ``base_return`` (the base policy), ``converged``, ``updates``,
-        ``stopped_by``, ``config`` and ``policy`` (the adapted TabularPolicy).
+        ``table_sha256`` (the digest of the training policy's table), ``stopped_by``, ``config``
+        and ``policy`` (the adapted TabularPolicy); with ``policy_path``, also ``policy_path``,
+        where the adapted table was written (:func:`save_policy`).
 
     Examples:
         >>> from erpo_torchrl.options import ERPOConfig
@@ -316,5 +335,9 @@ def adapt(
         checkpoint_path=checkpoint_path,
         progress_bar=progress_bar,
         collector_cls=collector_cls,
+        pi_star=pi_star,
     )
-    return run.train()
+    result = run.train()
+    if policy_path is not None:
+        result["policy_path"] = str(save_policy(run, policy_path))
+    return result

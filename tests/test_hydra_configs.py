@@ -44,7 +44,7 @@ def _erpo(overrides=()):
 
 
 def _without(result: dict, *keys) -> dict:
-    return {k: v for k, v in result.items() if k not in {"wall_s", "policy", *keys}}
+    return {k: v for k, v in result.items() if k not in {"wall_s", "policy", "policy_path", *keys}}
 
 
 def test_erpo_configs_are_stored_beside_torchrl_ones():
@@ -216,7 +216,7 @@ def test_users_gym_env_with_discrete_spaces(tmp_path, caplog):
     result = _hydra_result([*cfg, f"model.pi_star={tmp_path / 'pi_star.pt'}"])
     assert torch.equal(result["policy"].pi_star, table)
     torch.save(torch.ones(3, 4) / 4, tmp_path / "small.pt")
-    with pytest.raises(InstantiationException, match=r"must have shape \[16, 4\] .* got \[3, 4\]"):
+    with pytest.raises(InstantiationException, match=r"holds a table of shape \[3, 4\].*must be \[16, 4\]"):
         instantiate(_erpo([*cfg, f"model.pi_star={tmp_path / 'small.pt'}"]).trainer)
 
 

@@ -26,7 +26,7 @@ from erpo_torchrl.envs import base_policy, get_level, level_ids, tabular_model
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.baselines.hparams import HPARAM_FILES, load_hparams
 from erpo_torchrl.builders import BACKENDS, make_env_for
-from erpo_torchrl.tabular import TabularModel, evaluate_policy
+from erpo_torchrl.tabular import TabularModel, evaluate_policy, table_sha256
 from erpo_torchrl.trainers import ExactEvaluation, is_converged
 
 __all__ = [
@@ -357,6 +357,7 @@ def make_result(
     spec = get_level(env_id)
     model = evaluation.model
     final = evaluation.evaluate(frames)
+    policy = evaluation.policy_getter().detach().float()
     result = {
         "env": env_id,
         "algo": algo,
@@ -370,13 +371,14 @@ def make_result(
         "base_return": evaluate_policy(model, base_policy(env_id)),
         "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
         "min_greedy_return": evaluation.min_greedy_return,
+        "table_sha256": table_sha256(policy),
         "updates": int(updates),
         "stopped_by": "frame budget",
         "gamma": spec.gamma,
         "max_steps": spec.max_steps,
         "backend": backend,
         "config": copy.deepcopy(hparams),
-        "policy": evaluation.policy_getter().detach().float(),
+        "policy": policy,
         "initial_policy": initial_policy,
     }
     if pretrain_frames is not None:

@@ -24,6 +24,7 @@ __all__ = [
     "get_level",
     "level_ids",
     "register_family",
+    "register_gym_env",
     "register_layout",
     "register_level",
     "run_name",
@@ -38,10 +39,14 @@ class LevelSpec:
     Attributes:
         env_id: the gymnasium id, e.g. ``"erpo/FrozenLake-L1-v0"``.
         family: the family name, e.g. ``"FrozenLake"`` or ``"FrozenLakeSlippery"``.
-        level: 0 for the base environment, 1..3 for the changed ones, -1 for a user's layout.
+        level: 0 for the base environment, 1..3 for the changed ones, -1 for a user's layout,
+            -2 for a user's gymnasium env (:func:`register_gym_env`).
         gamma: the family's discount factor (returns, fitness, value iteration).
         max_steps: the episode cap.
-        base_id: id of level 0 of the same family, where the base policy is optimal.
+        base_id: id of level 0 of the same family, where the base policy is optimal; ``None``
+            for a user's gymnasium env, whose base policy the user gives.
+        source: for a user's gymnasium env, ``(gymnasium id, make kwargs)`` it was registered
+            from (so that a worker process can register it again).
         entry_point: builds the gymnasium env (before the ``TimeLimit`` that ``gym.make`` adds).
         kwargs: keyword arguments of ``entry_point`` for this level.
     """
@@ -51,9 +56,10 @@ class LevelSpec:
     level: int
     gamma: float
     max_steps: int
-    base_id: str
+    base_id: str | None
     entry_point: Callable[..., gym.Env]
     kwargs: dict
+    source: tuple[str, tuple] | None = None
 
     def make(self, **overrides) -> gym.Env:
         """``gym.make`` of this level (with its ``TimeLimit``)."""
@@ -155,8 +161,20 @@ def tabular_model(env_id: str) -> TabularModel:
 
 def base_policy(env_id: str) -> torch.Tensor:
     """The base policy ``pi_star`` of a level: the optimal policy of its family's level 0,
-    computed exactly by value iteration (one-hot rows). Returns a new tensor each call."""
-    return _base_policy(get_level(env_id).base_id).clone()
+    computed exactly by value iteration (one-hot rows). Returns a new tensor each call.
+
+    Raises:
+        ValueError: for a user's gymnasium env, which has no base level.
+    """
+    spec = get_level(env_id)
+    if spec.base_id is None:
+        raise ValueError(
+            f"{spec.source[0] if spec.source else env_id} is a user's env: it has no base level "
+            "to compute a base policy on; give the policy that was optimal before the change "
+            "(--base-policy FILE: a [n_states, n_actions] table as .npy or a torch.save'd tensor), "
+            "or 'uniform'."
+        )
+    return _base_policy(spec.base_id).clone()
 
 
 @lru_cache(maxsize=None)
@@ -178,6 +196,77 @@ def run_name(algo: str, env_id: str, seed: object) -> str:
     """
     if env_id in _LEVELS:
         spec = _LEVELS[env_id]
-        level = f"L{spec.level}" if spec.level >= 0 else Path(spec.kwargs["layout"]).stem
-        return f"{algo}_{spec.family}_{level}_seed{seed}"
+        if spec.source is not None:  # a user's gymnasium env: its id and a hash of its kwargs
+            env_id = spec.env_id.removeprefix("erpo-user/")
+        else:
+            level = f"L{spec.level}" if spec.level >= 0 else Path(spec.kwargs["layout"]).stem
+            return f"{algo}_{spec.family}_{level}_seed{seed}"
     return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
+
+
+def register_gym_env(
+    gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None, gamma: float = 0.99
+) -> str:
+    """Registers a user's gymnasium env that exposes its model (a toy-text ``P`` table) as a
+    level, and returns its id: the exact model, value iteration, exact evaluation and the
+    batched tabular backend then work for it as for the families' levels.
+
+    Args:
+        gym_id: a registered gymnasium id, or ``"module:Id"`` (the module imported first).
+        kwargs: keyword arguments of ``gym.make`` (e.g. ``{"is_slippery": False}``).
+        max_steps: the episode cap; by default the id's own. An env with neither is refused.
+        gamma: the discount of the returns (gymnasium envs state none). Default: 0.99.
+
+    Raises:
+        ValueError: an id gymnasium cannot make, spaces that are not ``Discrete``, no model, or
+            no episode cap; the message names the env and what is needed.
+
+    Examples:
+        >>> from erpo_torchrl.envs import get_level, register_gym_env
+        >>> env_id = register_gym_env("FrozenLake-v1", kwargs={"is_slippery": False})
+        >>> get_level(env_id).max_steps, get_level(env_id).source[0]
+        (100, 'FrozenLake-v1')
+    """
+    kwargs = dict(kwargs or {})
+    try:
+        env = gym.make(gym_id, **kwargs)
+    except (gym.error.Error, TypeError, ModuleNotFoundError) as err:
+        raise ValueError(f"cannot make the gymnasium env {gym_id!r} with {kwargs}: {err}") from err
+    try:
+        spaces = (env.observation_space, env.action_space)
+        has_model = hasattr(env.unwrapped, "P") and hasattr(env.unwrapped, "initial_state_distrib")
+        own_cap = env.spec.max_episode_steps if env.spec is not None else None
+        spec = env.spec
+    finally:
+        env.close()
+    if not all(isinstance(space, gym.spaces.Discrete) for space in spaces):
+        raise ValueError(
+            f"the gymnasium env {gym_id!r} has spaces {spaces[0]} and {spaces[1]}: ERPO keeps one "
+            "row of action probabilities per state, so both must be gymnasium.spaces.Discrete."
+        )
+    if not has_model:
+        raise ValueError(
+            f"the gymnasium env {gym_id!r} exposes no model (a toy-text P table and "
+            "initial_state_distrib), so it has no exact evaluation: run it through the Hydra "
+            "entry point instead (env=erpo_gym env.env_id=..., docs/configs.md)."
+        )
+    max_steps = max_steps if max_steps is not None else own_cap
+    if max_steps is None:
+        raise ValueError(
+            f"the gymnasium env {gym_id!r} has no episode cap (no TimeLimit): give one "
+            "(--max-steps N), or an episode that never ends never counts."
+        )
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
+    # one id per (env, kwargs, cap, gamma), so that a changed env never reuses a cached model
+    key = repr((gym_id, sorted(kwargs.items()), max_steps, float(gamma))).encode()
+    name = spec.id.replace("/", "_")
+    env_id = f"erpo-user/{name}-{hashlib.sha1(key).hexdigest()[:8]}-v0"
+    register_level(
+        LevelSpec(
+            env_id=env_id, family=name, level=-2, gamma=float(gamma), max_steps=max_steps,
+            base_id=None, entry_point=spec.entry_point, kwargs={**spec.kwargs, **kwargs},
+            source=(gym_id, tuple(sorted(kwargs.items()))),
+        )
+    )
+    return env_id

@@ -14,6 +14,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from erpo_torchrl.envs import run_name as registry_run_name
+from erpo_torchrl.run import save_policy
+from erpo_torchrl.tabular import save_table
 from erpo_torchrl.hydra_configs.baselines import BASELINE_ALGOS, BaselineRun, baseline_config_name
 from erpo_torchrl.trainers.erpo import ERPOTrainer
 
@@ -51,7 +53,12 @@ def _log_result(result: dict[str, Any]) -> None:
     _train_log.info("result: %s", json.dumps(result))
 
 
-def train_from_config(cfg: DictConfig, *, result_file: str | Path | None = "result.json") -> dict:
+def train_from_config(
+    cfg: DictConfig,
+    *,
+    result_file: str | Path | None = "result.json",
+    policy_file: str | Path = "policy.pt",
+) -> dict:
     """What ``trainers/<algo>/train.py`` does with its composed config: instantiates
     ``cfg.trainer``, trains it, logs the result and writes it to ``result_file``.
 
@@ -70,6 +77,9 @@ def train_from_config(cfg: DictConfig, *, result_file: str | Path | None = "resu
         result_file: where the result is written as JSON, relative to the working directory
             (Hydra's run directory with ``hydra.job.chdir``); ``None``: nowhere.
             Default: ``"result.json"``.
+        policy_file: where the adapted table is written (plain tensors,
+            :func:`~erpo_torchrl.tabular.save_table`); the result names it as ``policy_path``.
+            Default: ``"policy.pt"``.
 
     Raises:
         TypeError: a trainer node that instantiates to something else.
@@ -85,6 +95,7 @@ def train_from_config(cfg: DictConfig, *, result_file: str | Path | None = "resu
             trainer.env_id, trainer.algo, trainer.seed, trainer.backend, trainer.config,
         )
         result = trainer.train()
+        result["policy_path"] = str(save_table(policy_file, result["policy"]))
     elif isinstance(trainer, ERPOTrainer) and hasattr(trainer, "erpo_run"):
         run = trainer.erpo_run
         _train_log.info(
@@ -93,6 +104,7 @@ def train_from_config(cfg: DictConfig, *, result_file: str | Path | None = "resu
         start = time.perf_counter()
         trainer.train()
         result = run.result(wall_s=time.perf_counter() - start)
+        result["policy_path"] = str(save_policy(run, policy_file))
     else:
         raise TypeError(
             "cfg.trainer must instantiate to an ERPO trainer (trainer: erpo) or a baseline run "

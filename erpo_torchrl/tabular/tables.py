@@ -1,0 +1,106 @@
+"""Policy tables in and out: a ``[n_states, n_actions]`` table saved as plain tensors, read
+back with no pickle, and its digest.
+
+A table file is either a ``.npy`` array (read with ``allow_pickle=False``) or a file of
+``torch.save`` holding a tensor or a dict of tensors with a ``"policy"`` entry (read with
+``weights_only=True``: no code runs). :func:`save_table` writes the dict form.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+__all__ = ["load_table", "save_table", "table_sha256"]
+
+
+def table_sha256(table: torch.Tensor) -> str:
+    """SHA-256 of a table's values as float32, row-major: equal tables give equal digests.
+
+    Examples:
+        >>> import torch
+        >>> from erpo_torchrl.tabular import table_sha256
+        >>> table_sha256(torch.eye(2)) == table_sha256(torch.eye(2, dtype=torch.float64))
+        True
+    """
+    values = table.detach().to(device="cpu", dtype=torch.float32).contiguous()
+    return hashlib.sha256(values.numpy().tobytes()).hexdigest()
+
+
+def save_table(path: str | Path, table: torch.Tensor, **extra: torch.Tensor) -> Path:
+    """Writes ``{"policy": table, **extra}`` (plain tensors) to ``path`` with ``torch.save``,
+    atomically: a temporary file in the same folder, then a rename, so that a reader never
+    sees half a file.
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from erpo_torchrl.tabular import load_table, save_table
+        >>> path = save_table(tempfile.mkdtemp() + "/policy.pt", torch.full((3, 2), 0.5))
+        >>> load_table(path, n_states=3, n_actions=2)[0]
+        tensor([0.5000, 0.5000])
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {"policy": table, **extra}
+    tensors = {k: v.detach().cpu().clone() for k, v in tensors.items()}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(tensors, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_table(path: str | Path, *, n_states: int, n_actions: int) -> torch.Tensor:
+    """The ``[n_states, n_actions]`` float32 table of a file (see the module's formats).
+
+    Raises:
+        ValueError: a missing file, one that is not a table file (nothing of it is run), a
+            table of another shape, or rows that are not distributions; the message names the
+            file, what was found and what was expected.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no policy file {str(path)!r}.")
+    try:
+        if path.suffix == ".npy":
+            import numpy as np
+
+            table = torch.from_numpy(np.load(path, allow_pickle=False))
+        else:
+            table = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as err:  # any unreadable content: named, never run
+        raise ValueError(
+            f"{path} is not a policy table (a .npy array, or a torch.save'd tensor or dict of "
+            f"tensors with a 'policy' entry; no pickle is read): {type(err).__name__}: "
+            f"{str(err).splitlines()[0] if str(err) else ''}".rstrip(": ")
+        ) from None
+    if isinstance(table, dict):
+        if not isinstance(table.get("policy"), torch.Tensor):
+            raise ValueError(f"{path} holds a dict with no tensor 'policy' entry: "
+                             f"keys {sorted(map(str, table))}.")
+        table = table["policy"]
+    if not isinstance(table, torch.Tensor):
+        raise ValueError(f"{path} must hold one tensor, got {type(table).__name__}.")
+    if tuple(table.shape) != (n_states, n_actions):
+        raise ValueError(
+            f"{path} holds a table of shape {list(table.shape)}; the env has {n_states} states "
+            f"and {n_actions} actions, so it must be [{n_states}, {n_actions}]."
+        )
+    table = table.float()
+    sums = table.sum(-1)
+    if not torch.isfinite(table).all() or (table < 0).any() or not torch.allclose(
+        sums, torch.ones_like(sums), atol=1e-4
+    ):
+        raise ValueError(f"{path}: every row must be a probability distribution (non-negative, "
+                         "summing to 1).")
+    return table

@@ -1,0 +1,132 @@
+"""A user's own problem: any gymnasium env with a model, a base policy from a file, the adapted
+table out, and table files that are read without running anything."""
+
+import json
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from erpo_torchrl.cli import main as erpo_main
+from erpo_torchrl.envs import base_policy, get_level, register_gym_env, tabular_model
+from erpo_torchrl.tabular import (
+    TabularModel,
+    load_table,
+    save_table,
+    table_sha256,
+    value_iteration,
+)
+
+# the stock 4x4 lake, then the same lake with a hole on the base policy's path (0-4-8-...)
+STOCK = ["SFFF", "FHFH", "FFFH", "HFFG"]
+CHANGED = ["SFFF", "FHFH", "HFFH", "FFFG"]
+V_STAR = 0.99**5  # six steps around the new hole
+
+
+def _stock_optimum(tmp_path):
+    """The user's old policy: optimal on the stock lake, saved as .npy."""
+    model = TabularModel.from_toy_text(gym.make("FrozenLake-v1", is_slippery=False), gamma=0.99)
+    path = tmp_path / "pi.npy"
+    np.save(path, value_iteration(model).policy.numpy())
+    return path
+
+
+def test_a_gymnasium_env_with_a_model_becomes_a_level():
+    env_id = register_gym_env("FrozenLake-v1", kwargs={"is_slippery": False, "desc": CHANGED})
+    spec = get_level(env_id)
+    assert (spec.max_steps, spec.gamma, spec.base_id) == (100, 0.99, None)
+    model = tabular_model(env_id)
+    assert (model.n_states, model.n_actions) == (16, 4)
+    assert value_iteration(model).optimal_return == pytest.approx(V_STAR)
+    # the same env and kwargs give the same id; other kwargs another one
+    assert register_gym_env("FrozenLake-v1", kwargs={"desc": CHANGED, "is_slippery": False}) == env_id
+    assert register_gym_env("FrozenLake-v1", kwargs={"is_slippery": False}) != env_id
+    with pytest.raises(ValueError, match="is a user's env: it has no base level.*--base-policy"):
+        base_policy(env_id)
+
+
+@pytest.mark.parametrize(
+    ("gym_id", "kwargs", "message"),
+    [
+        ("CartPole-v1", {}, r"'CartPole-v1' has spaces Box.*both must be gymnasium.spaces.Discrete"),
+        ("CliffWalking-v1", {}, r"'CliffWalking-v1' has no episode cap .*--max-steps"),
+        ("FrozenLake-v1", {"colour": 1}, r"cannot make the gymnasium env 'FrozenLake-v1'"),
+        ("NoSuchEnv-v0", {}, r"cannot make the gymnasium env 'NoSuchEnv-v0'"),
+    ],
+)
+def test_envs_that_cannot_be_levels_are_refused_with_the_reason(gym_id, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        register_gym_env(gym_id, kwargs=kwargs)
+
+
+def test_an_env_without_a_cap_takes_one():
+    env_id = register_gym_env("CliffWalking-v1", max_steps=500)
+    assert get_level(env_id).max_steps == 500 and tabular_model(env_id).max_steps == 500
+
+
+def test_erpo_train_adapts_a_users_policy_on_a_users_env_and_writes_the_table(tmp_path, capsys):
+    pi = _stock_optimum(tmp_path)
+    env = ["FrozenLake-v1", "--env-kwarg", "is_slippery=false",
+           "--env-kwarg", "desc=" + json.dumps(CHANGED)]
+    assert erpo_main(["train", *env, "--base-policy", str(pi), "--total-frames", "30000",
+                      "--json", "--logger", "none", "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    # exact: the old policy walks into the new hole, the adapted one goes round it
+    assert result["optimal_return"] == pytest.approx(V_STAR)
+    assert result["base_return"] == 0.0 and result["converged"]
+    table = load_table(result["policy_path"], n_states=16, n_actions=4)
+    assert table_sha256(table) == result["table_sha256"]
+    # the table evaluated again, on its own
+    assert erpo_main(["eval", *env, "--policy", result["policy_path"], "--json"]) == 0
+    evaluated = json.loads(capsys.readouterr().out.strip())
+    assert evaluated["return"] == pytest.approx(result["final_return"])
+    assert evaluated["greedy_return"] == pytest.approx(result["greedy_return"])
+    assert evaluated["table_sha256"] == result["table_sha256"] and evaluated["converged"]
+
+
+def test_erpo_train_refuses_a_base_level_policy_for_a_users_env(tmp_path, capsys):
+    assert erpo_main(["train", "FrozenLake-v1", "--total-frames", "300", "--logger", "none",
+                      "--log-dir", str(tmp_path)]) == 2
+    assert "--base-policy FILE" in capsys.readouterr().err
+
+
+class _Planted:
+    """Unpickling this writes a file: the proof that a load ran code."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_table_files_never_run_code_and_bad_ones_are_named(tmp_path):
+    marker = tmp_path / "ran"
+    cases = {}
+    cases["planted.pt"] = lambda p: torch.save({"policy": _Planted(str(marker))}, p)
+    cases["planted.npy"] = lambda p: p.write_bytes(pickle.dumps(_Planted(str(marker))))
+    cases["garbage.pt"] = lambda p: p.write_bytes(b"\x00 not a table")
+    cases["empty.pt"] = lambda p: p.write_bytes(b"")
+    for name, write in cases.items():
+        path = tmp_path / name
+        write(path)
+        with pytest.raises(ValueError, match=str(path)):
+            load_table(path, n_states=2, n_actions=2)
+    assert not marker.exists()
+    with pytest.raises(ValueError, match=r"shape \[3, 2\].*must be \[2, 2\]"):
+        load_table(save_table(tmp_path / "big.pt", torch.full((3, 2), 0.5)), n_states=2, n_actions=2)
+    with pytest.raises(ValueError, match="probability distribution"):
+        load_table(save_table(tmp_path / "bad.pt", torch.ones(2, 2)), n_states=2, n_actions=2)
+    with pytest.raises(ValueError, match="no policy file"):
+        load_table(tmp_path / "missing.pt", n_states=2, n_actions=2)
+
+
+def test_a_saved_table_reads_back_exactly(tmp_path):
+    table = torch.softmax(torch.randn(5, 3, generator=torch.Generator().manual_seed(0)), -1)
+    path = save_table(tmp_path / "t.pt", table, w=torch.tensor(0.0))
+    back = load_table(path, n_states=5, n_actions=3)
+    assert torch.equal(back, table) and table_sha256(back) == table_sha256(table)
+    assert set(torch.load(path, weights_only=True)) == {"policy", "w"}
+    assert not list(tmp_path.glob(".t.pt.*"))  # no temporary file left
