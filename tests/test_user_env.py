@@ -130,3 +130,16 @@ def test_a_saved_table_reads_back_exactly(tmp_path):
     assert torch.equal(back, table) and table_sha256(back) == table_sha256(table)
     assert set(torch.load(path, weights_only=True)) == {"policy", "w"}
     assert not list(tmp_path.glob(".t.pt.*"))  # no temporary file left
+
+
+def test_the_python_route_of_the_docs_runs_and_converges(tmp_path, monkeypatch, capsys):
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "own-problem.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "docs/own-problem.md", "exec"), {})
+    converged, base, greedy, optimal, path = capsys.readouterr().out.split()
+    assert converged == "True" and float(base) == 0.0
+    assert float(greedy) == pytest.approx(V_STAR) and float(optimal) == pytest.approx(V_STAR)
+    assert (tmp_path / path).is_file()
