@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -202,13 +203,31 @@ def test_help_lists_erpo_beside_torchrl_trainers():
     assert {"erpo_frozenlake", "erpo_taxi", "erpo_cliffwalking", "erpo_gym", "gym"} <= groups["env"]
 
 
+class _NoModelEnv(gym.Env):
+    """A discrete env that exposes no model: two states, the second pays and ends."""
+
+    observation_space = gym.spaces.Discrete(2)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, **make_kwargs):  # GymEnv passes frameskip
+        super().__init__()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return 0, {}
+
+    def step(self, action):
+        return int(action), float(action), bool(action), False, {}
+
+
 def test_users_gym_env_with_discrete_spaces(tmp_path, caplog):
-    cfg = ["env=erpo_gym", "env.env_id=FrozenLake-v1", "env.num_envs=2", "trainer.total_frames=600"]
+    # an env with a model (a toy-text P table) is evaluated exactly, its make kwargs given
+    cfg = ["env=erpo_gym", "env.env_id=FrozenLake-v1", "env.num_envs=2", "trainer.total_frames=600",
+           "+env.kwargs.is_slippery=false"]
     with pytest.raises(InstantiationException, match=r"no base policy: set model.pi_star=uniform"):
         instantiate(_erpo(cfg).trainer)
     result = _hydra_result([*cfg, "model.pi_star=uniform"])
-    assert result["frames"] >= 600 and result["optimal_return"] is None
-    assert "FrozenLake-v1 has no tabular model: exact evaluation skipped" in caplog.text
+    assert result["frames"] >= 600 and result["optimal_return"] == pytest.approx(0.99**5)
     # a base policy from a file
     table = torch.zeros(16, 4)
     table[:, 2] = 1.0
@@ -218,6 +237,16 @@ def test_users_gym_env_with_discrete_spaces(tmp_path, caplog):
     torch.save(torch.ones(3, 4) / 4, tmp_path / "small.pt")
     with pytest.raises(InstantiationException, match=r"holds a table of shape \[3, 4\].*must be \[16, 4\]"):
         instantiate(_erpo([*cfg, f"model.pi_star={tmp_path / 'small.pt'}"]).trainer)
+    # an env without a model runs, but is not evaluated exactly, and takes no make kwargs
+    if "NoModel-v0" not in gym.registry:
+        gym.register("NoModel-v0", entry_point=_NoModelEnv, max_episode_steps=10)
+    plain = ["env=erpo_gym", "env.env_id=NoModel-v0", "env.num_envs=2", "trainer.total_frames=600",
+             "model.pi_star=uniform"]
+    result = _hydra_result(plain)
+    assert result["frames"] >= 600 and result["optimal_return"] is None
+    assert "NoModel-v0 has no tabular model: exact evaluation skipped" in caplog.text
+    with pytest.raises(InstantiationException, match=r"env.max_steps: settings of an env with a model"):
+        instantiate(_erpo([*plain, "env.max_steps=5"]).trainer)
 
 
 def test_clear_errors_for_bad_envs_and_nodes():

@@ -12,6 +12,7 @@ from erpo_torchrl.envs import wallslava  # noqa: F401  (registers the WallsLava 
 from erpo_torchrl.envs.layouts import LayoutError, read_layout
 from erpo_torchrl.envs.registry import (
     LevelSpec,
+    NoModelError,
     base_policy,
     get_level,
     level_ids,
@@ -25,6 +26,7 @@ from erpo_torchrl.envs.registry import (
 __all__ = [
     "LayoutError",
     "LevelSpec",
+    "NoModelError",
     "TabularEnv",
     "base_policy",
     "get_level",

@@ -20,6 +20,7 @@ if TYPE_CHECKING:  # the registry imports no torch: `erpo --help` reads the fami
 
 __all__ = [
     "LevelSpec",
+    "NoModelError",
     "base_policy",
     "get_level",
     "level_ids",
@@ -204,6 +205,10 @@ def run_name(algo: str, env_id: str, seed: object) -> str:
     return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
 
 
+class NoModelError(ValueError):
+    """A gymnasium env that exposes no model (:func:`register_gym_env` cannot make it a level)."""
+
+
 def register_gym_env(
     gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None, gamma: float = 0.99
 ) -> str:
@@ -218,8 +223,9 @@ def register_gym_env(
         gamma: the discount of the returns (gymnasium envs state none). Default: 0.99.
 
     Raises:
-        ValueError: an id gymnasium cannot make, spaces that are not ``Discrete``, no model, or
-            no episode cap; the message names the env and what is needed.
+        ValueError: an id gymnasium cannot make, spaces that are not ``Discrete``, or no episode
+            cap; :class:`NoModelError` (a ``ValueError``) for an env with no model; the message
+            names the env and what is needed.
 
     Examples:
         >>> from erpo_torchrl.envs import get_level, register_gym_env
@@ -245,7 +251,7 @@ def register_gym_env(
             "row of action probabilities per state, so both must be gymnasium.spaces.Discrete."
         )
     if not has_model:
-        raise ValueError(
+        raise NoModelError(
             f"the gymnasium env {gym_id!r} exposes no model (a toy-text P table and "
             "initial_state_distrib), so it has no exact evaluation: run it through the Hydra "
             "entry point instead (env=erpo_gym env.env_id=..., docs/configs.md)."

@@ -118,9 +118,10 @@ def _baseline_env(node: Any) -> tuple[EnvMaker, int | None]:
     num_envs = settings.pop("num_envs", None)
     # num_envs=1 keeps the env maker from taking ERPO's default; the baseline makes its own env
     env = node.func(**settings, num_envs=1 if num_envs is None else num_envs)
-    if not env.has_model:
+    if not env.has_model or env.spec.base_id is None:  # a user's env has no base level
+        name = env.spec.source[0] if env.has_model and env.spec.source else env.env_id
         raise ValueError(
-            f"{env.env_id!r} is not a level of an ERPO family: a baseline is evaluated exactly on "
+            f"{name!r} is not a level of an ERPO family: a baseline is evaluated exactly on "
             "a level's tabular model, so it needs env=erpo_<family>, or env=erpo_gym with "
             "env.env_id=erpo/<Family>-L<k>-v0."
         )

@@ -3,7 +3,8 @@ gymnasium id with discrete spaces (``env: erpo_gym``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 from hydra.utils import to_absolute_path
@@ -11,7 +12,7 @@ from omegaconf import MISSING
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 
 from erpo_torchrl.builders import BACKENDS, EnvMaker
-from erpo_torchrl.envs import get_level, level_ids, register_layout
+from erpo_torchrl.envs import NoModelError, get_level, level_ids, register_gym_env, register_layout
 from erpo_torchrl.options import ERPOConfig, default_config
 
 __all__ = [
@@ -111,11 +112,13 @@ def make_erpo_env(
 class ERPOGymEnvConfig(EnvConfig):
     """Any gymnasium env with discrete observation and action spaces, by id (``env: erpo_gym``).
 
-    An id of a registered level (``erpo/<Family>-L<k>-v0``) keeps its model and base policy.
-    Any other env has no tabular model: ERPO then needs a base policy given to the model
-    (``model.pi_star=uniform`` or a file), and the run is not evaluated exactly. An id of the
-    form ``"module:Env-v0"`` imports ``module`` first (gymnasium's syntax), also in collector
-    worker processes, so an env registered by a user's package works there too.
+    An id of a registered level (``erpo/<Family>-L<k>-v0``) keeps its model and base policy. An
+    env that exposes its model (a toy-text ``P`` table) is registered as a level
+    (:func:`~erpo_torchrl.envs.register_gym_env`, with ``kwargs``, ``max_steps`` and ``gamma``),
+    so it is evaluated exactly. Either needs a base policy given to the model
+    (``model.pi_star=FILE`` or ``uniform``). An env with no model is not evaluated exactly. An id
+    of the form ``"module:Env-v0"`` imports ``module`` first (gymnasium's syntax), also in
+    collector worker processes, so an env registered by a user's package works there too.
 
     Attributes:
         env_id: the gymnasium id, e.g. ``"FrozenLake-v1"`` or ``"my_pkg:MyEnv-v0"``.
@@ -123,11 +126,19 @@ class ERPOGymEnvConfig(EnvConfig):
             ``"gym"``.
         num_envs: env copies stepped together; ``None`` is the family's default (or
             ``ERPOConfig``'s outside the families).
+        kwargs: keyword arguments of ``gymnasium.make``, each added with a ``+``
+            (``+env.kwargs.is_slippery=false``); an env with a model only. Default: none.
+        max_steps: the episode cap; ``None``: the id's own (an env with a model and no cap is
+            refused).
+        gamma: the discount of the returns; ``None``: 0.99 (a level has its family's).
     """
 
     env_id: str = MISSING
     backend: str = "gym"
     num_envs: int | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    max_steps: int | None = None
+    gamma: float | None = None
     _target_: str = f"{_MODULE}.make_erpo_gym_env"
 
     def __post_init__(self) -> None:
@@ -156,29 +167,50 @@ def _check_discrete_spaces(env_id: str) -> None:
 
 
 def make_erpo_gym_env(
-    *, env_id: str, backend: str = "gym", num_envs: int | None = None
+    *,
+    env_id: str,
+    backend: str = "gym",
+    num_envs: int | None = None,
+    kwargs: dict | None = None,
+    max_steps: int | None = None,
+    gamma: float | None = None,
 ) -> EnvMaker:
     """The env maker of a gymnasium id (the target of :class:`ERPOGymEnvConfig`).
 
     Raises:
         ValueError: an id gymnasium cannot make, spaces that are not ``Discrete`` (naming
-            them), or the tabular backend for an env without a tabular model.
+            them), an env with a model but no cap, make kwargs for an env with no model, or the
+            tabular backend for an env without a tabular model.
 
     Examples:
         >>> from erpo_torchrl.hydra_configs import make_erpo_gym_env
         >>> make_erpo_gym_env(env_id="FrozenLake-v1", num_envs=1).has_model
-        False
+        True
         >>> try:
         ...     make_erpo_gym_env(env_id="CartPole-v1")
         ... except ValueError as err:
         ...     print(str(err)[:50])
         the gymnasium env 'CartPole-v1' has observation sp
     """
-    if env_id in level_ids():
+    own = {"kwargs": dict(kwargs) if kwargs else None, "max_steps": max_steps, "gamma": gamma}
+    if env_id in level_ids() and all(v is None for v in own.values()):
         if num_envs is None:
             num_envs = default_config(get_level(env_id).family).num_envs
         return EnvMaker.for_level(env_id, backend=backend, num_envs=num_envs)
     _check_discrete_spaces(env_id)
     if num_envs is None:
         num_envs = ERPOConfig().num_envs
-    return EnvMaker(env_id, backend=backend, num_envs=num_envs)
+    try:
+        level_id = register_gym_env(
+            env_id, kwargs=dict(kwargs or {}), max_steps=max_steps,
+            gamma=0.99 if gamma is None else gamma,
+        )
+    except NoModelError:
+        given = sorted(name for name, value in own.items() if value is not None)
+        if given:
+            raise ValueError(
+                f"env.{', env.'.join(given)}: settings of an env with a model; {env_id!r} has "
+                "none, so it runs as gymnasium makes it."
+            ) from None
+        return EnvMaker(env_id, backend=backend, num_envs=num_envs)
+    return EnvMaker.for_level(level_id, backend=backend, num_envs=num_envs)

@@ -310,7 +310,8 @@ def make_erpo_run(
         raise TypeError(f"trainer: unknown settings {unknown}; the ERPO options of the trainer "
                         f"node: {list(_TRAINER_OPTIONS)}.")
     policy_settings = _node_settings(actor_network, TabularPolicyConfig, "trainer.actor_network")
-    if not env.has_model and policy_settings.get("pi_star", "base") == "base":
+    no_base_level = not env.has_model or env.spec.base_id is None
+    if no_base_level and policy_settings.get("pi_star", "base") == "base":
         raise ValueError(
             f"{env.env_id!r} is not a level of an ERPO family, so it has no base policy: set "
             "model.pi_star=uniform, or model.pi_star=FILE (a [n_states, n_actions] table saved "
