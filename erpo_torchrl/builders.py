@@ -41,6 +41,11 @@ __all__ = [
 BACKENDS = ("tabular", "gym")
 
 
+def _family_level_id(family: str) -> str:
+    """A numbered level of ``family`` (to register a layout of the family against)."""
+    return next(i for i in level_ids() if get_level(i).family == family and get_level(i).level >= 0)
+
+
 def make_env_for(
     env_id: str, *, backend: str = "tabular", num_envs: int = 1, categorical_encoding: bool = False
 ) -> EnvBase:
@@ -77,6 +82,9 @@ class EnvMaker:
         num_envs (int): env copies stepped together. Default: 1.
         layout (str, optional): the layout file ``env_id`` was registered from, if any.
         base_id (str, optional): the level ``layout`` was registered against.
+        base_layout (str, optional): the layout file of ``layout``'s base level, when the user
+            gave one (``register_layout(..., base_layout=...)``).
+        family_id (str, optional): a level of the family, to register ``base_layout`` against.
         gym_source (tuple, optional): for a user's gymnasium env registered with
             :func:`~erpo_torchrl.envs.register_gym_env`, ``(gymnasium id, kwargs items,
             max_steps, gamma)``, to register it again where it is missing.
@@ -97,6 +105,8 @@ class EnvMaker:
     base_id: str | None = None
     categorical_encoding: bool = True
     gym_source: tuple | None = None
+    base_layout: str | None = None
+    family_id: str | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -119,12 +129,17 @@ class EnvMaker:
         """
         spec = get_level(env_id)
         layout = spec.kwargs.get("layout") if spec.level == -1 else None
+        base = get_level(spec.base_id) if layout is not None else None
+        # a user's old map as the base level: itself a layout level, registered again with it
+        base_layout = base.kwargs.get("layout") if base is not None and base.level == -1 else None
         return cls(
             env_id,
             backend=backend,
             num_envs=num_envs,
             layout=layout,
-            base_id=spec.base_id if layout is not None else None,
+            base_id=spec.base_id if layout is not None and base_layout is None else None,
+            base_layout=base_layout,
+            family_id=_family_level_id(spec.family) if base_layout is not None else None,
             gym_source=(*spec.source, spec.max_steps, spec.gamma) if spec.source else None,
         )
 
@@ -139,7 +154,10 @@ class EnvMaker:
             return
         if self.layout is None:
             return
-        register_layout(self.base_id, self.layout)
+        if self.base_layout is not None:
+            register_layout(self.family_id, self.layout, base_layout=self.base_layout)
+        else:
+            register_layout(self.base_id, self.layout)
         if self.env_id not in level_ids():
             raise ValueError(
                 f"the layout file {self.layout!r} changed since {self.env_id!r} was registered "
@@ -215,7 +233,7 @@ def make_base_policy(
             raise ValueError(
                 f"{env_id} has {n_states} states and {n_actions} actions, its base level "
                 f"{spec.base_id} has {table.shape[0]} and {table.shape[1]}: a layout must have the "
-                "size of its family's base level."
+                "size of its base level (the family's level 0, or the --base-layout given)."
             )
         return table
     else:

@@ -73,11 +73,17 @@ def _train(args: argparse.Namespace) -> int:
 def _resolve_env(args: argparse.Namespace) -> str:
     """The level id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file
     of its family), else any gymnasium id with a model, registered with its make kwargs."""
-    from erpo_torchrl.envs import level_ids, register_gym_env, register_layout
+    from erpo_torchrl.envs import get_level, level_ids, register_gym_env, register_layout
 
     kwargs = dict(_env_kwarg(text) for text in args.env_kwarg or [])
+    if getattr(args, "base_layout", None) is not None and getattr(args, "layout", None) is None:
+        raise ValueError("--base-layout (the old map) needs --layout (the new one).")
     if getattr(args, "layout", None) is not None:
-        return register_layout(args.env_id, args.layout)
+        # a family's name (erpo/FrozenLake) stands for its level 0
+        family = {f"erpo/{get_level(i).family}": i for i in reversed(level_ids())
+                  if get_level(i).level == 0}
+        return register_layout(family.get(args.env_id, args.env_id), args.layout,
+                               base_layout=getattr(args, "base_layout", None))
     if args.env_id in level_ids() and not kwargs and args.max_steps is None and args.gamma is None:
         return args.env_id
     if args.env_id.startswith("erpo/"):
@@ -277,7 +283,9 @@ def _envs(args: argparse.Namespace) -> int:
     from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
     rows = []
-    for env_id in level_ids():
+    # the families' numbered levels (not the layouts and envs registered in this process)
+    numbered = [i for i in level_ids() if get_level(i).level >= 0]
+    for env_id in numbered:
         spec, model = get_level(env_id), tabular_model(env_id)
         uniform = torch.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
         rows.append(
@@ -297,7 +305,7 @@ def _envs(args: argparse.Namespace) -> int:
     if args.draw is not None:
         from erpo_torchrl.envs.pictures import draw_levels
 
-        for path in draw_levels(level_ids(), args.draw):
+        for path in draw_levels(numbered, args.draw):
             print(f"wrote {path}", file=sys.stderr)
     if args.json:
         print(json.dumps(rows))
@@ -341,8 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
         "a run's policy.pt; no pickle is read)")
     train.add_argument(
         "--layout",
-        help="a layout file of ENV_ID's family (same format and size as envs/<family>/L0.txt): "
-        "adapt the family's base policy to it instead of to ENV_ID's own layout",
+        help="a layout file of ENV_ID's family (the format of envs/<family>/L0.txt): adapt the "
+        "base policy to it instead of to ENV_ID's own layout; of L0's size, or of --base-layout's",
+    )
+    train.add_argument(
+        "--base-layout",
+        help="with --layout: the old map, a layout file of the family of any size it allows; the "
+        "base policy is value iteration on it instead of on the family's level 0",
     )
     train.add_argument(
         "--algo",

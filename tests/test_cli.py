@@ -102,6 +102,6 @@ def test_train_on_a_user_layout(tmp_path, capsys):
     small = tmp_path / "small.txt"
     small.write_text("SFF\nFHF\nFFG\n")
     assert main(["train", "erpo/FrozenLake-L1-v0", "--layout", str(small), "--logger", "none"]) == 2
-    assert "a layout must have the size of its family's base level" in capsys.readouterr().err
+    assert "a layout must have the size of its base level" in capsys.readouterr().err
     assert main(["train", "erpo/FrozenLake-L1-v0", "--layout", str(tmp_path / "none.txt")]) == 2
     assert "no layout file" in capsys.readouterr().err

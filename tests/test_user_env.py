@@ -143,3 +143,33 @@ def test_the_python_route_of_the_docs_runs_and_converges(tmp_path, monkeypatch, 
     assert converged == "True" and float(base) == 0.0
     assert float(greedy) == pytest.approx(V_STAR) and float(optimal) == pytest.approx(V_STAR)
     assert (tmp_path / path).is_file()
+
+
+def _lake(tmp_path, name, size, holes=()):
+    rows = [list("F" * size) for _ in range(size)]
+    rows[0][0], rows[-1][-1] = "S", "G"
+    for r, c in holes:
+        rows[r][c] = "H"
+    path = tmp_path / f"{name}.txt"
+    path.write_text("\n".join("".join(row) for row in rows) + "\n")
+    return path
+
+
+def test_an_old_and_a_new_map_of_any_size(tmp_path, capsys):
+    # the old 12x12 lake is open: the base policy goes down the left edge, which the new one cuts
+    old = _lake(tmp_path, "old", 12)
+    new = _lake(tmp_path, "new", 12, holes=[(6, 0), (6, 1)])
+    assert erpo_main(["train", "erpo/FrozenLake", "--base-layout", str(old), "--layout", str(new),
+                      "--total-frames", "30000", "--json", "--logger", "none",
+                      "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["optimal_return"] == pytest.approx(0.99**21)  # 22 steps, around the holes
+    assert result["base_return"] == 0.0 and result["converged"]
+    # maps of two sizes cannot share a base policy
+    other = _lake(tmp_path, "small", 10)
+    assert erpo_main(["train", "erpo/FrozenLake", "--base-layout", str(old), "--layout",
+                      str(other), "--total-frames", "300", "--logger", "none",
+                      "--log-dir", str(tmp_path / "runs")]) == 2
+    assert "a layout must have the size of its base level" in capsys.readouterr().err
+    assert erpo_main(["train", "erpo/FrozenLake", "--base-layout", str(old)]) == 2
+    assert "--base-layout (the old map) needs --layout" in capsys.readouterr().err

@@ -108,25 +108,48 @@ def register_family(
         )
 
 
-def register_layout(env_id: str, layout: str | Path) -> str:
+def register_layout(
+    env_id: str, layout: str | Path, *, base_layout: str | Path | None = None
+) -> str:
     """Registers a user's layout file as a new level of ``env_id``'s family and returns its id.
 
-    The level keeps the family's dynamics, discount, cap and base level (so its base policy is
-    the family's); only the layout is the user's. The layout is checked when the env is built.
+    The level keeps the family's dynamics, discount and cap; only the layout is the user's. Its
+    base level, where the base policy is optimal, is the family's level 0, or with
+    ``base_layout`` that layout (the user's old map: then any size the family allows, the same
+    for both). The layouts are checked when the env is built.
 
     Raises:
-        FileNotFoundError: if the file does not exist.
+        FileNotFoundError: if a file does not exist.
+
+    Examples:
+        >>> from importlib import resources
+        >>> from erpo_torchrl.envs import get_level, register_layout
+        >>> lake = resources.files("erpo_torchrl.layouts") / "frozenlake"
+        >>> new = register_layout("erpo/FrozenLake-L0-v0", lake / "L2.txt",
+        ...                       base_layout=lake / "L1.txt")
+        >>> get_level(new).base_id.startswith("erpo/FrozenLake-L1-")
+        True
     """
     spec = get_level(env_id)
+    base_id = spec.base_id
+    if base_layout is not None:
+        base_id = _register_layout_level(spec, base_layout, base_id=None)
+    return _register_layout_level(spec, layout, base_id=base_id)
+
+
+def _register_layout_level(spec: LevelSpec, layout: str | Path, *, base_id: str | None) -> str:
+    """A level of ``spec``'s family on ``layout``, whose base level is ``base_id`` (``None``:
+    itself, a base layout)."""
     path = Path(layout).resolve()
     if not path.is_file():
         raise FileNotFoundError(f"no layout file {str(layout)!r}.")
     # one id per file, so that the cached model of an edited file is not reused: the content's hash
     digest = hashlib.sha1(path.read_bytes()).hexdigest()[:8]
-    new_id = f"erpo/{spec.family}-{path.stem}-{digest}-v0"
+    new_id = f"erpo/{spec.family}-{path.stem}-{digest}{'-base' if base_id is None else ''}-v0"
     register_level(
         dataclasses.replace(
-            spec, env_id=new_id, level=-1, kwargs={**spec.kwargs, "level": None, "layout": str(path)}
+            spec, env_id=new_id, level=-1, base_id=base_id or new_id,
+            kwargs={**spec.kwargs, "level": None, "layout": str(path)},
         )
     )
     return new_id
