@@ -61,6 +61,7 @@ def _train(args: argparse.Namespace) -> int:
             collector_cls=_collector_classes()[args.collector],
             pi_star=args.base_policy,
             policy_path=Path(args.log_dir) / name / "policy.pt",
+            curve_path=Path(args.log_dir) / name / "curve.png",
         )
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
@@ -169,6 +170,7 @@ def _print_result(result: dict, *, as_json: bool) -> None:
         + (f", stopped by the {stopped_by}" if stopped_by is not None else "")
         + f", {result['wall_s']:.1f} s"
         + (f"\n  adapted policy: {result['policy_path']}" if result.get("policy_path") else "")
+        + (f", learning curve: {result['curve_path']}" if result.get("curve_path") else "")
     )
 
 

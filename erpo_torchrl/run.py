@@ -30,6 +30,7 @@ from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, save_table, table_sha256
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
+from erpo_torchrl.trainers.curves import draw_learning_curve
 
 __all__ = [
     "ERPORun", "adapt", "build_run", "make_loss", "make_policy", "make_trainer", "save_policy",
@@ -291,6 +292,7 @@ def adapt(
     collector_cls: type[BaseCollector] | None = None,
     pi_star: str | Path | torch.Tensor = "base",
     policy_path: str | Path | None = None,
+    curve_path: str | Path | None = None,
 ) -> dict:
     """Adapts a base policy to ``env_id``: by default its family's (value iteration on level 0),
     or ``pi_star`` (see :func:`~erpo_torchrl.builders.make_base_policy`: a table or a table
@@ -310,7 +312,9 @@ def adapt(
         ``optimal_return`` (V*), ``base_return`` (the base policy), ``converged``, ``updates``,
         ``table_sha256`` (the digest of the training policy's table), ``stopped_by``, ``config``
         and ``policy`` (the adapted TabularPolicy); with ``policy_path``, also ``policy_path``,
-        where the adapted table was written (:func:`save_policy`).
+        where the adapted table was written (:func:`save_policy`), and with ``curve_path``,
+        ``curve_path``, the PNG of the exact returns against the frames
+        (:func:`~erpo_torchrl.trainers.curves.draw_learning_curve`).
 
     Examples:
         >>> from erpo_torchrl.options import ERPOConfig
@@ -340,4 +344,9 @@ def adapt(
     result = run.train()
     if policy_path is not None:
         result["policy_path"] = str(save_policy(run, policy_path))
+    if curve_path is not None:
+        result["curve_path"] = str(draw_learning_curve(
+            run.evaluation.history, curve_path, optimal_return=result["optimal_return"],
+            base_return=result["base_return"], title=f"{env_id}, seed {seed}",
+        ))
     return result

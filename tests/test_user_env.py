@@ -78,6 +78,8 @@ def test_erpo_train_adapts_a_users_policy_on_a_users_env_and_writes_the_table(tm
     assert result["base_return"] == 0.0 and result["converged"]
     table = load_table(result["policy_path"], n_states=16, n_actions=4)
     assert table_sha256(table) == result["table_sha256"]
+    with open(result["curve_path"], "rb") as curve:  # the learning curve, drawn beside it
+        assert result["curve_path"].endswith("curve.png") and curve.read(4) == b"\x89PNG"
     # the table evaluated again, on its own
     assert erpo_main(["eval", *env, "--policy", result["policy_path"], "--json"]) == 0
     evaluated = json.loads(capsys.readouterr().out.strip())

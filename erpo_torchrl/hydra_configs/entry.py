@@ -17,6 +17,7 @@ from erpo_torchrl.envs import run_name as registry_run_name
 from erpo_torchrl.run import save_policy
 from erpo_torchrl.tabular import save_table
 from erpo_torchrl.hydra_configs.baselines import BASELINE_ALGOS, BaselineRun, baseline_config_name
+from erpo_torchrl.trainers.curves import draw_learning_curve
 from erpo_torchrl.trainers.erpo import ERPOTrainer
 
 __all__ = [
@@ -79,7 +80,8 @@ def train_from_config(
             Default: ``"result.json"``.
         policy_file: where the adapted table is written (plain tensors,
             :func:`~erpo_torchrl.tabular.save_table`); the result names it as ``policy_path``.
-            Default: ``"policy.pt"``.
+            An ERPO run evaluated exactly also draws its learning curve beside it
+            (``curve.png``, ``curve_path``). Default: ``"policy.pt"``.
 
     Raises:
         TypeError: a trainer node that instantiates to something else.
@@ -105,6 +107,12 @@ def train_from_config(
         trainer.train()
         result = run.result(wall_s=time.perf_counter() - start)
         result["policy_path"] = str(save_policy(run, policy_file))
+        if run.evaluation is not None:
+            result["curve_path"] = str(draw_learning_curve(
+                run.evaluation.history, Path(policy_file).with_name("curve.png"),
+                optimal_return=result["optimal_return"], base_return=result["base_return"],
+                title=f"{run.env_id}, seed {run.seed}",
+            ))
     else:
         raise TypeError(
             "cfg.trainer must instantiate to an ERPO trainer (trainer: erpo) or a baseline run "
