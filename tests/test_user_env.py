@@ -175,3 +175,37 @@ def test_an_old_and_a_new_map_of_any_size(tmp_path, capsys):
     assert "a layout must have the size of its base level" in capsys.readouterr().err
     assert erpo_main(["train", "erpo/FrozenLake", "--base-layout", str(old)]) == 2
     assert "--base-layout (the old map) needs --layout" in capsys.readouterr().err
+
+
+def test_deep_policies_become_tables_state_by_state(tmp_path):
+    from stable_baselines3 import DQN, PPO
+    from tensordict import TensorDict
+
+    from erpo_torchrl.baselines.common import make_actor_critic
+    from erpo_torchrl.builders import make_env_for
+    from erpo_torchrl.modules import policy_table
+
+    env = make_env_for("erpo/FrozenLake-L1-v0")
+    actor, _ = make_actor_critic(env, hidden=[8])
+    table = policy_table(actor, n_states=100, n_actions=4)
+    for s in (0, 37, 99):  # each row is the actor's own distribution at that state
+        one = actor.module[0](TensorDict({"observation": torch.eye(100, dtype=torch.int64)[s]}, []))
+        torch.testing.assert_close(table[s], one["logits"].softmax(-1).float())
+    gym_env = gym.make("FrozenLake-v1")
+    sb3 = PPO("MlpPolicy", gym_env, seed=0)
+    table = policy_table(sb3, n_states=16, n_actions=4)
+    for s in (0, 5, 15):
+        obs, _ = sb3.policy.obs_to_tensor(np.array([s]))
+        probs = sb3.policy.get_distribution(obs).distribution.probs[0]
+        torch.testing.assert_close(table[s], probs.detach().float())
+    q = DQN("MlpPolicy", gym_env, seed=0)
+    greedy = policy_table(q, n_states=16, n_actions=4)
+    assert ((greedy == 1).sum(-1) == 1).all()  # one-hot: the greedy action of its Q-network
+    assert int(greedy[3].argmax()) == int(q.predict(3, deterministic=True)[0])
+    # a table as a callable, and refusals that say what was expected
+    assert torch.equal(policy_table(lambda s: torch.full((len(s), 2), 0.5), n_states=3,
+                                    n_actions=2), torch.full((3, 2), 0.5))
+    with pytest.raises(ValueError, match=r"shape \[100, 4\], expected \[16, 4\]"):
+        policy_table(lambda s: torch.full((100, 4), 0.25), n_states=16, n_actions=4)
+    with pytest.raises(ValueError, match="must be a TorchRL module, a stable-baselines3 model"):
+        policy_table(42, n_states=16, n_actions=4)

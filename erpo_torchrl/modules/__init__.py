@@ -1,5 +1,6 @@
-"""Policy modules."""
+"""Policy modules: the tabular policy, and deep policies turned into tables."""
 
 from erpo_torchrl.modules.tabular_policy import TabularPolicy, discrete_encoding
+from erpo_torchrl.modules.tabulate import policy_table
 
-__all__ = ["TabularPolicy", "discrete_encoding"]
+__all__ = ["TabularPolicy", "discrete_encoding", "policy_table"]
