@@ -22,7 +22,7 @@ _SHARED = ("total_frames", "num_envs")
 
 def _train(args: argparse.Namespace) -> int:
     from erpo_torchrl.builders import make_logger
-    from erpo_torchrl.envs import get_level, run_name
+    from erpo_torchrl.envs import get_level, level_ids, run_name
     from erpo_torchrl.options import default_config, preset
     from erpo_torchrl.run import adapt
 
@@ -31,7 +31,9 @@ def _train(args: argparse.Namespace) -> int:
     except (KeyError, FileNotFoundError, ValueError) as err:
         print(f"erpo train: {err.args[0]}", file=sys.stderr)
         return 2
-    spec = get_level(env_id)
+    spec = get_level(env_id) if env_id in level_ids() else None  # None: an env with no model
+    if spec is None:
+        args.backend = "gym"
     if args.algo != "erpo":
         return _train_baseline(args, env_id, spec)
     try:
@@ -40,7 +42,7 @@ def _train(args: argparse.Namespace) -> int:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
     try:
-        config = default_config(spec.family).replace(**chosen).replace(
+        config = default_config(spec and spec.family).replace(**chosen).replace(
             **{o.name: getattr(args, o.name) for o in options()}
         )
     except (ValueError, TypeError) as err:
@@ -74,7 +76,13 @@ def _train(args: argparse.Namespace) -> int:
 def _resolve_env(args: argparse.Namespace) -> str:
     """The level id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file
     of its family), else any gymnasium id with a model, registered with its make kwargs."""
-    from erpo_torchrl.envs import get_level, level_ids, register_gym_env, register_layout
+    from erpo_torchrl.envs import (
+        NoModelError,
+        get_level,
+        level_ids,
+        register_gym_env,
+        register_layout,
+    )
 
     kwargs = dict(_env_kwarg(text) for text in args.env_kwarg or [])
     if getattr(args, "base_layout", None) is not None and getattr(args, "layout", None) is None:
@@ -90,8 +98,18 @@ def _resolve_env(args: argparse.Namespace) -> str:
     if args.env_id.startswith("erpo/"):
         level_ids_text = ", ".join(i for i in level_ids() if not i.startswith("erpo-user/"))
         raise KeyError(f"unknown environment id {args.env_id!r}; known ids: {level_ids_text}.")
-    return register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
-                            gamma=0.99 if args.gamma is None else args.gamma)
+    try:
+        return register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
+                                gamma=0.99 if args.gamma is None else args.gamma)
+    except NoModelError:
+        given = [f"--{n}" for n, v in (("env-kwarg", kwargs), ("max-steps", args.max_steps),
+                                       ("gamma", args.gamma)) if v]
+        if given or getattr(args, "policy", None) is not None:  # erpo eval needs a model
+            raise ValueError(f"{args.env_id!r} exposes no model: "
+                             + (f"{', '.join(given)} need one; " if given else "")
+                             + "it can only be trained as gymnasium makes it (erpo train, "
+                             "evaluated by Monte Carlo).") from None
+        return args.env_id  # no model: trained on GymEnv, evaluated by Monte Carlo
 
 
 def _env_kwarg(text: str) -> tuple[str, object]:
@@ -159,12 +177,19 @@ def _print_result(result: dict, *, as_json: bool) -> None:
     algo = f"  {result['algo']}" if result["algo"] != "erpo" else ""
     pretrain = result.get("pretrain_frames")
     stopped_by = result.get("stopped_by")
+    if result.get("evaluation") == "monte-carlo":
+        judged = (f"no model, returns estimated from {result['mc_episodes']} episodes each "
+                  f"(greedy return {result['greedy_return']:.4f} +- "
+                  f"{result['greedy_return_stderr']:.4f}, base policy {result['base_return']:.4f}, "
+                  f"training policy {result['final_return']:.4f})\n")
+    else:
+        judged = (f"{'converged' if result['converged'] else 'NOT converged'} (greedy return "
+                  f"{result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, base "
+                  f"policy {result['base_return']:.4f}, training policy "
+                  f"{result['final_return']:.4f})\n")
     print(
-        f"{result['env']}{algo}  seed {result['seed']}: "
-        f"{'converged' if result['converged'] else 'NOT converged'} "
-        f"(greedy return {result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, "
-        f"base policy {result['base_return']:.4f}, training policy {result['final_return']:.4f})\n"
-        f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}"
+        f"{result['env']}{algo}  seed {result['seed']}: " + judged
+        + f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}"
         + (f", frames before the new level {pretrain}" if pretrain is not None else "")
         + f", {result['updates']} updates"
         + (f", stopped by the {stopped_by}" if stopped_by is not None else "")
@@ -186,7 +211,7 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     from erpo_torchrl.envs import run_name
     from erpo_torchrl.tabular import save_table
 
-    if spec.source is not None:
+    if spec is None or spec.source is not None:
         print(f"erpo train: the baselines run on the families' levels (erpo envs), not on a "
               f"user's env ({args.env_id}).", file=sys.stderr)
         return 2

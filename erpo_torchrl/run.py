@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -23,13 +24,14 @@ from torchrl.record.loggers import Logger
 from erpo_torchrl import compat
 from erpo_torchrl.builders import BACKENDS, EnvMaker, make_base_policy, make_erpo_collector
 from erpo_torchrl.options import ERPOConfig, default_config
-from erpo_torchrl.envs import get_level, tabular_model
+from erpo_torchrl.envs import get_level, level_ids, tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, save_table, table_sha256
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
+from erpo_torchrl.trainers.evaluation import monte_carlo_return
 from erpo_torchrl.trainers.curves import draw_learning_curve
 
 __all__ = [
@@ -84,7 +86,9 @@ class ERPORun:
     """Everything of one ERPO run, built by :func:`build_run`; :meth:`train` runs it.
 
     ``model`` and ``evaluation`` are ``None`` for a gymnasium env without a tabular model: the
-    run is then not evaluated exactly, and the returns of its result are ``None``.
+    run is then not evaluated exactly, and the returns of its result are Monte-Carlo estimates
+    (``evaluation: "monte-carlo"``, with their standard errors; ``V*`` and ``converged`` are
+    ``None``).
     """
 
     env_id: str
@@ -99,6 +103,11 @@ class ERPORun:
     collector: BaseCollector
     evaluation: ExactEvaluation | None
     trainer: ERPOTrainer
+
+    def _monte_carlo(self) -> dict:
+        """The returns of the result on an env with no model: Monte-Carlo estimates."""
+        return _monte_carlo_fields(self.env_id, self.policy, self.pi_star, self.loss.gamma,
+                                   self.seed)
 
     def train(self) -> dict:
         """Trains until the stopping rule or the frame budget, then returns :meth:`result`."""
@@ -119,13 +128,13 @@ class ERPORun:
                 "base_return": evaluate_policy(self.model, self.pi_star),
                 "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
                 "min_greedy_return": evaluation.min_greedy_return,
+                "evaluation": "exact",
             }
         else:
-            exact = dict.fromkeys(
-                ("frames_to_converge", "final_return", "greedy_return", "optimal_return",
-                 "base_return", "converged", "min_greedy_return")
-            )
+            exact = self._monte_carlo()
         return {
+            **{k: v for k, v in exact.items() if k.endswith("_stderr") or k.startswith("mc_")},
+            "evaluation": exact["evaluation"],
             "env": self.env_id,
             "algo": "erpo",
             "seed": self.seed,
@@ -147,6 +156,31 @@ class ERPORun:
             "config": vars(self.config),
             "policy": self.policy,
         }
+
+
+MONTE_CARLO_EPISODES = 1_000
+
+
+def _monte_carlo_fields(env_id: str, policy: TabularPolicy, pi_star: torch.Tensor,
+                        gamma: float, seed: int) -> dict:
+    """The result's returns of a run on an env with no model, estimated from
+    :data:`MONTE_CARLO_EPISODES` episodes each (with their standard errors)."""
+    import gymnasium as gym
+
+    spec = gym.spec(env_id)
+    cap = spec.max_episode_steps or 10_000
+    estimate = partial(monte_carlo_return, lambda: gym.make(env_id), episodes=MONTE_CARLO_EPISODES,
+                       gamma=gamma, seed=seed, max_steps=cap)
+    final, final_err = estimate(policy.training_policy())
+    greedy, greedy_err = estimate(policy.training_policy(), greedy=True)
+    base, base_err = estimate(pi_star)
+    return {
+        "frames_to_converge": None, "optimal_return": None, "converged": None,
+        "final_return": final, "final_return_stderr": final_err,
+        "greedy_return": greedy, "greedy_return_stderr": greedy_err, "min_greedy_return": None,
+        "base_return": base, "base_return_stderr": base_err,
+        "evaluation": "monte-carlo", "mc_episodes": MONTE_CARLO_EPISODES, "mc_max_steps": cap,
+    }
 
 
 def save_policy(run: ERPORun, path: str | Path) -> Path:
@@ -204,7 +238,7 @@ def build_run(
         trainer_kwargs (dict, optional): more keyword arguments of the trainer.
 
     Without a tabular model (a gymnasium env outside the families) there is no exact
-    evaluation: a warning says so, and the run's returns are ``None``.
+    evaluation: a warning says so, and the run's returns are Monte-Carlo estimates.
     """
     spec = env.spec
     if config is None:
@@ -220,7 +254,8 @@ def build_run(
     torch_env = env()
     if model is None:
         _log.warning(
-            "%s has no tabular model: exact evaluation skipped (no V*, no exact returns); "
+            "%s has no tabular model: exact evaluation skipped (no V*; the result's returns are "
+            "Monte-Carlo estimates); "
             "only the training metrics are logged.",
             env.env_id,
         )
@@ -323,13 +358,17 @@ def adapt(
         >>> result["frames"] >= 1_000, result["optimal_return"] > result["base_return"]
         (True, True)
     """
-    spec = get_level(env_id)
-    config = config if config is not None else default_config(spec.family)
+    # a level (a family's, or a user's env with a model), else a gymnasium id with no model
+    spec = get_level(env_id) if env_id in level_ids() else None
+    config = config if config is not None else default_config(spec.family if spec else None)
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
-    env = EnvMaker.for_level(env_id, backend=backend, num_envs=config.num_envs)
+    if spec is None:
+        env = EnvMaker(env_id, backend=backend, num_envs=config.num_envs)
+    else:
+        env = EnvMaker.for_level(env_id, backend=backend, num_envs=config.num_envs)
     run = build_run(
         env,
         seed=seed,
@@ -345,7 +384,7 @@ def adapt(
     if policy_path is not None:
         result["policy_path"] = str(save_policy(run, policy_path))
     if curve_path is not None:
-        result["curve_path"] = str(draw_learning_curve(
+        result["curve_path"] = None if run.evaluation is None else str(draw_learning_curve(
             run.evaluation.history, curve_path, optimal_return=result["optimal_return"],
             base_return=result["base_return"], title=f"{env_id}, seed {seed}",
         ))

@@ -244,6 +244,8 @@ def test_users_gym_env_with_discrete_spaces(tmp_path, caplog):
              "model.pi_star=uniform"]
     result = _hydra_result(plain)
     assert result["frames"] >= 600 and result["optimal_return"] is None
+    # its returns are Monte-Carlo estimates, never null
+    assert result["evaluation"] == "monte-carlo" and result["final_return"] is not None
     assert "NoModel-v0 has no tabular model: exact evaluation skipped" in caplog.text
     with pytest.raises(InstantiationException, match=r"env.max_steps: settings of an env with a model"):
         instantiate(_erpo([*plain, "env.max_steps=5"]).trainer)

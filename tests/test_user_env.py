@@ -13,6 +13,7 @@ from erpo_torchrl.cli import main as erpo_main
 from erpo_torchrl.envs import base_policy, get_level, register_gym_env, tabular_model
 from erpo_torchrl.tabular import (
     TabularModel,
+    evaluate_policy,
     load_table,
     save_table,
     table_sha256,
@@ -209,3 +210,56 @@ def test_deep_policies_become_tables_state_by_state(tmp_path):
         policy_table(lambda s: torch.full((100, 4), 0.25), n_states=16, n_actions=4)
     with pytest.raises(ValueError, match="must be a TorchRL module, a stable-baselines3 model"):
         policy_table(42, n_states=16, n_actions=4)
+
+
+class _Corridor(gym.Env):
+    """A discrete env with no model: a corridor of 4 cells, the last pays 1 and ends."""
+
+    observation_space = gym.spaces.Discrete(4)
+    action_space = gym.spaces.Discrete(2)  # 0 left, 1 right
+
+    def __init__(self, **make_kwargs):
+        super().__init__()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = 0
+        return 0, {}
+
+    def step(self, action):
+        self.s = max(0, min(3, self.s + (1 if action == 1 else -1)))
+        return self.s, float(self.s == 3), self.s == 3, False, {}
+
+
+def test_monte_carlo_estimates_agree_with_the_exact_value_where_both_exist():
+    from erpo_torchrl.trainers.evaluation import monte_carlo_return
+
+    model = TabularModel.from_toy_text(gym.make("FrozenLake-v1"), gamma=0.99)  # slippery
+    table = torch.softmax(torch.randn(16, 4, generator=torch.Generator().manual_seed(1)), -1)
+    table[:, 1:3] += 1.0  # mostly down and right
+    table = table / table.sum(-1, keepdim=True)
+    exact = evaluate_policy(model, table)
+    mean, stderr = monte_carlo_return(lambda: gym.make("FrozenLake-v1"), table, episodes=4_000,
+                                      gamma=0.99, seed=0)
+    assert 0 < stderr < 0.02 and abs(mean - exact) < 4 * stderr
+
+
+def test_an_env_without_a_model_is_trained_and_estimated_by_monte_carlo(tmp_path, capsys):
+    if "Corridor-v0" not in gym.registry:
+        gym.register("Corridor-v0", entry_point=_Corridor, max_episode_steps=20)
+    uniform = tmp_path / "uniform.npy"
+    np.save(uniform, np.full((4, 2), 0.5))
+    assert erpo_main(["train", "Corridor-v0", "--base-policy", str(uniform), "--total-frames",
+                      "3000", "--num-envs", "2", "--frames-per-batch", "100", "--json",
+                      "--logger", "none", "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["evaluation"] == "monte-carlo" and result["mc_episodes"] == 1_000
+    assert result["optimal_return"] is None and result["converged"] is None
+    # the greedy policy walks right: three steps, exactly 0.99**2, with no spread
+    assert result["greedy_return"] == pytest.approx(0.99**2)
+    assert result["greedy_return_stderr"] == pytest.approx(0, abs=1e-12)
+    assert 0 < result["base_return"] < 0.99**2
+    with pytest.raises(SystemExit):
+        erpo_main(["eval", "Corridor-v0"])  # --policy is required
+    assert erpo_main(["eval", "Corridor-v0", "--policy", str(uniform)]) == 2
+    assert "exposes no model" in capsys.readouterr().err

@@ -9,7 +9,7 @@ from torchrl.trainers import TrainerHookBase
 
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, greedy_policy, value_iteration
 
-__all__ = ["ExactEvaluation", "is_converged"]
+__all__ = ["ExactEvaluation", "is_converged", "monte_carlo_return"]
 
 
 def is_converged(value: float, optimal: float, rel_tol: float = 0.01) -> bool:
@@ -120,3 +120,56 @@ class ExactEvaluation(TrainerHookBase):
         self.frames_to_converge = state_dict["frames_to_converge"]
         self._calls = int(state_dict["calls"])
 
+
+def monte_carlo_return(
+    make_env, table: torch.Tensor, *, episodes: int, gamma: float, seed: int = 0,
+    greedy: bool = False, max_steps: int = 10_000,
+) -> tuple[float, float]:
+    """The discounted return of a table's policy estimated from ``episodes`` episodes of a
+    gymnasium env (for an env with no model, where :class:`ExactEvaluation` cannot be used).
+
+    Args:
+        make_env: makes the gymnasium env (``Discrete`` spaces).
+        table: ``[S, A]`` the policy's probabilities.
+        episodes: episodes averaged.
+        gamma: the discount.
+        seed: seeds the env's resets and the action draws.
+        greedy: act with each row's most probable action instead of sampling.
+        max_steps: a cap on the steps of an episode, for an env without its own.
+
+    Returns:
+        The mean and its standard error.
+
+    Examples:
+        >>> import gymnasium as gym, torch
+        >>> from erpo_torchrl.trainers.evaluation import monte_carlo_return
+        >>> make = lambda: gym.make("FrozenLake-v1", is_slippery=False)
+        >>> down = torch.zeros(16, 4); down[:, 1] = 1  # always down: into a hole
+        >>> monte_carlo_return(make, down, episodes=10, gamma=0.99)
+        (0.0, 0.0)
+    """
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    probs = table.detach().double().cpu().numpy()
+    cdf = np.cumsum(probs / probs.sum(-1, keepdims=True), axis=-1)
+    env = make_env()
+    returns = np.zeros(episodes)
+    try:
+        for episode in range(episodes):
+            state, _ = env.reset(seed=seed + episode)
+            discount, total = 1.0, 0.0
+            for _ in range(max_steps):
+                row = cdf[int(state)]
+                action = int(probs[int(state)].argmax()) if greedy else int(
+                    min(np.searchsorted(row, rng.random(), side="right"), len(row) - 1))
+                state, reward, terminated, truncated, _ = env.step(action)
+                total += discount * float(reward)
+                discount *= gamma
+                if terminated or truncated:
+                    break
+            returns[episode] = total
+    finally:
+        env.close()
+    stderr = float(returns.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else float("nan")
+    return float(returns.mean()), stderr
