@@ -109,6 +109,13 @@ def _resolve_env(args: argparse.Namespace) -> str:
                              + (f"{', '.join(given)} need one; " if given else "")
                              + "it can only be trained as gymnasium makes it (erpo train, "
                              "evaluated by Monte Carlo).") from None
+        import gymnasium as gym
+
+        if gym.spec(args.env_id).max_episode_steps is None:
+            raise ValueError(
+                f"{args.env_id!r} has no model and no episode cap (no TimeLimit): an episode "
+                "that never ends never counts; register it with max_episode_steps."
+            ) from None
         return args.env_id  # no model: trained on GymEnv, evaluated by Monte Carlo
 
 

@@ -263,3 +263,7 @@ def test_an_env_without_a_model_is_trained_and_estimated_by_monte_carlo(tmp_path
         erpo_main(["eval", "Corridor-v0"])  # --policy is required
     assert erpo_main(["eval", "Corridor-v0", "--policy", str(uniform)]) == 2
     assert "exposes no model" in capsys.readouterr().err
+    if "EndlessCorridor-v0" not in gym.registry:
+        gym.register("EndlessCorridor-v0", entry_point=_Corridor)  # no TimeLimit
+    assert erpo_main(["train", "EndlessCorridor-v0", "--base-policy", str(uniform)]) == 2
+    assert "has no model and no episode cap" in capsys.readouterr().err
