@@ -13,6 +13,12 @@ from pathlib import Path
 from erpo_torchrl.baselines import REGISTRY
 from erpo_torchrl.baselines.hparams import hparam_file
 from erpo_torchrl.options import FAMILY_DEFAULTS, Option, options
+from erpo_torchrl.policy_commands import (
+    base_policy_source,
+    eval_command,
+    export_command,
+    resolve_env,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -27,7 +33,7 @@ def _train(args: argparse.Namespace) -> int:
     from erpo_torchrl.run import adapt
 
     try:
-        env_id = _resolve_env(args)
+        env_id = resolve_env(args)
     except (KeyError, FileNotFoundError, ValueError) as err:
         print(f"erpo train: {err.args[0]}", file=sys.stderr)
         return 2
@@ -61,7 +67,7 @@ def _train(args: argparse.Namespace) -> int:
             checkpoint_path=args.checkpoint,
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
             collector_cls=_collector_classes()[args.collector],
-            pi_star=args.base_policy,
+            pi_star=base_policy_source(args.base_policy),
             policy_path=Path(args.log_dir) / name / "policy.pt",
             curve_path=Path(args.log_dir) / name / "curve.png",
         )
@@ -70,100 +76,6 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     result.pop("policy")
     _print_result(result, as_json=args.json)
-    return 0
-
-
-def _resolve_env(args: argparse.Namespace) -> str:
-    """The level id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file
-    of its family), else any gymnasium id with a model, registered with its make kwargs."""
-    from erpo_torchrl.envs import (
-        NoModelError,
-        get_level,
-        level_ids,
-        register_gym_env,
-        register_layout,
-    )
-
-    kwargs = dict(_env_kwarg(text) for text in args.env_kwarg or [])
-    if getattr(args, "base_layout", None) is not None and getattr(args, "layout", None) is None:
-        raise ValueError("--base-layout (the old map) needs --layout (the new one).")
-    if getattr(args, "layout", None) is not None:
-        # a family's name (erpo/FrozenLake) stands for its level 0
-        family = {f"erpo/{get_level(i).family}": i for i in reversed(level_ids())
-                  if get_level(i).level == 0}
-        return register_layout(family.get(args.env_id, args.env_id), args.layout,
-                               base_layout=getattr(args, "base_layout", None))
-    if args.env_id in level_ids() and not kwargs and args.max_steps is None and args.gamma is None:
-        return args.env_id
-    if args.env_id.startswith("erpo/"):
-        level_ids_text = ", ".join(i for i in level_ids() if not i.startswith("erpo-user/"))
-        raise KeyError(f"unknown environment id {args.env_id!r}; known ids: {level_ids_text}.")
-    try:
-        return register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
-                                gamma=0.99 if args.gamma is None else args.gamma)
-    except NoModelError:
-        given = [f"--{n}" for n, v in (("env-kwarg", kwargs), ("max-steps", args.max_steps),
-                                       ("gamma", args.gamma)) if v]
-        if given or getattr(args, "policy", None) is not None:  # erpo eval needs a model
-            raise ValueError(f"{args.env_id!r} exposes no model: "
-                             + (f"{', '.join(given)} need one; " if given else "")
-                             + "it can only be trained as gymnasium makes it (erpo train, "
-                             "evaluated by Monte Carlo).") from None
-        import gymnasium as gym
-
-        if gym.spec(args.env_id).max_episode_steps is None:
-            raise ValueError(
-                f"{args.env_id!r} has no model and no episode cap (no TimeLimit): an episode "
-                "that never ends never counts; register it with max_episode_steps."
-            ) from None
-        return args.env_id  # no model: trained on GymEnv, evaluated by Monte Carlo
-
-
-def _env_kwarg(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` of ``--env-kwarg``, the value read as JSON where it is JSON (``false``,
-    ``8``, ``["SFF", "FHF"]``), else as a string."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise ValueError(f"--env-kwarg must be KEY=VALUE, got {text!r}.")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
-
-
-def _eval(args: argparse.Namespace) -> int:
-    import torch
-
-    from erpo_torchrl.envs import get_level, tabular_model
-    from erpo_torchrl.tabular import evaluate_policy, load_table, table_sha256, value_iteration
-    from erpo_torchrl.trainers import is_converged
-
-    try:
-        env_id = _resolve_env(args)
-        model = tabular_model(env_id)
-        table = load_table(args.policy, n_states=model.n_states, n_actions=model.n_actions)
-    except (KeyError, FileNotFoundError, ValueError) as err:
-        print(f"erpo eval: {err.args[0]}", file=sys.stderr)
-        return 2
-    greedy = torch.nn.functional.one_hot(table.argmax(-1), model.n_actions).float()
-    optimal = value_iteration(model).optimal_return
-    result = {
-        "env": args.env_id if env_id.startswith("erpo-user/") else env_id,
-        "policy_path": str(args.policy),
-        "return": evaluate_policy(model, table),
-        "greedy_return": evaluate_policy(model, greedy),
-        "optimal_return": optimal,
-        "converged": is_converged(evaluate_policy(model, greedy), optimal),
-        "table_sha256": table_sha256(table),
-        "gamma": get_level(env_id).gamma,
-        "max_steps": get_level(env_id).max_steps,
-    }
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(f"{result['env']}: policy {result['policy_path']}: return {result['return']:.4f}, "
-              f"greedy {result['greedy_return']:.4f}, optimal V* {optimal:.4f} (exact, on the "
-              f"model; gamma {result['gamma']}, cap {result['max_steps']})")
     return 0
 
 
@@ -380,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the policy that was optimal before the change: base (value iteration on the "
         "family's level 0; the default, levels only), uniform, or a file of a [n_states, "
         "n_actions] table (.npy, or a torch.save'd tensor or dict with a 'policy' entry, such as "
-        "a run's policy.pt; no pickle is read)")
+        "a run's policy.pt), or an actor file of erpo export (tabulated); no pickle is read")
     train.add_argument(
         "--layout",
         help="a layout file of ENV_ID's family (the format of envs/<family>/L0.txt): adapt the "
@@ -474,7 +386,22 @@ def build_parser() -> argparse.ArgumentParser:
                           "'policy' entry, such as a run's policy.pt)")
     _add_user_env_options(evaluate)
     evaluate.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    evaluate.set_defaults(func=_eval)
+    evaluate.set_defaults(func=eval_command)
+
+    export = sub.add_parser(
+        "export", help="turn a policy table into a deep TorchRL actor (behaviour cloning)",
+        description="Fits an MLP actor (a ProbabilisticActor over the one-hot observation, the "
+        "actor of this project's PPO) to the greedy policy of a table, writes it as plain tensors "
+        "(no pickle), and evaluates it exactly; the file is also a --base-policy of erpo train.",
+    )
+    export.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
+    export.add_argument("--policy", required=True, help="the table file, e.g. a run's policy.pt")
+    export.add_argument("--to", choices=("torchrl",), default="torchrl",
+                        help="the kind of policy written (default torchrl)")
+    export.add_argument("--out", default="actor.pt", help="the actor file (default actor.pt)")
+    _add_user_env_options(export)
+    export.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    export.set_defaults(func=export_command)
 
     envs = sub.add_parser(
         "envs", help="list every family and level with its exact V*, base and random returns"

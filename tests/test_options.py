@@ -131,9 +131,9 @@ LAYERS = [
     {"collectors", "trainers", "baselines.hparams"},
     {"builders"},
     {"run", "baselines"},
-    {"sweep", "bench"},
+    {"sweep", "bench", "export"},
     {"hydra_configs"},
-    {"cli"},
+    {"cli", "policy_commands"},
 ]
 
 

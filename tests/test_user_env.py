@@ -267,3 +267,30 @@ def test_an_env_without_a_model_is_trained_and_estimated_by_monte_carlo(tmp_path
         gym.register("EndlessCorridor-v0", entry_point=_Corridor)  # no TimeLimit
     assert erpo_main(["train", "EndlessCorridor-v0", "--base-policy", str(uniform)]) == 2
     assert "has no model and no episode cap" in capsys.readouterr().err
+
+
+def test_export_writes_a_torchrl_actor_that_is_a_base_policy_again(tmp_path, capsys):
+    from erpo_torchrl.export import is_actor_file, load_actor
+    from erpo_torchrl.modules import policy_table
+
+    model = tabular_model("erpo/FrozenLake-L2-v0")
+    optimum = save_table(tmp_path / "optimum.pt", value_iteration(model).policy.float())
+    actor_path = tmp_path / "actor.pt"
+    assert erpo_main(["export", "erpo/FrozenLake-L2-v0", "--policy", str(optimum), "--out",
+                      str(actor_path), "--json"]) == 0
+    exported = json.loads(capsys.readouterr().out.strip())
+    assert exported["actor_return"] == pytest.approx(exported["optimal_return"], rel=0.01)
+    assert is_actor_file(actor_path) and not is_actor_file(optimum)
+    table = policy_table(load_actor(actor_path), n_states=100, n_actions=4)
+    assert evaluate_policy(model, table) == pytest.approx(exported["actor_return"])
+    # the actor as the base policy of a run: tabulated, so the base return is the actor's
+    assert erpo_main(["train", "erpo/FrozenLake-L2-v0", "--base-policy", str(actor_path),
+                      "--total-frames", "300", "--json", "--logger", "none",
+                      "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["base_return"] == pytest.approx(exported["actor_return"], rel=1e-5)
+    # an actor file of another version is refused, naming it
+    content = torch.load(actor_path, weights_only=True)
+    torch.save({**content, "version": 99}, tmp_path / "future.pt")
+    with pytest.raises(ValueError, match="future.pt is an actor file of version 99"):
+        load_actor(tmp_path / "future.pt")
