@@ -67,7 +67,7 @@ def _train(args: argparse.Namespace) -> int:
             checkpoint_path=args.checkpoint,
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
             collector_cls=_collector_classes()[args.collector],
-            pi_star=base_policy_source(args.base_policy),
+            pi_star=base_policy_source(args.base_policy, env_id),
             policy_path=Path(args.log_dir) / name / "policy.pt",
             curve_path=Path(args.log_dir) / name / "curve.png",
         )
@@ -292,7 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the policy that was optimal before the change: base (value iteration on the "
         "family's level 0; the default, levels only), uniform, or a file of a [n_states, "
         "n_actions] table (.npy, or a torch.save'd tensor or dict with a 'policy' entry, such as "
-        "a run's policy.pt), or an actor file of erpo export (tabulated); no pickle is read")
+        "a run's policy.pt), an actor file of erpo export, or a stable-baselines3 model .zip "
+        "(PPO, A2C, DQN with their MlpPolicy; tabulated); no pickle is read")
     train.add_argument(
         "--layout",
         help="a layout file of ENV_ID's family (the format of envs/<family>/L0.txt): adapt the "

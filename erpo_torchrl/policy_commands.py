@@ -11,14 +11,26 @@ from pathlib import Path
 __all__ = ["base_policy_source", "eval_command", "export_command", "resolve_env"]
 
 
-def base_policy_source(source: str):
-    """``--base-policy``: ``base``, ``uniform``, a table file, or an actor file of ``erpo
-    export`` (a deep actor: tabulated at every state)."""
+def base_policy_source(source: str, env_id: str):
+    """``--base-policy``: ``base``, ``uniform``, a table file, an actor file of ``erpo export``
+    or a stable-baselines3 model file (deep policies: tabulated over ``env_id``'s states)."""
     if source in ("base", "uniform") or not Path(source).is_file():
         return source  # make_base_policy names what is wrong
     from erpo_torchrl.export import is_actor_file, table_of_actor
+    from erpo_torchrl.modules.sb3_file import is_sb3_file, sb3_table
 
-    return table_of_actor(source) if is_actor_file(source) else source
+    if is_actor_file(source):
+        return table_of_actor(source)
+    if is_sb3_file(source):
+        import gymnasium as gym
+
+        env = gym.make(env_id)
+        try:
+            sizes = env.observation_space.n, env.action_space.n
+        finally:
+            env.close()
+        return sb3_table(source, n_states=int(sizes[0]), n_actions=int(sizes[1]))
+    return source
 
 
 def export_command(args: argparse.Namespace) -> int:

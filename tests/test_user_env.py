@@ -294,3 +294,48 @@ def test_export_writes_a_torchrl_actor_that_is_a_base_policy_again(tmp_path, cap
     torch.save({**content, "version": 99}, tmp_path / "future.pt")
     with pytest.raises(ValueError, match="future.pt is an actor file of version 99"):
         load_actor(tmp_path / "future.pt")
+
+
+def test_a_stable_baselines3_model_file_is_a_base_policy_read_without_pickle(tmp_path, capsys):
+    import base64
+    import zipfile
+
+    from stable_baselines3 import PPO
+
+    from erpo_torchrl.modules import policy_table
+    from erpo_torchrl.modules.sb3_file import sb3_table
+
+    env = ["FrozenLake-v1", "--env-kwarg", "is_slippery=false",
+           "--env-kwarg", "desc=" + json.dumps(CHANGED)]
+    sb3 = PPO("MlpPolicy", gym.make("FrozenLake-v1", is_slippery=False), seed=0, n_steps=64,
+              batch_size=32)
+    sb3.learn(128)
+    sb3.save(tmp_path / "ppo.zip")
+    expected = policy_table(sb3, n_states=16, n_actions=4)
+    torch.testing.assert_close(sb3_table(tmp_path / "ppo.zip", n_states=16, n_actions=4),
+                               expected)
+    assert erpo_main(["train", *env, "--base-policy", str(tmp_path / "ppo.zip"), "--total-frames",
+                      "300", "--json", "--logger", "none", "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    model = tabular_model(register_gym_env("FrozenLake-v1",
+                                           kwargs={"is_slippery": False, "desc": CHANGED}))
+    assert result["base_return"] == pytest.approx(evaluate_policy(model, expected), rel=1e-5)
+    # the pickled entries of the file are never unpickled: a planted one does not run
+    marker = tmp_path / "ran"
+    planted = tmp_path / "planted.zip"
+    with zipfile.ZipFile(tmp_path / "ppo.zip") as src, zipfile.ZipFile(planted, "w") as dst:
+        for name in src.namelist():
+            content = src.read(name)
+            if name == "data":
+                data = json.loads(content)
+                payload = base64.b64encode(pickle.dumps(_Planted(str(marker)))).decode()
+                data["policy_class"][":serialized:"] = payload
+                content = json.dumps(data).encode()
+            dst.writestr(name, content)
+    torch.testing.assert_close(sb3_table(planted, n_states=16, n_actions=4), expected)
+    assert not marker.exists()
+    with pytest.raises(ValueError, match=r"observation_space is Discrete\(16\), the env's Discrete\(9\)"):
+        sb3_table(tmp_path / "ppo.zip", n_states=9, n_actions=4)
+    (tmp_path / "garbage.zip").write_bytes(b"PK not a zip")
+    with pytest.raises(ValueError, match="garbage.zip is not a stable-baselines3 model file"):
+        sb3_table(tmp_path / "garbage.zip", n_states=16, n_actions=4)
