@@ -390,16 +390,18 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.set_defaults(func=eval_command)
 
     export = sub.add_parser(
-        "export", help="turn a policy table into a deep TorchRL actor (behaviour cloning)",
+        "export", help="turn a policy table into a deep policy: a TorchRL actor or an SB3 model",
         description="Fits an MLP actor (a ProbabilisticActor over the one-hot observation, the "
         "actor of this project's PPO) to the greedy policy of a table, writes it as plain tensors "
         "(no pickle), and evaluates it exactly; the file is also a --base-policy of erpo train.",
     )
     export.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
     export.add_argument("--policy", required=True, help="the table file, e.g. a run's policy.pt")
-    export.add_argument("--to", choices=("torchrl",), default="torchrl",
-                        help="the kind of policy written (default torchrl)")
-    export.add_argument("--out", default="actor.pt", help="the actor file (default actor.pt)")
+    export.add_argument("--to", choices=("torchrl", "sb3"), default="torchrl",
+                        help="torchrl: an MLP ProbabilisticActor (plain tensors); sb3: a "
+                        "stable-baselines3 PPO model (.zip) (default torchrl)")
+    export.add_argument("--out", help="the file written (default actor.pt, or model.zip with "
+                        "--to sb3)")
     _add_user_env_options(export)
     export.add_argument("--json", action="store_true", help="print the result as one JSON line")
     export.set_defaults(func=export_command)

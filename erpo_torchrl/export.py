@@ -1,4 +1,5 @@
-"""The adapted table as a deep policy again: a TorchRL actor fitted to it, saved without pickle.
+"""The adapted table as a deep policy again: a TorchRL actor fitted to it, saved without pickle,
+or a stable-baselines3 PPO model (:func:`export_sb3`).
 
 :func:`export_actor` distils a table into an MLP actor: a ``ProbabilisticActor`` over the
 one-hot observation, the actor of this project's PPO and A2C, which TorchRL's PPO can go on
@@ -24,7 +25,7 @@ from erpo_torchrl.baselines.common import actor_table, make_actor_critic
 from erpo_torchrl.baselines.ppo_bc import behaviour_clone
 from erpo_torchrl.tabular import greedy_policy
 
-__all__ = ["ACTOR_FORMAT", "export_actor", "is_actor_file", "load_actor"]
+__all__ = ["ACTOR_FORMAT", "export_actor", "export_sb3", "is_actor_file", "load_actor"]
 
 ACTOR_FORMAT = "erpo-torchrl-actor"
 _VERSION = 1
@@ -67,6 +68,41 @@ def export_actor(
         path,
     )
     return actor, loss
+
+
+def export_sb3(
+    table: torch.Tensor,
+    path: str | Path,
+    *,
+    env_id: str,
+    steps: int = 2_000,
+    learning_rate: float = 1e-2,
+    seed: int = 0,
+):
+    """Fits a stable-baselines3 PPO's ``MlpPolicy`` to the greedy policy of ``table`` on
+    ``env_id`` (a registered gymnasium id) and saves the model to ``path`` (a ``.zip`` that
+    stable-baselines3's ``PPO.load`` reads, and that ``--base-policy`` reads without pickle);
+    returns the model and the final cross-entropy of the fit."""
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3 import PPO
+
+    torch.manual_seed(seed)
+    model = PPO("MlpPolicy", gym.make(env_id), seed=seed, device="cpu")
+    target = greedy_policy(table.double()).float()
+    policy = model.policy
+    obs, _ = policy.obs_to_tensor(np.arange(target.shape[0]))
+    optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+    for _ in range(steps):
+        # the categorical's logits are its normalised log-probabilities
+        log_probs = policy.get_distribution(obs).distribution.logits
+        loss = -(target * log_probs).sum(-1).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    return model, float(loss.detach())
 
 
 def is_actor_file(path: str | Path) -> bool:

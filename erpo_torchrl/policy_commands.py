@@ -34,24 +34,32 @@ def base_policy_source(source: str, env_id: str):
 
 
 def export_command(args: argparse.Namespace) -> int:
-    from erpo_torchrl.export import export_actor
+    from erpo_torchrl.export import export_actor, export_sb3
     from erpo_torchrl.modules import policy_table
+    from erpo_torchrl.modules.sb3_file import sb3_table
     from erpo_torchrl.tabular import evaluate_policy, greedy_policy, value_iteration
 
     found = _env_and_table(args, "export")
     if found is None:
         return 2
     env_id, model, table = found
-    actor, loss = export_actor(table, args.out, env_id=env_id)
-    distilled = policy_table(actor, n_states=model.n_states, n_actions=model.n_actions)
+    sizes = {"n_states": model.n_states, "n_actions": model.n_actions}
+    out = args.out or ("actor.pt" if args.to == "torchrl" else "model.zip")
+    if args.to == "torchrl":
+        actor, loss = export_actor(table, out, env_id=env_id)
+        distilled = policy_table(actor, **sizes)
+    else:  # read back as --base-policy reads it: no pickle
+        _, loss = export_sb3(table, out, env_id=env_id)
+        distilled = sb3_table(out, **sizes)
     result = {
-        "env": args.env_id, "to": args.to, "actor_path": str(args.out), "cross_entropy": loss,
+        "env": args.env_id, "to": args.to, "actor_path": str(out), "cross_entropy": loss,
         "actor_return": evaluate_policy(model, distilled),
         "table_greedy_return": evaluate_policy(model, greedy_policy(table.double())),
         "optimal_return": value_iteration(model).optimal_return,
     }
+    kind = "TorchRL MLP actor" if args.to == "torchrl" else "stable-baselines3 PPO model"
     return _emit(result, as_json=args.json, text=(
-        f"{args.out}: a TorchRL MLP actor fitted to {args.policy}'s greedy policy: exact return "
+        f"{out}: a {kind} fitted to {args.policy}'s greedy policy: exact return "
         f"{result['actor_return']:.4f} (the table's greedy policy "
         f"{result['table_greedy_return']:.4f}, V* {result['optimal_return']:.4f})"))
 

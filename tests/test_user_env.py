@@ -339,3 +339,22 @@ def test_a_stable_baselines3_model_file_is_a_base_policy_read_without_pickle(tmp
     (tmp_path / "garbage.zip").write_bytes(b"PK not a zip")
     with pytest.raises(ValueError, match="garbage.zip is not a stable-baselines3 model file"):
         sb3_table(tmp_path / "garbage.zip", n_states=16, n_actions=4)
+
+
+def test_export_to_stable_baselines3_gives_a_model_that_reads_back_and_loads(tmp_path, capsys):
+    from stable_baselines3 import PPO
+
+    model = tabular_model("erpo/FrozenLake-L2-v0")
+    optimum = save_table(tmp_path / "optimum.pt", value_iteration(model).policy.float())
+    out = tmp_path / "model.zip"
+    assert erpo_main(["export", "erpo/FrozenLake-L2-v0", "--policy", str(optimum), "--to", "sb3",
+                      "--out", str(out), "--json"]) == 0
+    exported = json.loads(capsys.readouterr().out.strip())
+    assert exported["actor_return"] == pytest.approx(exported["optimal_return"], rel=0.01)
+    loaded = PPO.load(out)  # stable-baselines3's own reader takes it too (a file of ours)
+    assert int(loaded.predict(0, deterministic=True)[0]) == model_action(model, 0)
+
+
+def model_action(model, state):
+    """The optimal action at ``state`` of a model (value iteration's greedy policy)."""
+    return int(value_iteration(model).policy[state].argmax())
