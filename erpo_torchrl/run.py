@@ -31,7 +31,7 @@ from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, save_table, table_sha256
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
-from erpo_torchrl.trainers.evaluation import monte_carlo_return
+from erpo_torchrl.trainers.evaluation import EpisodeEndWatch, monte_carlo_return
 from erpo_torchrl.trainers.curves import draw_learning_curve
 
 __all__ = [
@@ -159,6 +159,15 @@ class ERPORun:
 
 
 MONTE_CARLO_EPISODES = 1_000
+# steps of every env copy without an episode end after which a run on an env with no cap stops
+_UNCAPPED_LIMIT = 10_000
+
+
+def _episode_cap(env_id: str) -> int | None:
+    """The ``TimeLimit`` of a gymnasium id, ``None`` if it has none."""
+    import gymnasium as gym
+
+    return gym.spec(env_id).max_episode_steps
 
 
 def _monte_carlo_fields(env_id: str, policy: TabularPolicy, pi_star: torch.Tensor,
@@ -167,8 +176,7 @@ def _monte_carlo_fields(env_id: str, policy: TabularPolicy, pi_star: torch.Tenso
     :data:`MONTE_CARLO_EPISODES` episodes each (with their standard errors)."""
     import gymnasium as gym
 
-    spec = gym.spec(env_id)
-    cap = spec.max_episode_steps or 10_000
+    cap = _episode_cap(env_id) or _UNCAPPED_LIMIT
     estimate = partial(monte_carlo_return, lambda: gym.make(env_id), episodes=MONTE_CARLO_EPISODES,
                        gamma=gamma, seed=seed, max_steps=cap)
     final, final_err = estimate(policy.training_policy())
@@ -298,6 +306,9 @@ def build_run(
         progress_bar=progress_bar,
         **(trainer_kwargs or {}),
     )
+    if model is None and _episode_cap(env.env_id) is None:
+        # no model and no cap: stop with an error if the episodes never end
+        EpisodeEndWatch(limit=_UNCAPPED_LIMIT).register(trainer)
     return ERPORun(
         env_id=env.env_id,
         backend=env.backend,

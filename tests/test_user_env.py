@@ -358,3 +358,33 @@ def test_export_to_stable_baselines3_gives_a_model_that_reads_back_and_loads(tmp
 def model_action(model, state):
     """The optimal action at ``state`` of a model (value iteration's greedy policy)."""
     return int(value_iteration(model).policy[state].argmax())
+
+
+class _Loop(gym.Env):
+    """A discrete env whose episodes never end: two states, no terminal one."""
+
+    observation_space = gym.spaces.Discrete(2)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, **make_kwargs):
+        super().__init__()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return 0, {}
+
+    def step(self, action):
+        return int(action), 0.0, False, False, {}
+
+
+def test_a_run_whose_episodes_never_end_stops_with_the_reason():
+    from erpo_torchrl.builders import EnvMaker
+    from erpo_torchrl.options import ERPOConfig
+    from erpo_torchrl.run import build_run
+
+    if "Loop-v0" not in gym.registry:
+        gym.register("Loop-v0", entry_point=_Loop)  # no TimeLimit, no model
+    run = build_run(EnvMaker("Loop-v0", backend="gym", num_envs=2), pi_star="uniform",
+                    config=ERPOConfig(total_frames=30_000, num_envs=2, frames_per_batch=1_000))
+    with pytest.raises(RuntimeError, match=r"no episode ended in 10000 steps of any env copy"):
+        run.train()

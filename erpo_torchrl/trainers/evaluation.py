@@ -9,7 +9,7 @@ from torchrl.trainers import TrainerHookBase
 
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, greedy_policy, value_iteration
 
-__all__ = ["ExactEvaluation", "is_converged", "monte_carlo_return"]
+__all__ = ["EpisodeEndWatch", "ExactEvaluation", "is_converged", "monte_carlo_return"]
 
 
 def is_converged(value: float, optimal: float, rel_tol: float = 0.01) -> bool:
@@ -173,3 +173,42 @@ def monte_carlo_return(
         env.close()
     stderr = float(returns.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else float("nan")
     return float(returns.mean()), stderr
+
+
+class EpisodeEndWatch(TrainerHookBase):
+    """Ends a run whose episodes do not end: an error once every env copy has gone ``limit``
+    steps without a done flag (an env with no episode cap, whose episodes never finish, gives
+    the paper's rule nothing to learn from and the exact evaluation nothing to judge).
+
+    Registered at the trainer's ``batch_process`` stage; it reads ``("next", "done")`` of the
+    collector's ``[num_envs, T]`` batches.
+    """
+
+    def __init__(self, *, limit: int) -> None:
+        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+            raise ValueError(f"limit must be a positive integer, got {limit!r}.")
+        self.limit = limit
+        self.steps_without_end = 0
+
+    def __call__(self, batch):
+        done = batch.get(("next", "done"))
+        done = done.reshape(*done.shape[: batch.batch_dims], -1).any(-1)
+        steps = done.shape[-1] if done.dim() > 1 else done.numel()
+        self.steps_without_end = 0 if bool(done.any()) else self.steps_without_end + steps
+        if self.steps_without_end >= self.limit:
+            raise RuntimeError(
+                f"no episode ended in {self.steps_without_end} steps of any env copy: the env has "
+                "no episode cap (no TimeLimit), so its episodes may never end; give it one "
+                "(register it with max_episode_steps)."
+            )
+        return batch
+
+    def register(self, trainer, name: str = "episode_end_watch") -> None:
+        trainer.register_op("batch_process", self)
+        trainer.register_module(name, self)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"steps_without_end": self.steps_without_end}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.steps_without_end = int(state_dict["steps_without_end"])
