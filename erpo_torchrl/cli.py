@@ -464,8 +464,10 @@ def _default_text(option: Option) -> str:
                                            for f, v in FAMILY_DEFAULTS.items()})
     if option.name in _SHARED:
         per_algo: dict[str, list[str]] = {}
+        # each file read once: several baselines share one
+        files = {name: hparam_file(name) for name in {b.hparams for b in REGISTRY.values()}}
         for baseline in REGISTRY.values():
-            content = hparam_file(baseline.hparams)
+            content = files[baseline.hparams]
             families = {f: v.get(option.name, content["defaults"][option.name])
                         for f, v in (content.get("families") or {}).items()}
             value = _with_families(content["defaults"][option.name], families)

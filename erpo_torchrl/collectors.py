@@ -3,9 +3,10 @@
 TorchRL's :class:`~torchrl.collectors.Collector` runs every step as a call of the policy and a
 call of the env on TensorDicts, then stacks the TensorDicts of a batch's steps. On a
 :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` of 30 copies, that costs several times the
-transition itself, which is a dozen small tensor ops (``docs/performance.md`` measures both). :class:`TabularCollector` is that
-``Collector`` with one method replaced: its rollout draws the policy's actions and steps the env
-on plain tensors, and writes each entry of the batch with one stack.
+transition itself, which is a dozen small tensor ops (``docs/performance.md`` measures both).
+:class:`TabularCollector` is that ``Collector`` with one method replaced: its rollout draws the
+policy's actions and steps the env on plain tensors, and writes each entry of the batch with one
+stack.
 """
 
 from __future__ import annotations

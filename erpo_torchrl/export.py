@@ -107,11 +107,7 @@ def export_sb3(
 
 def is_actor_file(path: str | Path) -> bool:
     """Whether ``path`` is an actor file of :func:`export_actor` (read without pickle)."""
-    try:
-        content = torch.load(path, weights_only=True, map_location="cpu")
-    except Exception:  # not a torch file, or one that needs pickle: not ours
-        return False
-    return isinstance(content, dict) and content.get("format") == ACTOR_FORMAT
+    return _actor_content(path) is not None
 
 
 def load_actor(path: str | Path) -> torch.nn.Module:
@@ -120,15 +116,39 @@ def load_actor(path: str | Path) -> torch.nn.Module:
     Raises:
         ValueError: a file that is not an actor file of this format and version, named.
     """
+    content = _actor_content(path)
+    if content is None:
+        raise ValueError(f"{path} is not an actor file of format {ACTOR_FORMAT!r}.")
+    return _loaded(content)
+
+
+def table_of_actor(path: str | Path) -> torch.Tensor | None:
+    """The ``[n_states, n_actions]`` table of an actor file's actor; ``None`` for a file that
+    is not an actor file (one read of the file either way)."""
+    content = _actor_content(path)
+    return None if content is None else actor_table(_loaded(content), content["n_states"])
+
+
+def _actor_content(path: str | Path) -> dict | None:
+    """The content of an actor file, ``None`` for any other file (nothing of it run).
+
+    Raises:
+        ValueError: an actor file of another version.
+    """
     try:
         content = torch.load(path, weights_only=True, map_location="cpu")
-    except Exception as err:
-        raise ValueError(f"{path} is not an actor file ({type(err).__name__}).") from None
+    except Exception:  # not a torch file, or one that needs pickle: not ours
+        return None
     if not isinstance(content, dict) or content.get("format") != ACTOR_FORMAT:
-        raise ValueError(f"{path} is not an actor file of format {ACTOR_FORMAT!r}.")
+        return None
     if content.get("version") != _VERSION:
         raise ValueError(f"{path} is an actor file of version {content.get('version')!r}; this "
                          f"version of erpo-torchrl reads version {_VERSION}.")
+    return content
+
+
+def _loaded(content: dict) -> torch.nn.Module:
+    """The actor of an actor file's content, its weights loaded."""
     actor = _actor(content["n_states"], content["n_actions"], hidden=content["hidden"])
     actor.load_state_dict(content["state_dict"])
     return actor
@@ -145,9 +165,3 @@ class _Specs:
 def _actor(n_states: int, n_actions: int, *, hidden: list[int]) -> torch.nn.Module:
     """The MLP actor of this project's PPO over ``n_states`` one-hot states."""
     return make_actor_critic(_Specs(n_states, n_actions), hidden=hidden)[0]
-
-
-def table_of_actor(path: str | Path) -> torch.Tensor:
-    """The ``[n_states, n_actions]`` table of an actor file's actor."""
-    content = torch.load(path, weights_only=True, map_location="cpu")
-    return actor_table(load_actor(path), content["n_states"])

@@ -226,10 +226,15 @@ _TYPES = {"int": int, "float": float, "bool": bool, "str": str}
 
 def check_option(name: str, value: Any) -> None:
     """Checks ``value`` for the option ``name`` (see :meth:`Option.check`)."""
-    by_name = {o.name: o for o in options()}
+    by_name = _options_by_name()
     if name not in by_name:
         raise TypeError(f"unknown ERPO option {name!r}; the options: {list(by_name)}.")
     by_name[name].check(value)
+
+
+@functools.cache
+def _options_by_name() -> dict[str, Option]:
+    return {o.name: o for o in options()}
 
 
 # Per family: the paper's appendix values (episodes per batch, w, epsilon, alpha, nu), except

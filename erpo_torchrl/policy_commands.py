@@ -16,11 +16,12 @@ def base_policy_source(source: str, env_id: str):
     or a stable-baselines3 model file (deep policies: tabulated over ``env_id``'s states)."""
     if source in ("base", "uniform") or not Path(source).is_file():
         return source  # make_base_policy names what is wrong
-    from erpo_torchrl.export import is_actor_file, table_of_actor
+    from erpo_torchrl.export import table_of_actor
     from erpo_torchrl.modules.sb3_file import is_sb3_file, sb3_table
 
-    if is_actor_file(source):
-        return table_of_actor(source)
+    actor = table_of_actor(source)
+    if actor is not None:
+        return actor
     if is_sb3_file(source):
         import gymnasium as gym
 
@@ -131,15 +132,15 @@ def eval_command(args: argparse.Namespace) -> int:
     if found is None:
         return 2
     env_id, model, table = found
-    greedy = greedy_policy(table.double())
+    greedy_return = evaluate_policy(model, greedy_policy(table.double()))
     optimal = value_iteration(model).optimal_return
     result = {
         "env": args.env_id if env_id.startswith("erpo-user/") else env_id,
         "policy_path": str(args.policy),
         "return": evaluate_policy(model, table),
-        "greedy_return": evaluate_policy(model, greedy),
+        "greedy_return": greedy_return,
         "optimal_return": optimal,
-        "converged": is_converged(evaluate_policy(model, greedy), optimal),
+        "converged": is_converged(greedy_return, optimal),
         "table_sha256": table_sha256(table),
         "gamma": get_level(env_id).gamma,
         "max_steps": get_level(env_id).max_steps,
