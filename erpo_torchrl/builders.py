@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
+import gymnasium as gym
 import torch
 from torchrl.collectors import (
     AsyncCollector,
@@ -23,7 +24,15 @@ from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 
 from erpo_torchrl.collectors import TabularCollector
-from erpo_torchrl.envs import base_policy, get_level, level_ids, register_gym_env, register_layout
+from erpo_torchrl.envs import (
+    base_policy,
+    get_level,
+    level_ids,
+    register_gym_env,
+    register_gym_variant,
+    register_layout,
+    variant_source,
+)
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.tabular import load_table
@@ -87,7 +96,8 @@ class EnvMaker:
         family_id (str, optional): a level of the family, to register ``base_layout`` against.
         gym_source (tuple, optional): for a user's gymnasium env registered with
             :func:`~erpo_torchrl.envs.register_gym_env`, ``(gymnasium id, kwargs items,
-            max_steps, gamma)``, to register it again where it is missing.
+            max_steps, gamma)``, to register it again where it is missing; ``gamma`` is
+            ``None`` for an env with no model (:func:`~erpo_torchrl.envs.register_gym_variant`).
         categorical_encoding (bool): states and actions as scalar indices rather than one-hot
             vectors. Default: ``True``: ERPO reads indices, and a one-hot step costs more.
 
@@ -121,6 +131,17 @@ class EnvMaker:
             )
 
     @classmethod
+    def for_env(cls, env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvMaker:
+        """The maker of a registered level's env (:meth:`for_level`), else of a gymnasium id
+        on ``GymEnv``, remembering how it was registered if it is one of
+        :func:`~erpo_torchrl.envs.register_gym_variant`."""
+        if env_id in level_ids():
+            return cls.for_level(env_id, backend=backend, num_envs=num_envs)
+        source = variant_source(env_id)
+        return cls(env_id, backend=backend, num_envs=num_envs,
+                   gym_source=None if source is None else (*source, None))
+
+    @classmethod
     def for_level(cls, env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvMaker:
         """The maker of a registered level's env, remembering its layout file if it has one.
 
@@ -150,7 +171,11 @@ class EnvMaker:
             return
         if self.gym_source is not None:
             gym_id, kwargs, max_steps, gamma = self.gym_source
-            register_gym_env(gym_id, kwargs=dict(kwargs), max_steps=max_steps, gamma=gamma)
+            if gamma is None:  # an env with no model, under an id of register_gym_variant
+                if self.env_id not in gym.registry:
+                    register_gym_variant(gym_id, kwargs=dict(kwargs), max_steps=max_steps)
+            else:
+                register_gym_env(gym_id, kwargs=dict(kwargs), max_steps=max_steps, gamma=gamma)
             return
         if self.layout is None:
             return

@@ -17,6 +17,7 @@ from erpo_torchrl.policy_commands import (
     base_policy_source,
     eval_command,
     export_command,
+    solve_command,
     resolve_env,
 )
 
@@ -70,6 +71,7 @@ def _train(args: argparse.Namespace) -> int:
             pi_star=base_policy_source(args.base_policy, env_id),
             policy_path=Path(args.log_dir) / name / "policy.pt",
             curve_path=Path(args.log_dir) / name / "curve.png",
+            gamma=None if spec is not None else args.gamma,  # a level has its own
         )
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
@@ -376,12 +378,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threads_option(sweep)
     sweep.set_defaults(func=_sweep)
 
-    evaluate = sub.add_parser(
-        "eval", help="evaluate a policy table exactly on an env's model",
-        description="Evaluates a policy table (a run's policy.pt, or any table file) exactly on "
-        "ENV_ID's tabular model: its return, its greedy policy's return, and V*.",
+    solve = sub.add_parser(
+        "solve", help="write the optimal policy of an env's model: a base policy for erpo train",
+        description="Runs value iteration on ENV_ID's tabular model and writes its optimal "
+        "policy as a table (.npy, else torch.save'd plain tensors): the policy that was optimal "
+        "before a change, for erpo train --base-policy.",
     )
-    evaluate.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
+    solve.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
+    solve.add_argument("--out", required=True, help="the table file written (.npy or .pt)")
+    _add_user_env_options(solve)
+    solve.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    solve.set_defaults(func=solve_command)
+
+    evaluate = sub.add_parser(
+        "eval", help="evaluate a policy table: exactly on an env's model, else by Monte Carlo",
+        description="Evaluates a policy table (a run's policy.pt, or any table file) exactly on "
+        "ENV_ID's tabular model: its return, its greedy policy's return, and V*. An env with no "
+        "model is evaluated by Monte Carlo (1,000 episodes, with standard errors; no V*).",
+    )
+    evaluate.add_argument("env_id", help="a level or any gymnasium id, as erpo train's")
     evaluate.add_argument("--policy", required=True,
                           help="the table file (.npy, or a torch.save'd tensor or dict with a "
                           "'policy' entry, such as a run's policy.pt)")
@@ -395,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
         "actor of this project's PPO) to the greedy policy of a table, writes it as plain tensors "
         "(no pickle), and evaluates it exactly; the file is also a --base-policy of erpo train.",
     )
-    export.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
+    export.add_argument("env_id", help="a level or any gymnasium id, as erpo train's")
     export.add_argument("--policy", required=True, help="the table file, e.g. a run's policy.pt")
     export.add_argument("--to", choices=("torchrl", "sb3"), default="torchrl",
                         help="torchrl: an MLP ProbabilisticActor (plain tensors); sb3: a "

@@ -1,4 +1,4 @@
-"""The policy commands of ``erpo``: ``erpo eval`` and ``erpo export``, and the arguments of a
+"""The policy commands of ``erpo``: ``erpo solve``, ``erpo eval`` and ``erpo export``, and the arguments of a
 user's env and base policy that they share with ``erpo train``."""
 
 from __future__ import annotations
@@ -8,29 +8,27 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["base_policy_source", "eval_command", "export_command", "resolve_env"]
+__all__ = ["base_policy_source", "eval_command", "export_command", "resolve_env",
+           "solve_command"]
 
 
 def base_policy_source(source: str, env_id: str):
-    """``--base-policy``: ``base``, ``uniform``, a table file, an actor file of ``erpo export``
-    or a stable-baselines3 model file (deep policies: tabulated over ``env_id``'s states)."""
+    """``--base-policy``: ``base``, ``uniform``, a table file, an actor file of ``erpo export``,
+    a TorchRL policy file (:mod:`~erpo_torchrl.modules.torchrl_file`) or a stable-baselines3
+    model file (deep policies: tabulated over ``env_id``'s states)."""
     if source in ("base", "uniform") or not Path(source).is_file():
         return source  # make_base_policy names what is wrong
     from erpo_torchrl.export import table_of_actor
     from erpo_torchrl.modules.sb3_file import is_sb3_file, sb3_table
+    from erpo_torchrl.modules.torchrl_file import is_torchrl_policy_file, torchrl_policy_table
 
     actor = table_of_actor(source)
     if actor is not None:
         return actor
+    if is_torchrl_policy_file(source):
+        return torchrl_policy_table(source, **_sizes(env_id))
     if is_sb3_file(source):
-        import gymnasium as gym
-
-        env = gym.make(env_id)
-        try:
-            sizes = env.observation_space.n, env.action_space.n
-        finally:
-            env.close()
-        return sb3_table(source, n_states=int(sizes[0]), n_actions=int(sizes[1]))
+        return sb3_table(source, **_sizes(env_id))
     return source
 
 
@@ -38,13 +36,12 @@ def export_command(args: argparse.Namespace) -> int:
     from erpo_torchrl.export import export_actor, export_sb3
     from erpo_torchrl.modules import policy_table
     from erpo_torchrl.modules.sb3_file import sb3_table
-    from erpo_torchrl.tabular import evaluate_policy, greedy_policy, value_iteration
+    from erpo_torchrl.tabular import greedy_policy
 
     found = _env_and_table(args, "export")
     if found is None:
         return 2
-    env_id, model, table = found
-    sizes = {"n_states": model.n_states, "n_actions": model.n_actions}
+    env_id, sizes, table = found
     out = args.out or ("actor.pt" if args.to == "torchrl" else "model.zip")
     if args.to == "torchrl":
         actor, loss = export_actor(table, out, env_id=env_id)
@@ -52,27 +49,28 @@ def export_command(args: argparse.Namespace) -> int:
     else:  # read back as --base-policy reads it: no pickle
         _, loss = export_sb3(table, out, env_id=env_id)
         distilled = sb3_table(out, **sizes)
-    result = {
-        "env": args.env_id, "to": args.to, "actor_path": str(out), "cross_entropy": loss,
-        "actor_return": evaluate_policy(model, distilled),
-        "table_greedy_return": evaluate_policy(model, greedy_policy(table.double())),
-        "optimal_return": value_iteration(model).optimal_return,
-    }
+    returns = _returns(env_id, {"actor": distilled, "table_greedy": greedy_policy(table.double())},
+                       gamma=args.gamma)
+    result = {"env": args.env_id, "to": args.to, "actor_path": str(out), "cross_entropy": loss,
+              **returns}
     kind = "TorchRL MLP actor" if args.to == "torchrl" else "stable-baselines3 PPO model"
     return _emit(result, as_json=args.json, text=(
-        f"{out}: a {kind} fitted to {args.policy}'s greedy policy: exact return "
+        f"{out}: a {kind} fitted to {args.policy}'s greedy policy: {_how(result)} return "
         f"{result['actor_return']:.4f} (the table's greedy policy "
-        f"{result['table_greedy_return']:.4f}, V* {result['optimal_return']:.4f})"))
+        f"{result['table_greedy_return']:.4f}, V* {_number(result['optimal_return'])})"))
 
 
 def resolve_env(args: argparse.Namespace) -> str:
-    """The level id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file
-    of its family), else any gymnasium id with a model, registered with its make kwargs."""
+    """The id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file of its
+    family), else any gymnasium id with a model, registered as a level with its make kwargs,
+    else a gymnasium id with no model (with make kwargs or ``--max-steps``: registered under a
+    new id that makes it with them)."""
     from erpo_torchrl.envs import (
         NoModelError,
         get_level,
         level_ids,
         register_gym_env,
+        register_gym_variant,
         register_layout,
     )
 
@@ -94,21 +92,17 @@ def resolve_env(args: argparse.Namespace) -> str:
         return register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
                                 gamma=0.99 if args.gamma is None else args.gamma)
     except NoModelError:
-        given = [f"--{n}" for n, v in (("env-kwarg", kwargs), ("max-steps", args.max_steps),
-                                       ("gamma", args.gamma)) if v]
-        if given or getattr(args, "policy", None) is not None:  # erpo eval needs a model
-            raise ValueError(f"{args.env_id!r} exposes no model: "
-                             + (f"{', '.join(given)} need one; " if given else "")
-                             + "it can only be trained as gymnasium makes it (erpo train, "
-                             "evaluated by Monte Carlo).") from None
-        import gymnasium as gym
+        pass
+    # no model: trained on GymEnv, evaluated by Monte Carlo
+    env_id = register_gym_variant(args.env_id, kwargs=kwargs, max_steps=args.max_steps)
+    import gymnasium as gym
 
-        if gym.spec(args.env_id).max_episode_steps is None:
-            raise ValueError(
-                f"{args.env_id!r} has no model and no episode cap (no TimeLimit): an episode "
-                "that never ends never counts; register it with max_episode_steps."
-            ) from None
-        return args.env_id  # no model: trained on GymEnv, evaluated by Monte Carlo
+    if gym.spec(env_id).max_episode_steps is None:
+        raise ValueError(
+            f"{args.env_id!r} has no model and no episode cap (no TimeLimit): give it one with "
+            "--max-steps N, or an episode that never ends never counts."
+        )
+    return env_id
 
 
 def _env_kwarg(text: str) -> tuple[str, object]:
@@ -124,46 +118,135 @@ def _env_kwarg(text: str) -> tuple[str, object]:
 
 
 def eval_command(args: argparse.Namespace) -> int:
-    from erpo_torchrl.envs import get_level
-    from erpo_torchrl.tabular import evaluate_policy, greedy_policy, table_sha256, value_iteration
-    from erpo_torchrl.trainers import is_converged
+    from erpo_torchrl.tabular import greedy_policy, table_sha256
 
     found = _env_and_table(args, "eval")
     if found is None:
         return 2
-    env_id, model, table = found
-    greedy_return = evaluate_policy(model, greedy_policy(table.double()))
-    optimal = value_iteration(model).optimal_return
+    env_id, _, table = found
     result = {
         "env": args.env_id if env_id.startswith("erpo-user/") else env_id,
         "policy_path": str(args.policy),
-        "return": evaluate_policy(model, table),
-        "greedy_return": greedy_return,
-        "optimal_return": optimal,
-        "converged": is_converged(greedy_return, optimal),
+        **_returns(env_id, {"": table, "greedy": greedy_policy(table.double())},
+                   gamma=args.gamma),
         "table_sha256": table_sha256(table),
-        "gamma": get_level(env_id).gamma,
-        "max_steps": get_level(env_id).max_steps,
     }
     return _emit(result, as_json=args.json, text=(
         f"{result['env']}: policy {result['policy_path']}: return {result['return']:.4f}, greedy "
-        f"{result['greedy_return']:.4f}, optimal V* {optimal:.4f} (exact, on the model; gamma "
-        f"{result['gamma']}, cap {result['max_steps']})"))
+        f"{result['greedy_return']:.4f}, optimal V* {_number(result['optimal_return'])} "
+        f"({_how(result)}; gamma {result['gamma']}, cap {result['max_steps']})"))
+
+
+def solve_command(args: argparse.Namespace) -> int:
+    from erpo_torchrl.envs import get_level, level_ids, tabular_model
+    from erpo_torchrl.tabular import save_table, table_sha256, value_iteration
+
+    try:
+        env_id = resolve_env(args)
+        if env_id not in level_ids():
+            raise ValueError(f"{args.env_id!r} exposes no model, so it has no value iteration: "
+                             "its base policy must come from elsewhere (a table, a TorchRL "
+                             "policy file or a stable-baselines3 model).")
+    except (KeyError, FileNotFoundError, ValueError) as err:
+        print(f"erpo solve: {err.args[0]}", file=sys.stderr)
+        return 2
+    solution = value_iteration(tabular_model(env_id))
+    table = solution.policy.float()
+    out = Path(args.out)
+    if out.suffix == ".npy":
+        import numpy as np
+
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.save(out, table.numpy())
+    else:
+        save_table(out, table)
+    spec = get_level(env_id)
+    result = {"env": args.env_id if env_id.startswith("erpo-user/") else env_id,
+              "policy_path": str(out), "optimal_return": solution.optimal_return,
+              "table_sha256": table_sha256(table), "gamma": spec.gamma,
+              "max_steps": spec.max_steps}
+    return _emit(result, as_json=args.json, text=(
+        f"{out}: the optimal policy of {result['env']} (value iteration on its model), V* "
+        f"{solution.optimal_return:.4f} (gamma {spec.gamma}, cap {spec.max_steps})"))
+
+
+def _returns(env_id: str, tables: dict, *, gamma: float | None) -> dict:
+    """The returns of ``tables`` (``{name: table}``, written ``<name>_return``, or ``return``
+    for the name ``""``), ``optimal_return``, ``converged`` (of ``"greedy"``), ``gamma``,
+    ``max_steps`` and ``evaluation``: exact on the level's model, else estimated by Monte Carlo
+    (``null`` V* and ``converged``, a standard error beside each return)."""
+    from erpo_torchrl.envs import get_level, tabular_model
+    from erpo_torchrl.tabular import evaluate_policy, value_iteration
+    from erpo_torchrl.trainers import is_converged
+
+    names = {name: f"{name}_return" if name else "return" for name in tables}
+    if env_id in _level_ids():
+        model, spec = tabular_model(env_id), get_level(env_id)
+        optimal = value_iteration(model).optimal_return
+        result = {names[n]: evaluate_policy(model, t) for n, t in tables.items()}
+        result.update(optimal_return=optimal, evaluation="exact", gamma=spec.gamma,
+                      max_steps=spec.max_steps)
+        if "greedy" in tables:
+            result["converged"] = is_converged(result["greedy_return"], optimal)
+        return result
+    import gymnasium as gym
+
+    from erpo_torchrl.run import MONTE_CARLO_EPISODES
+    from erpo_torchrl.trainers.evaluation import monte_carlo_return
+
+    gamma = 0.99 if gamma is None else gamma
+    cap = gym.spec(env_id).max_episode_steps
+    result = {}
+    for name, table in tables.items():
+        mean, stderr = monte_carlo_return(lambda: gym.make(env_id), table,
+                                          episodes=MONTE_CARLO_EPISODES, gamma=gamma,
+                                          max_steps=cap or 10_000)
+        result[names[name]], result[f"{names[name]}_stderr"] = mean, stderr
+    result.update(optimal_return=None, evaluation="monte-carlo", mc_episodes=MONTE_CARLO_EPISODES,
+                  gamma=gamma, max_steps=cap)
+    if "greedy" in tables:
+        result["converged"] = None
+    return result
+
+
+def _how(result: dict) -> str:
+    return ("exact, on the model" if result["evaluation"] == "exact"
+            else f"Monte Carlo, {result['mc_episodes']} episodes")
+
+
+def _number(value: float | None) -> str:
+    return "unknown (no model)" if value is None else f"{value:.4f}"
+
+
+def _level_ids() -> list[str]:
+    from erpo_torchrl.envs import level_ids
+
+    return level_ids()
 
 
 def _env_and_table(args: argparse.Namespace, command: str):
-    """``(level id, its model, the --policy table)``, or ``None`` once the reason is printed."""
-    from erpo_torchrl.envs import tabular_model
+    """``(env id, its sizes, the --policy table)``, or ``None`` once the reason is printed."""
     from erpo_torchrl.tabular import load_table
 
     try:
         env_id = resolve_env(args)
-        model = tabular_model(env_id)
-        table = load_table(args.policy, n_states=model.n_states, n_actions=model.n_actions)
+        sizes = _sizes(env_id)
+        table = load_table(args.policy, **sizes)
     except (KeyError, FileNotFoundError, ValueError) as err:
         print(f"erpo {command}: {err.args[0]}", file=sys.stderr)
         return None
-    return env_id, model, table
+    return env_id, sizes, table
+
+
+def _sizes(env_id: str) -> dict:
+    """``n_states`` and ``n_actions`` of a gymnasium id's ``Discrete`` spaces."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    try:
+        return {"n_states": int(env.observation_space.n), "n_actions": int(env.action_space.n)}
+    finally:
+        env.close()
 
 
 def _emit(result: dict, *, as_json: bool, text: str) -> int:

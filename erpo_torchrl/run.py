@@ -103,6 +103,7 @@ class ERPORun:
     collector: BaseCollector
     evaluation: ExactEvaluation | None
     trainer: ERPOTrainer
+    episode_watch: EpisodeEndWatch | None = None
 
     def _monte_carlo(self) -> dict:
         """The returns of the result on an env with no model: Monte-Carlo estimates."""
@@ -116,7 +117,13 @@ class ERPORun:
         return self.result(wall_s=time.perf_counter() - start)
 
     def result(self, *, wall_s: float) -> dict:
-        """The result of :func:`adapt` (see there) for the run's state now."""
+        """The result of :func:`adapt` (see there) for the run's state now.
+
+        Raises:
+            NoEpisodeEndedError: no episode ended in the run (a ``ValueError``).
+        """
+        if self.episode_watch is not None:
+            self.episode_watch.check()
         trainer, loss, evaluation = self.trainer, self.loss, self.evaluation
         if evaluation is not None:
             final = evaluation.evaluate(trainer.collected_frames)
@@ -151,7 +158,8 @@ class ERPORun:
             "updates": int(loss.updates),
             "stopped_by": _stopped_by(trainer, loss),
             "gamma": self.spec.gamma if self.spec is not None else loss.gamma,
-            "max_steps": self.spec.max_steps if self.spec is not None else None,
+            "max_steps": self.spec.max_steps if self.spec is not None else _episode_cap(
+                self.env_id),
             "backend": self.backend,
             "config": vars(self.config),
             "policy": self.policy,
@@ -306,9 +314,10 @@ def build_run(
         progress_bar=progress_bar,
         **(trainer_kwargs or {}),
     )
-    if model is None and _episode_cap(env.env_id) is None:
-        # no model and no cap: stop with an error if the episodes never end
-        EpisodeEndWatch(limit=_UNCAPPED_LIMIT).register(trainer)
+    # an error if the episodes never end: mid-run with no cap, at the end for a cap too long
+    cap = spec.max_steps if spec is not None else _episode_cap(env.env_id)
+    episode_watch = EpisodeEndWatch(limit=_UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
+    episode_watch.register(trainer)
     return ERPORun(
         env_id=env.env_id,
         backend=env.backend,
@@ -322,6 +331,7 @@ def build_run(
         collector=collector,
         evaluation=evaluation,
         trainer=trainer,
+        episode_watch=episode_watch,
     )
 
 
@@ -339,6 +349,7 @@ def adapt(
     pi_star: str | Path | torch.Tensor = "base",
     policy_path: str | Path | None = None,
     curve_path: str | Path | None = None,
+    gamma: float | None = None,
 ) -> dict:
     """Adapts a base policy to ``env_id``: by default its family's (value iteration on level 0),
     or ``pi_star`` (see :func:`~erpo_torchrl.builders.make_base_policy`: a table or a table
@@ -350,7 +361,8 @@ def adapt(
     level: the batched :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
     (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
-    The run is :func:`build_run` on :meth:`EnvMaker.for_level`, then :meth:`ERPORun.train`.
+    The run is :func:`build_run` on :meth:`EnvMaker.for_env`, then :meth:`ERPORun.train`;
+    ``gamma`` is its discount, ``None`` the level's (0.99 for an env with no model).
 
     Returns:
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
@@ -376,10 +388,7 @@ def adapt(
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
-    if spec is None:
-        env = EnvMaker(env_id, backend=backend, num_envs=config.num_envs)
-    else:
-        env = EnvMaker.for_level(env_id, backend=backend, num_envs=config.num_envs)
+    env = EnvMaker.for_env(env_id, backend=backend, num_envs=config.num_envs)
     run = build_run(
         env,
         seed=seed,
@@ -390,6 +399,7 @@ def adapt(
         progress_bar=progress_bar,
         collector_cls=collector_cls,
         pi_star=pi_star,
+        gamma=gamma,
     )
     result = run.train()
     if policy_path is not None:

@@ -237,7 +237,7 @@ def test_users_gym_env_with_discrete_spaces(tmp_path, caplog):
     torch.save(torch.ones(3, 4) / 4, tmp_path / "small.pt")
     with pytest.raises(InstantiationException, match=r"holds a table of shape \[3, 4\].*must be \[16, 4\]"):
         instantiate(_erpo([*cfg, f"model.pi_star={tmp_path / 'small.pt'}"]).trainer)
-    # an env without a model runs, but is not evaluated exactly, and takes no make kwargs
+    # an env without a model runs, but is not evaluated exactly
     if "NoModel-v0" not in gym.registry:
         gym.register("NoModel-v0", entry_point=_NoModelEnv, max_episode_steps=10)
     plain = ["env=erpo_gym", "env.env_id=NoModel-v0", "env.num_envs=2", "trainer.total_frames=600",
@@ -247,8 +247,11 @@ def test_users_gym_env_with_discrete_spaces(tmp_path, caplog):
     # its returns are Monte-Carlo estimates, never null
     assert result["evaluation"] == "monte-carlo" and result["final_return"] is not None
     assert "NoModel-v0 has no tabular model: exact evaluation skipped" in caplog.text
-    with pytest.raises(InstantiationException, match=r"env.max_steps: settings of an env with a model"):
-        instantiate(_erpo([*plain, "env.max_steps=5"]).trainer)
+    # its cap and make kwargs are given as for an env with a model; its discount is the loss's
+    result = _hydra_result([*plain, "env.max_steps=5", "+env.kwargs.frameskip=1"])
+    assert result["max_steps"] == 5 and result["evaluation"] == "monte-carlo"
+    with pytest.raises(InstantiationException, match=r"env.gamma: .* its discount is the loss's"):
+        instantiate(_erpo([*plain, "env.gamma=0.9"]).trainer)
 
 
 def test_clear_errors_for_bad_envs_and_nodes():

@@ -135,19 +135,6 @@ def test_a_saved_table_reads_back_exactly(tmp_path):
     assert not list(tmp_path.glob(".t.pt.*"))  # no temporary file left
 
 
-def test_the_python_route_of_the_docs_runs_and_converges(tmp_path, monkeypatch, capsys):
-    from pathlib import Path
-
-    text = (Path(__file__).resolve().parents[1] / "docs" / "own-problem.md").read_text()
-    code = text.split("```python\n", 1)[1].split("```", 1)[0]
-    monkeypatch.chdir(tmp_path)
-    exec(compile(code, "docs/own-problem.md", "exec"), {})
-    converged, base, greedy, optimal, path = capsys.readouterr().out.split()
-    assert converged == "True" and float(base) == 0.0
-    assert float(greedy) == pytest.approx(V_STAR) and float(optimal) == pytest.approx(V_STAR)
-    assert (tmp_path / path).is_file()
-
-
 def _lake(tmp_path, name, size, holes=()):
     rows = [list("F" * size) for _ in range(size)]
     rows[0][0], rows[-1][-1] = "S", "G"
@@ -212,14 +199,66 @@ def test_deep_policies_become_tables_state_by_state(tmp_path):
         policy_table(42, n_states=16, n_actions=4)
 
 
-class _Corridor(gym.Env):
-    """A discrete env with no model: a corridor of 4 cells, the last pays 1 and ends."""
+def test_saved_torchrl_policies_are_base_policies_read_without_pickle(tmp_path, capsys):
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+    from torchrl.data import OneHot
+    from torchrl.modules import MLP, OneHotCategorical, ProbabilisticActor, QValueActor
 
-    observation_space = gym.spaces.Discrete(4)
+    from erpo_torchrl.modules import save_torchrl_policy, torchrl_policy_table
+
+    torch.manual_seed(0)
+    q_actor = QValueActor(MLP(in_features=16, out_features=4, num_cells=[32, 32],
+                              activation_class=torch.nn.ReLU), in_keys=["observation"],
+                          spec=OneHot(4))
+    logits = TensorDictModule(MLP(in_features=16, out_features=4, num_cells=[16]),
+                              ["observation"], ["logits"])
+    categorical = ProbabilisticActor(logits, in_keys=["logits"], spec=OneHot(4),
+                                     distribution_class=OneHotCategorical)
+    for actor, name in ((q_actor, "dqn.pt"), (categorical, "ppo.pt")):
+        path = save_torchrl_policy(actor, tmp_path / name)
+        table = torchrl_policy_table(path, n_states=16, n_actions=4)
+        for s in range(16):  # against the actor itself, state by state (its MLP reads floats)
+            out = actor(TensorDict({"observation": torch.eye(16)[s]}, []))
+            expected = (torch.nn.functional.one_hot(out["action_value"].argmax(), 4).float()
+                        if name == "dqn.pt" else out["logits"].softmax(-1))
+            torch.testing.assert_close(table[s], expected.detach().float())
+    assert torch.load(tmp_path / "dqn.pt", weights_only=True)["activation"] == "ReLU"
+    # as --base-policy of erpo train: tabulated over the env's states, then adapted
+    assert erpo_main(["train", "FrozenLake-v1", "--env-kwarg", "is_slippery=false",
+                      "--base-policy", str(tmp_path / "dqn.pt"), "--total-frames", "600",
+                      "--json", "--logger", "none", "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    pi_star = torch.load(result["policy_path"], weights_only=True)["pi_star"]
+    torch.testing.assert_close(pi_star, torchrl_policy_table(tmp_path / "dqn.pt", n_states=16,
+                                                             n_actions=4))
+    # refusals that name the file and what was expected
+    with pytest.raises(ValueError, match=r"dqn.pt: the network's layer sizes are \[16, 32, 32, "
+                       r"4\]; the env has 100 states .* must run from 100 to 4"):
+        torchrl_policy_table(tmp_path / "dqn.pt", n_states=100, n_actions=4)
+    torch.save(q_actor.state_dict(), tmp_path / "bare.pt")  # the spec left out
+    with pytest.raises(ValueError, match=r"bare.pt holds a network's state dict, not a table: "
+                       r"save a TorchRL policy as \{'state_dict'"):
+        load_table(tmp_path / "bare.pt", n_states=16, n_actions=4)
+    torch.save({"state_dict": q_actor.state_dict(), "kind": "q-value", "activation": "Swish"},
+               tmp_path / "odd.pt")
+    with pytest.raises(ValueError, match=r"odd.pt: activation must be one of .*got 'Swish'"):
+        torchrl_policy_table(tmp_path / "odd.pt", n_states=16, n_actions=4)
+    with pytest.raises(ValueError, match=r"layers besides Linear are \['Dropout', 'Tanh'\]"):
+        save_torchrl_policy(torch.nn.Sequential(torch.nn.Linear(16, 4), torch.nn.Tanh(),
+                                                torch.nn.Dropout()), tmp_path / "x.pt",
+                            kind="q-value")
+
+
+class _Corridor(gym.Env):
+    """A discrete env with no model: a corridor of ``length`` cells, the last pays 1 and ends."""
+
     action_space = gym.spaces.Discrete(2)  # 0 left, 1 right
 
-    def __init__(self, **make_kwargs):
+    def __init__(self, length=4):
         super().__init__()
+        self.length = length
+        self.observation_space = gym.spaces.Discrete(length)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -227,8 +266,9 @@ class _Corridor(gym.Env):
         return 0, {}
 
     def step(self, action):
-        self.s = max(0, min(3, self.s + (1 if action == 1 else -1)))
-        return self.s, float(self.s == 3), self.s == 3, False, {}
+        self.s = max(0, min(self.length - 1, self.s + (1 if action == 1 else -1)))
+        end = self.s == self.length - 1
+        return self.s, float(end), end, False, {}
 
 
 def test_monte_carlo_estimates_agree_with_the_exact_value_where_both_exist():
@@ -261,12 +301,53 @@ def test_an_env_without_a_model_is_trained_and_estimated_by_monte_carlo(tmp_path
     assert 0 < result["base_return"] < 0.99**2
     with pytest.raises(SystemExit):
         erpo_main(["eval", "Corridor-v0"])  # --policy is required
-    assert erpo_main(["eval", "Corridor-v0", "--policy", str(uniform)]) == 2
-    assert "exposes no model" in capsys.readouterr().err
+    assert erpo_main(["eval", "Corridor-v0", "--policy", str(uniform), "--json"]) == 0
+    evaluated = json.loads(capsys.readouterr().out)
+    assert evaluated["evaluation"] == "monte-carlo" and evaluated["optimal_return"] is None
+    assert evaluated["return"] == pytest.approx(result["base_return"])  # the same 1,000 episodes
     if "EndlessCorridor-v0" not in gym.registry:
         gym.register("EndlessCorridor-v0", entry_point=_Corridor)  # no TimeLimit
     assert erpo_main(["train", "EndlessCorridor-v0", "--base-policy", str(uniform)]) == 2
     assert "has no model and no episode cap" in capsys.readouterr().err
+
+
+def test_an_env_without_a_model_takes_make_kwargs_and_a_cap(tmp_path, capsys):
+    if "EndlessCorridor-v0" not in gym.registry:
+        gym.register("EndlessCorridor-v0", entry_point=_Corridor)  # no TimeLimit
+    uniform = tmp_path / "uniform.npy"
+    np.save(uniform, np.full((6, 2), 0.5))
+    user_env = ["EndlessCorridor-v0", "--env-kwarg", "length=6", "--max-steps", "30"]
+    assert erpo_main(["train", *user_env, "--base-policy", str(uniform), "--total-frames", "3000",
+                      "--num-envs", "2", "--frames-per-batch", "100", "--json", "--logger",
+                      "none", "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["evaluation"] == "monte-carlo" and result["max_steps"] == 30
+    assert result["greedy_return"] == pytest.approx(0.99**4)  # five steps right: length 6
+    assert erpo_main(["eval", *user_env, "--policy", result["policy_path"], "--json"]) == 0
+    evaluated = json.loads(capsys.readouterr().out)
+    assert evaluated["greedy_return"] == pytest.approx(0.99**4) and evaluated["max_steps"] == 30
+    assert erpo_main(["eval", *user_env, "--policy", str(tmp_path / "missing.npy")]) == 2
+    assert "no policy file" in capsys.readouterr().err
+
+
+def test_a_module_id_is_imported_from_the_working_directory(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "my_lakes.py").write_text(
+        "import gymnasium as gym\n"
+        "from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv\n"
+        "gym.register('MyLake-v0', entry_point=FrozenLakeEnv, max_episode_steps=100,\n"
+        "             kwargs={'is_slippery': False})\n"
+    )
+    erpo = Path(sys.executable).with_name("erpo")  # the console script, as a user runs it
+    done = subprocess.run([str(erpo), "eval", "my_lakes:MyLake-v0", "--policy",
+                           str(_stock_optimum(tmp_path)), "--json"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["evaluation"] == "exact" and result["converged"] is True
 
 
 def test_export_writes_a_torchrl_actor_that_is_a_base_policy_again(tmp_path, capsys):
@@ -381,10 +462,23 @@ def test_a_run_whose_episodes_never_end_stops_with_the_reason():
     from erpo_torchrl.builders import EnvMaker
     from erpo_torchrl.options import ERPOConfig
     from erpo_torchrl.run import build_run
+    from erpo_torchrl.trainers.evaluation import NoEpisodeEndedError
 
     if "Loop-v0" not in gym.registry:
         gym.register("Loop-v0", entry_point=_Loop)  # no TimeLimit, no model
     run = build_run(EnvMaker("Loop-v0", backend="gym", num_envs=2), pi_star="uniform",
                     config=ERPOConfig(total_frames=30_000, num_envs=2, frames_per_batch=1_000))
-    with pytest.raises(RuntimeError, match=r"no episode ended in 10000 steps of any env copy"):
+    with pytest.raises(NoEpisodeEndedError, match=r"no episode ended in 10000 steps of any env "
+                       r"copy: the env has no episode cap"):
         run.train()
+
+
+def test_a_cap_longer_than_the_run_is_refused_when_no_episode_ended(tmp_path, capsys):
+    if "LongLoop-v0" not in gym.registry:
+        gym.register("LongLoop-v0", entry_point=_Loop, max_episode_steps=5_000)
+    assert erpo_main(["train", "LongLoop-v0", "--base-policy", "uniform", "--total-frames",
+                      "2000", "--num-envs", "2", "--frames-per-batch", "200", "--logger", "none",
+                      "--log-dir", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert "no episode ended in the whole run (1000 steps of each env copy; the env's episode " \
+           "cap is 5000 steps)" in err and "--max-steps" in err

@@ -17,10 +17,12 @@ from erpo_torchrl.envs.registry import (
     get_level,
     level_ids,
     register_gym_env,
+    register_gym_variant,
     register_layout,
     register_level,
     run_name,
     tabular_model,
+    variant_source,
 )
 
 __all__ = [
@@ -34,10 +36,12 @@ __all__ = [
     "make_tabular_env",
     "read_layout",
     "register_gym_env",
+    "register_gym_variant",
     "register_layout",
     "register_level",
     "run_name",
     "tabular_model",
+    "variant_source",
 ]
 
 

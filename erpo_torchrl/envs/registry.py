@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -26,10 +28,12 @@ __all__ = [
     "level_ids",
     "register_family",
     "register_gym_env",
+    "register_gym_variant",
     "register_layout",
     "register_level",
     "run_name",
     "tabular_model",
+    "variant_source",
 ]
 
 
@@ -220,11 +224,11 @@ def run_name(algo: str, env_id: str, seed: object) -> str:
     """
     if env_id in _LEVELS:
         spec = _LEVELS[env_id]
-        if spec.source is not None:  # a user's gymnasium env: its id and a hash of its kwargs
-            env_id = spec.env_id.removeprefix("erpo-user/")
-        else:
+        if spec.source is None:
             level = f"L{spec.level}" if spec.level >= 0 else Path(spec.kwargs["layout"]).stem
             return f"{algo}_{spec.family}_{level}_seed{seed}"
+    # a user's gymnasium env registered here: its id and a hash of its kwargs
+    env_id = env_id.removeprefix("erpo-user/")
     return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
 
 
@@ -247,8 +251,9 @@ def register_gym_env(
 
     Raises:
         ValueError: an id gymnasium cannot make, spaces that are not ``Discrete``, or no episode
-            cap; :class:`NoModelError` (a ``ValueError``) for an env with no model; the message
-            names the env and what is needed.
+            cap; :class:`NoModelError` (a ``ValueError``) for an env with no model
+            (:func:`register_gym_variant` registers such an env with its kwargs and cap); the
+            message names the env and what is needed.
 
     Examples:
         >>> from erpo_torchrl.envs import get_level, register_gym_env
@@ -256,7 +261,83 @@ def register_gym_env(
         >>> get_level(env_id).max_steps, get_level(env_id).source[0]
         (100, 'FrozenLake-v1')
     """
+    found = _user_env(gym_id, kwargs, max_steps, gamma)
+    if not found.has_model:
+        raise NoModelError(
+            f"the gymnasium env {gym_id!r} exposes no model (a toy-text P table and "
+            "initial_state_distrib), so it has no exact evaluation: it trains on GymEnv and is "
+            "evaluated by Monte Carlo (register_gym_variant gives it make kwargs and a cap)."
+        )
+    register_level(
+        LevelSpec(
+            env_id=found.env_id, family=found.name, level=-2, gamma=float(gamma),
+            max_steps=found.max_steps, base_id=None, entry_point=found.spec.entry_point,
+            kwargs=found.kwargs, source=(gym_id, tuple(sorted(found.given.items()))),
+        )
+    )
+    return found.env_id
+
+
+def register_gym_variant(
+    gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None
+) -> str:
+    """Registers a gymnasium env with no model under a new gymnasium id that makes it with
+    ``kwargs`` and the cap ``max_steps``, and returns that id (``gym_id``'s own when neither is
+    given, without a ``module:`` prefix). Such an env trains on ``GymEnv`` and is evaluated by
+    Monte Carlo.
+
+    Raises:
+        ValueError: an id gymnasium cannot make, or spaces that are not ``Discrete``.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> from erpo_torchrl.envs import register_gym_variant
+        >>> env_id = register_gym_variant("FrozenLake-v1", kwargs={"map_name": "8x8"}, max_steps=50)
+        >>> env = gym.make(env_id); int(env.observation_space.n), env.spec.max_episode_steps
+        (64, 50)
+    """
+    found = _user_env(gym_id, kwargs, max_steps, None, need_cap=False)
+    if not kwargs and max_steps is None:
+        # its own id: "module:Id" made once has registered Id
+        if found.spec.id != gym_id:
+            _VARIANTS[found.spec.id] = (gym_id, (), None)
+        return found.spec.id
+    if found.env_id not in gym.registry:
+        gym.register(found.env_id, entry_point=found.spec.entry_point, kwargs=found.kwargs,
+                     max_episode_steps=found.max_steps)
+    _VARIANTS[found.env_id] = (gym_id, tuple(sorted(found.given.items())), max_steps)
+    return found.env_id
+
+
+def variant_source(env_id: str) -> tuple | None:
+    """``(gymnasium id, kwargs items, max_steps)`` of an id of :func:`register_gym_variant`,
+    to register it again in another process; ``None`` for any other id."""
+    return _VARIANTS.get(env_id)
+
+
+_VARIANTS: dict[str, tuple] = {}
+
+
+@dataclass(frozen=True)
+class _UserEnv:
+    """What :func:`register_gym_env` and :func:`register_gym_variant` read of a user's env."""
+
+    env_id: str  # the id it is registered under
+    name: str
+    spec: gym.envs.registration.EnvSpec
+    given: dict  # the kwargs the user gave
+    kwargs: dict  # the spec's kwargs with them
+    max_steps: int | None
+    has_model: bool
+
+
+def _user_env(gym_id: str, kwargs: dict | None, max_steps: int | None, gamma: float | None, *,
+              need_cap: bool = True) -> _UserEnv:
     kwargs = dict(kwargs or {})
+    if ":" in gym_id and os.getcwd() not in sys.path and "" not in sys.path:
+        # "module:Id" imports module as gymnasium does, from the working directory too (which
+        # an installed console script does not have on its path); last, so it shadows nothing
+        sys.path.append(os.getcwd())
     try:
         env = gym.make(gym_id, **kwargs)
     except (gym.error.Error, TypeError, ModuleNotFoundError) as err:
@@ -273,29 +354,21 @@ def register_gym_env(
             f"the gymnasium env {gym_id!r} has spaces {spaces[0]} and {spaces[1]}: ERPO keeps one "
             "row of action probabilities per state, so both must be gymnasium.spaces.Discrete."
         )
-    if not has_model:
-        raise NoModelError(
-            f"the gymnasium env {gym_id!r} exposes no model (a toy-text P table and "
-            "initial_state_distrib), so it has no exact evaluation: run it through the Hydra "
-            "entry point instead (env=erpo_gym env.env_id=..., docs/configs.md)."
-        )
+    if max_steps is not None and (
+        isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1
+    ):
+        raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
     max_steps = max_steps if max_steps is not None else own_cap
-    if max_steps is None:
+    if max_steps is None and need_cap and has_model:
         raise ValueError(
             f"the gymnasium env {gym_id!r} has no episode cap (no TimeLimit): give one "
             "(--max-steps N), or an episode that never ends never counts."
         )
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
     # one id per (env, kwargs, cap, gamma), so that a changed env never reuses a cached model
-    key = repr((gym_id, sorted(kwargs.items()), max_steps, float(gamma))).encode()
+    key = repr((gym_id, sorted(kwargs.items()), max_steps,
+                None if gamma is None else float(gamma))).encode()
     name = spec.id.replace("/", "_")
-    env_id = f"erpo-user/{name}-{hashlib.sha1(key).hexdigest()[:8]}-v0"
-    register_level(
-        LevelSpec(
-            env_id=env_id, family=name, level=-2, gamma=float(gamma), max_steps=max_steps,
-            base_id=None, entry_point=spec.entry_point, kwargs={**spec.kwargs, **kwargs},
-            source=(gym_id, tuple(sorted(kwargs.items()))),
-        )
+    return _UserEnv(
+        env_id=f"erpo-user/{name}-{hashlib.sha1(key).hexdigest()[:8]}-v0", name=name, spec=spec,
+        given=kwargs, kwargs={**spec.kwargs, **kwargs}, max_steps=max_steps, has_model=has_model,
     )
-    return env_id

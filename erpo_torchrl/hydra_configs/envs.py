@@ -12,7 +12,14 @@ from omegaconf import MISSING
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 
 from erpo_torchrl.builders import BACKENDS, EnvMaker
-from erpo_torchrl.envs import NoModelError, get_level, level_ids, register_gym_env, register_layout
+from erpo_torchrl.envs import (
+    NoModelError,
+    get_level,
+    level_ids,
+    register_gym_env,
+    register_gym_variant,
+    register_layout,
+)
 from erpo_torchrl.options import ERPOConfig, default_config
 
 __all__ = [
@@ -122,19 +129,20 @@ class ERPOGymEnvConfig(EnvConfig):
 
     Attributes:
         env_id: the gymnasium id, e.g. ``"FrozenLake-v1"`` or ``"my_pkg:MyEnv-v0"``.
-        backend: ``"gym"`` (``GymEnv``), or ``"tabular"`` for a registered level. Default
-            ``"gym"``.
+        backend: ``"tabular"`` (the batched env over the exact model: an env with a model) or
+            ``"gym"`` (``GymEnv``); ``None``: ``"tabular"`` where there is a model, else
+            ``"gym"``. Default ``None``.
         num_envs: env copies stepped together; ``None`` is the family's default (or
             ``ERPOConfig``'s outside the families).
         kwargs: keyword arguments of ``gymnasium.make``, each added with a ``+``
-            (``+env.kwargs.is_slippery=false``); an env with a model only. Default: none.
+            (``+env.kwargs.is_slippery=false``). Default: none.
         max_steps: the episode cap; ``None``: the id's own (an env with a model and no cap is
             refused).
         gamma: the discount of the returns; ``None``: 0.99 (a level has its family's).
     """
 
     env_id: str = MISSING
-    backend: str = "gym"
+    backend: str | None = None
     num_envs: int | None = None
     kwargs: dict[str, Any] = field(default_factory=dict)
     max_steps: int | None = None
@@ -169,7 +177,7 @@ def _check_discrete_spaces(env_id: str) -> None:
 def make_erpo_gym_env(
     *,
     env_id: str,
-    backend: str = "gym",
+    backend: str | None = None,
     num_envs: int | None = None,
     kwargs: dict | None = None,
     max_steps: int | None = None,
@@ -179,7 +187,7 @@ def make_erpo_gym_env(
 
     Raises:
         ValueError: an id gymnasium cannot make, spaces that are not ``Discrete`` (naming
-            them), an env with a model but no cap, make kwargs for an env with no model, or the
+            them), an env with a model but no cap, ``gamma`` for an env with no model, or the
             tabular backend for an env without a tabular model.
 
     Examples:
@@ -196,7 +204,7 @@ def make_erpo_gym_env(
     if env_id in level_ids() and all(v is None for v in own.values()):
         if num_envs is None:
             num_envs = default_config(get_level(env_id).family).num_envs
-        return EnvMaker.for_level(env_id, backend=backend, num_envs=num_envs)
+        return EnvMaker.for_level(env_id, backend=backend or "tabular", num_envs=num_envs)
     _check_discrete_spaces(env_id)
     if num_envs is None:
         num_envs = ERPOConfig().num_envs
@@ -206,11 +214,11 @@ def make_erpo_gym_env(
             gamma=0.99 if gamma is None else gamma,
         )
     except NoModelError:
-        given = sorted(name for name, value in own.items() if value is not None)
-        if given:
+        if gamma is not None:
             raise ValueError(
-                f"env.{', env.'.join(given)}: settings of an env with a model; {env_id!r} has "
-                "none, so it runs as gymnasium makes it."
+                f"env.gamma: the discount of an env with a model; {env_id!r} has none, so its "
+                "discount is the loss's (loss.gamma)."
             ) from None
-        return EnvMaker(env_id, backend=backend, num_envs=num_envs)
-    return EnvMaker.for_level(level_id, backend=backend, num_envs=num_envs)
+        variant = register_gym_variant(env_id, kwargs=dict(kwargs or {}), max_steps=max_steps)
+        return EnvMaker.for_env(variant, backend=backend or "gym", num_envs=num_envs)
+    return EnvMaker.for_level(level_id, backend=backend or "tabular", num_envs=num_envs)

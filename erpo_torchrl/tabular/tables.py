@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["load_table", "save_table", "table_sha256"]
+__all__ = ["load_table", "save_atomically", "save_table", "table_sha256"]
 
 
 def table_sha256(table: torch.Tensor) -> str:
@@ -43,20 +43,36 @@ def save_table(path: str | Path, table: torch.Tensor, **extra: torch.Tensor) -> 
         >>> load_table(path, n_states=3, n_actions=2)[0]
         tensor([0.5000, 0.5000])
     """
+    tensors = {"policy": table, **extra}
+    return save_atomically({k: v.detach().cpu().clone() for k, v in tensors.items()}, path)
+
+
+def save_atomically(content: object, path: str | Path) -> Path:
+    """``torch.save`` of ``content`` to ``path`` through a temporary file in the same folder,
+    flushed to disk, then renamed over ``path``: a reader never sees half a file, and a crash
+    while saving leaves the previous file as it was."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tensors = {"policy": table, **extra}
-    tensors = {k: v.detach().cpu().clone() for k, v in tensors.items()}
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save(tensors, f)
+            torch.save(content, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    try:  # the rename made durable, where a directory can be opened
+        fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return path
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
     return path
 
 
@@ -85,6 +101,12 @@ def load_table(path: str | Path, *, n_states: int, n_actions: int) -> torch.Tens
             f"{str(err).splitlines()[0] if str(err) else ''}".rstrip(": ")
         ) from None
     if isinstance(table, dict):
+        if table and all(str(k).endswith((".weight", ".bias")) for k in table):
+            raise ValueError(
+                f"{path} holds a network's state dict, not a table: save a TorchRL policy as "
+                "{'state_dict': ..., 'kind': 'categorical' or 'q-value'} "
+                "(erpo_torchrl.modules.save_torchrl_policy) to give it as a base policy."
+            )
         if not isinstance(table.get("policy"), torch.Tensor):
             raise ValueError(f"{path} holds a dict with no tensor 'policy' entry: "
                              f"keys {sorted(map(str, table))}.")

@@ -9,7 +9,13 @@ from torchrl.trainers import TrainerHookBase
 
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, greedy_policy, value_iteration
 
-__all__ = ["EpisodeEndWatch", "ExactEvaluation", "is_converged", "monte_carlo_return"]
+__all__ = [
+    "EpisodeEndWatch",
+    "ExactEvaluation",
+    "NoEpisodeEndedError",
+    "is_converged",
+    "monte_carlo_return",
+]
 
 
 def is_converged(value: float, optimal: float, rel_tol: float = 0.01) -> bool:
@@ -175,40 +181,71 @@ def monte_carlo_return(
     return float(returns.mean()), stderr
 
 
+class NoEpisodeEndedError(ValueError):
+    """A run in which no episode ends: ERPO learns from whole episodes, so it learns nothing."""
+
+
 class EpisodeEndWatch(TrainerHookBase):
     """Ends a run whose episodes do not end: an error once every env copy has gone ``limit``
-    steps without a done flag (an env with no episode cap, whose episodes never finish, gives
-    the paper's rule nothing to learn from and the exact evaluation nothing to judge).
+    steps without a done flag (an env with no episode cap, or a cap over ``limit``: episodes
+    that never finish give the paper's rule nothing to learn from), and :meth:`check` at the end
+    of a run in which no episode ended at all (a cap longer than the frame budget).
 
     Registered at the trainer's ``batch_process`` stage; it reads ``("next", "done")`` of the
     collector's ``[num_envs, T]`` batches.
+
+    Args:
+        limit: steps of every env copy without an episode end after which the run stops.
+        cap: the env's episode cap (``None``: it has none), named in the messages.
     """
 
-    def __init__(self, *, limit: int) -> None:
+    def __init__(self, *, limit: int, cap: int | None = None) -> None:
         if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
             raise ValueError(f"limit must be a positive integer, got {limit!r}.")
         self.limit = limit
+        self.cap = cap
         self.steps_without_end = 0
+        self.steps = 0  # of every env copy, in all
+        self.any_ended = False
 
     def __call__(self, batch):
         done = batch.get(("next", "done"))
         done = done.reshape(*done.shape[: batch.batch_dims], -1).any(-1)
         steps = done.shape[-1] if done.dim() > 1 else done.numel()
-        self.steps_without_end = 0 if bool(done.any()) else self.steps_without_end + steps
+        ended = bool(done.any())
+        self.any_ended = self.any_ended or ended
+        self.steps += steps
+        self.steps_without_end = 0 if ended else self.steps_without_end + steps
         if self.steps_without_end >= self.limit:
-            raise RuntimeError(
-                f"no episode ended in {self.steps_without_end} steps of any env copy: the env has "
-                "no episode cap (no TimeLimit), so its episodes may never end; give it one "
-                "(register it with max_episode_steps)."
+            raise NoEpisodeEndedError(
+                f"no episode ended in {self.steps_without_end} steps of any env copy: "
+                f"{self._cap_text()}, so its episodes may never end; give it a shorter one "
+                "(--max-steps, or register it with max_episode_steps)."
             )
         return batch
+
+    def check(self) -> None:
+        """Raises :class:`NoEpisodeEndedError` if no episode ended in the whole run."""
+        if self.steps and not self.any_ended:
+            raise NoEpisodeEndedError(
+                f"no episode ended in the whole run ({self.steps} steps of each env copy; "
+                f"{self._cap_text()}): ERPO learns from whole episodes, so the policy did not "
+                "change; give a shorter cap (--max-steps) or more frames (--total-frames)."
+            )
+
+    def _cap_text(self) -> str:
+        return ("the env has no episode cap (no TimeLimit)" if self.cap is None
+                else f"the env's episode cap is {self.cap} steps")
 
     def register(self, trainer, name: str = "episode_end_watch") -> None:
         trainer.register_op("batch_process", self)
         trainer.register_module(name, self)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"steps_without_end": self.steps_without_end}
+        return {"steps_without_end": self.steps_without_end, "steps": self.steps,
+                "any_ended": self.any_ended}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.steps_without_end = int(state_dict["steps_without_end"])
+        self.steps = int(state_dict.get("steps", 0))  # absent from older checkpoints
+        self.any_ended = bool(state_dict.get("any_ended", True))

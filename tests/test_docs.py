@@ -1,0 +1,64 @@
+"""The pages that show runnable commands run them: every ``bash`` and ``python`` block of
+``docs/own-problem.md``, as it stands, in order, from a copy of the repository's root."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(page: Path) -> str:
+    """The page's ``bash`` blocks verbatim and its ``python`` blocks fed to python, in order."""
+    parts = ["set -euo pipefail"]
+    for chunk in page.read_text().split("```")[1::2]:
+        lang, _, body = chunk.partition("\n")
+        if lang == "bash":
+            parts.append(body)
+        elif lang == "python":
+            parts.append(f"python - <<'PYTHON_BLOCK'\n{body}PYTHON_BLOCK")
+    return "\n".join(parts) + "\n"
+
+
+def _json_lines(out: str) -> list[dict]:
+    lines = []
+    for line in out.splitlines():
+        try:
+            lines.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return [line for line in lines if isinstance(line, dict)]
+
+
+def test_own_problem_page_runs_as_written_and_its_numbers_hold(tmp_path):
+    for name in ("docs", "trainers"):  # the repository's root, as the page's commands expect
+        (tmp_path / name).symlink_to(ROOT / name)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    done = subprocess.run(["bash", "-c", _script(ROOT / "docs" / "own-problem.md")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    solve, train, evaluated, export, maps, from_dqn = _json_lines(done.stdout)
+    # the command line: the stock optimum scores 0 on the changed lake; ERPO reaches V*
+    assert solve["optimal_return"] == pytest.approx(0.8775, abs=1e-4)
+    assert train["base_return"] == 0.0 and train["converged"] is True
+    assert train["optimal_return"] == pytest.approx(0.8775, abs=1e-4)
+    assert train["frames_to_converge"] == 3_600
+    assert evaluated["converged"] is True and evaluated["table_sha256"] == train["table_sha256"]
+    assert export["actor_return"] == pytest.approx(export["table_greedy_return"], rel=0.01)
+    assert (tmp_path / "actor.pt").is_file()
+    # the old 12x12 map and the new one
+    assert maps["base_return"] == 0.0 and maps["converged"] is True
+    assert maps["optimal_return"] == pytest.approx(0.8097, abs=1e-4)
+    assert maps["frames_to_converge"] == 3_900
+    assert from_dqn["converged"] is True
+    # Python: the line the page quotes
+    assert "True 0.0 0.9509900498999999 0.9509900498999999 runs/my_lake/policy.pt" in done.stdout
+    # Hydra: the same 8x8 run, evaluated exactly on the tabular backend
+    hydra = json.loads((tmp_path / "runs" / "hydra_lake" / "result.json").read_text())
+    assert hydra["converged"] is True and hydra["backend"] == "tabular"
+    assert hydra["optimal_return"] == pytest.approx(train["optimal_return"])
+    assert (tmp_path / "runs" / "hydra_lake" / "policy.pt").is_file()
