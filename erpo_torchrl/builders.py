@@ -7,6 +7,8 @@ point builds the same env and the same collector from the same settings.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -22,6 +24,7 @@ from torchrl.collectors import (
 )
 from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
+from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
 
 from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.envs import (
@@ -362,25 +365,77 @@ def make_erpo_collector(
             f"{getattr(collector_cls, '__name__', collector_cls)!r}."
         )
     kwargs = {"auto_register_policy_transforms": False, **kwargs}
-    return collector_cls(
-        [create_env_fn] * num_workers,
-        policy,
-        frames_per_batch=frames_per_batch,
-        total_frames=-1,
-        **kwargs,
-    )
+    before = set(multiprocessing.active_children())
+    try:
+        return collector_cls(
+            [create_env_fn] * num_workers,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=-1,
+            **kwargs,
+        )
+    except RuntimeError as err:
+        failure = str(err).split(". ")[0]
+    # a worker died while starting: stop the others, which would wait for it forever. Raised
+    # out here, the error holds no frame of the half-built collector (whose clean-up at exit
+    # would wait for the dead worker)
+    started = set(multiprocessing.active_children()) - before
+    for worker in started:
+        worker.kill()
+    for worker in started:
+        worker.join(timeout=5)
+    raise WorkerError(f"a collector worker died while starting: {failure}; the run stopped "
+                      "before its first batch.")
+
+
+class WorkerError(RuntimeError):
+    """A collector worker process that died: the run stops, naming it."""
 
 
 def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
-    """A TorchRL logger: ``"csv"``, ``"tensorboard"`` or ``None`` (no logging)."""
+    """A TorchRL logger: ``"csv"`` (:class:`HeaderCSVLogger`), ``"tensorboard"`` or ``None``
+    (no logging)."""
     if kind is None or kind == "none":
         return None
     if kind == "csv":
-        from torchrl.record.loggers.csv import CSVLogger
-
-        return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+        return HeaderCSVLogger(exp_name=exp_name, log_dir=str(log_dir))
     if kind == "tensorboard":
         from torchrl.record.loggers.tensorboard import TensorboardLogger
 
         return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
     raise ValueError(f"logger must be one of 'csv', 'tensorboard', 'none', got {kind!r}.")
+
+
+CSV_HEADER = "step,value"
+
+
+class _HeaderCSVExperiment(CSVExperiment):
+    """TorchRL's CSV experiment, each scalar's file starting with the line ``step,value``."""
+
+    def add_scalar(self, name: str, value: float, global_step: int | None = None) -> None:
+        path = os.path.join(self.log_dir, "scalars", f"{name}.csv")
+        if path not in self.files and not os.path.isfile(path):
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            with open(path, "w") as f:
+                f.write(CSV_HEADER + "\n")
+        super().add_scalar(name, value, global_step)
+
+
+class HeaderCSVLogger(CSVLogger):
+    """TorchRL's ``CSVLogger``, each scalar's CSV file with a header line (``step,value``)."""
+
+    def _create_experiment(self) -> CSVExperiment:
+        return _HeaderCSVExperiment(os.path.join(self.log_dir, self.exp_name),
+                                    video_format=self.video_format, video_fps=self.video_fps)
+
+
+def truncate_logs(logger: Logger, frames: int) -> None:
+    """Drops the rows a CSV logger wrote after step ``frames`` (a run resumed from its
+    checkpoint at ``frames`` logs them again); other loggers are left as they are."""
+    if not isinstance(logger, CSVLogger):
+        return
+    for path in Path(logger.experiment.log_dir, "scalars").rglob("*.csv"):
+        lines = path.read_text().splitlines()
+        kept = [line for line in lines if line == CSV_HEADER or int(line.split(",")[0]) <= frames]
+        if len(kept) < len(lines):
+            path.write_text("".join(f"{line}\n" for line in kept))

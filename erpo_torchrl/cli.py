@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from functools import partial
 from pathlib import Path
@@ -28,7 +29,7 @@ _SHARED = ("total_frames", "num_envs")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from erpo_torchrl.builders import make_logger
+    from erpo_torchrl.builders import WorkerError, make_logger
     from erpo_torchrl.envs import get_level, level_ids, run_name
     from erpo_torchrl.options import default_config, preset
     from erpo_torchrl.run import adapt
@@ -55,9 +56,13 @@ def _train(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
-    name = run_name("erpo", env_id, args.seed)
+    if args.resume and args.checkpoint is None:
+        print("erpo train: --resume continues the run of a checkpoint: give its directory "
+              "(--checkpoint DIR).", file=sys.stderr)
+        return 2
     try:
-        logger = make_logger(args.logger, args.log_dir, name)
+        run_dir = _run_dir(args, run_name("erpo", env_id, args.seed))
+        logger = make_logger(args.logger, run_dir.parent, run_dir.name)
         result = adapt(
             env_id,
             seed=args.seed,
@@ -69,16 +74,47 @@ def _train(args: argparse.Namespace) -> int:
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
             collector_cls=_collector_classes()[args.collector],
             pi_star=base_policy_source(args.base_policy, env_id),
-            policy_path=Path(args.log_dir) / name / "policy.pt",
-            curve_path=Path(args.log_dir) / name / "curve.png",
+            policy_path=run_dir / "policy.pt",
+            curve_path=run_dir / "curve.png",
             gamma=None if spec is not None else args.gamma,  # a level has its own
+            resume=args.resume,
         )
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
+    except WorkerError as err:
+        print(f"erpo train: {err}", file=sys.stderr)
+        return 1
     result.pop("policy")
+    signum = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}.get(result["stopped_by"])
+    if signum is not None:  # one line: where the run is, and how to go on
+        where = (f"its checkpoint is in {args.checkpoint}: run the same command with --resume "
+                 "to continue it" if args.checkpoint is not None else
+                 "no checkpoint (--checkpoint DIR keeps one to resume from)")
+        print(f"erpo train: stopped by {result['stopped_by']} at {result['frames']} frames; "
+              f"{where}; the table so far is in {result['policy_path']}.", file=sys.stderr)
+        return 128 + signum
     _print_result(result, as_json=args.json)
     return 0
+
+
+def _run_dir(args: argparse.Namespace, name: str) -> Path:
+    """A run's directory: ``--checkpoint DIR`` where given (the run's checkpoint, logs and
+    table together, so that ``--resume`` continues all of them), else a new directory under
+    ``--log-dir``: ``name``, or ``name-2``, ``name-3``, ... where that is taken (made here, so
+    that two runs never share one)."""
+    if args.checkpoint is not None:
+        return Path(args.checkpoint)
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 100_000):
+        run_dir = log_dir / (name if n == 1 else f"{name}-{n}")
+        try:
+            run_dir.mkdir()
+        except FileExistsError:
+            continue
+        return run_dir
+    raise ValueError(f"{log_dir} holds 100,000 runs named {name}: give another --log-dir.")
 
 
 def _collector_classes() -> dict:
@@ -141,6 +177,8 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
         given.append("num_workers")
     if args.base_policy != "base":
         given.append("base_policy")
+    if args.resume:
+        given.append("resume")
     if given:
         options = ", ".join("--" + name.replace("_", "-") for name in given)
         print(f"erpo train: {options}: options of --algo erpo only, not of {args.algo}.",
@@ -148,9 +186,9 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
         return 2
     hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
                if v is not None}
-    name = run_name(args.algo, env_id, args.seed)
     try:
-        logger = make_logger(args.logger, args.log_dir, name)
+        run_dir = _run_dir(args, run_name(args.algo, env_id, args.seed))
+        logger = make_logger(args.logger, run_dir.parent, run_dir.name)
         result = train_baseline(
             env_id,
             args.algo,
@@ -163,8 +201,7 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
-    result["policy_path"] = str(save_table(Path(args.log_dir) / name / "policy.pt",
-                                           result.pop("policy")))
+    result["policy_path"] = str(save_table(run_dir / "policy.pt", result.pop("policy")))
     result.pop("initial_policy")
     _print_result(result, as_json=args.json)
     return 0
@@ -269,6 +306,10 @@ def _envs(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.which == "checkpoint":
+        from erpo_torchrl import checkpoint_bench
+
+        return checkpoint_bench.main(args.rest)
     from erpo_torchrl import bench
 
     return bench.main(args.rest, prog="erpo bench throughput")
@@ -315,8 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
         + ". Their hyperparameters: erpo_torchrl/baselines/hparams/*.yaml; --total-frames and "
         "--num-envs override them",
     )
-    train.add_argument("--seed", type=int, default=0, help="seeds torch, the env and the "
-                       "trainer (default 0)")
+    train.add_argument("--seed", type=_seed, default=0, help="seeds torch, the env and the "
+                       "trainer: an integer in [0, 2**63) (default 0)")
     train.add_argument("--json", action="store_true", help="print the result as one JSON line")
     train.add_argument(
         "--backend",
@@ -344,7 +385,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="TorchRL logger of the training metrics (default csv, under --log-dir)",
     )
     train.add_argument("--log-dir", default="runs", help="where the logger writes (default runs)")
-    train.add_argument("--checkpoint", help="save a torchrl checkpoint to this directory")
+    train.add_argument("--checkpoint", metavar="DIR",
+                       help="the run's directory, with its checkpoint (saved every 10,000 "
+                       "frames, at the end, and on SIGINT/SIGTERM; read with no pickle): the "
+                       "logs, policy.pt and curve.png go there too. A DIR that holds a "
+                       "checkpoint is refused unless --resume")
+    train.add_argument("--resume", action="store_true",
+                       help="continue the run of the checkpoint in --checkpoint DIR (the same "
+                       "command; --total-frames may be raised): on the tabular backend it ends "
+                       "with exactly the table of an uninterrupted run")
     train.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -378,48 +427,39 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threads_option(sweep)
     sweep.set_defaults(func=_sweep)
 
-    solve = sub.add_parser(
-        "solve", help="write the optimal policy of an env's model: a base policy for erpo train",
+    solve = _policy_command(
+        sub, "solve", solve_command, env="a level or a gymnasium id with a model",
+        help="write the optimal policy of an env's model: a base policy for erpo train",
         description="Runs value iteration on ENV_ID's tabular model and writes its optimal "
         "policy as a table (.npy, else torch.save'd plain tensors): the policy that was optimal "
         "before a change, for erpo train --base-policy.",
     )
-    solve.add_argument("env_id", help="a level or a gymnasium id with a model, as erpo train's")
     solve.add_argument("--out", required=True, help="the table file written (.npy or .pt)")
-    _add_user_env_options(solve)
-    solve.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    solve.set_defaults(func=solve_command)
 
-    evaluate = sub.add_parser(
-        "eval", help="evaluate a policy table: exactly on an env's model, else by Monte Carlo",
+    evaluate = _policy_command(
+        sub, "eval", eval_command,
+        help="evaluate a policy table: exactly on an env's model, else by Monte Carlo",
         description="Evaluates a policy table (a run's policy.pt, or any table file) exactly on "
         "ENV_ID's tabular model: its return, its greedy policy's return, and V*. An env with no "
         "model is evaluated by Monte Carlo (1,000 episodes, with standard errors; no V*).",
     )
-    evaluate.add_argument("env_id", help="a level or any gymnasium id, as erpo train's")
     evaluate.add_argument("--policy", required=True,
                           help="the table file (.npy, or a torch.save'd tensor or dict with a "
                           "'policy' entry, such as a run's policy.pt)")
-    _add_user_env_options(evaluate)
-    evaluate.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    evaluate.set_defaults(func=eval_command)
 
-    export = sub.add_parser(
-        "export", help="turn a policy table into a deep policy: a TorchRL actor or an SB3 model",
+    export = _policy_command(
+        sub, "export", export_command,
+        help="turn a policy table into a deep policy: a TorchRL actor or an SB3 model",
         description="Fits an MLP actor (a ProbabilisticActor over the one-hot observation, the "
         "actor of this project's PPO) to the greedy policy of a table, writes it as plain tensors "
         "(no pickle), and evaluates it exactly; the file is also a --base-policy of erpo train.",
     )
-    export.add_argument("env_id", help="a level or any gymnasium id, as erpo train's")
     export.add_argument("--policy", required=True, help="the table file, e.g. a run's policy.pt")
     export.add_argument("--to", choices=("torchrl", "sb3"), default="torchrl",
                         help="torchrl: an MLP ProbabilisticActor (plain tensors); sb3: a "
                         "stable-baselines3 PPO model (.zip) (default torchrl)")
     export.add_argument("--out", help="the file written (default actor.pt, or model.zip with "
                         "--to sb3)")
-    _add_user_env_options(export)
-    export.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    export.set_defaults(func=export_command)
 
     envs = sub.add_parser(
         "envs", help="list every family and level with its exact V*, base and random returns"
@@ -433,9 +473,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     envs.set_defaults(func=_envs)
 
-    bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput [--json] ...'")
-    bench.add_argument("which", choices=("throughput",), help="the benchmark")
-    bench.add_argument("rest", nargs=argparse.REMAINDER, help="see erpo bench throughput --help")
+    bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput|checkpoint "
+                           "[--json] ...'")
+    bench.add_argument("which", choices=("throughput", "checkpoint"),
+                       help="throughput: frames per second of the envs and ERPO's loop; "
+                       "checkpoint: a run with and without a checkpoint directory")
+    bench.add_argument("rest", nargs=argparse.REMAINDER,
+                       help="see erpo bench throughput --help, erpo bench checkpoint --help")
     bench.set_defaults(func=_bench)
     return parser
 
@@ -454,7 +498,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f"erpo: --num-threads must be at least 1, got {args.num_threads}.", file=sys.stderr)
             return 2
         torch.set_num_threads(args.num_threads)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:  # before a run's own handling of SIGINT, or after it
+        print(f"erpo {args.command}: interrupted (SIGINT); nothing was saved.", file=sys.stderr)
+        return 128 + signal.SIGINT
+
+
+def _seed(text: str) -> int:
+    """``--seed``: an integer torch can seed with."""
+    from erpo_torchrl.options import check_seed
+
+    try:
+        return check_seed(int(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer in [0, 2**63), got {text!r}") from None
 
 
 def _add_schema_options(parser: argparse.ArgumentParser) -> None:
@@ -497,6 +556,18 @@ def _with_families(default, per_family: dict) -> str:
     """``"default (Family value, ...)"`` for the families whose value differs."""
     differ = [f"{family} {value}" for family, value in per_family.items() if value != default]
     return f"{default}" + (f" ({', '.join(differ)})" if differ else "")
+
+
+def _policy_command(sub, name: str, func, *, env: str = "a level or any gymnasium id",
+                    **texts: str) -> argparse.ArgumentParser:
+    """A subcommand on one env and a policy table: its env id, the user's env options and
+    ``--json``; the caller adds the rest."""
+    parser = sub.add_parser(name, **texts)
+    parser.add_argument("env_id", help=f"{env}, as erpo train's")
+    _add_user_env_options(parser)
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    parser.set_defaults(func=func)
+    return parser
 
 
 def _add_user_env_options(parser: argparse.ArgumentParser) -> None:

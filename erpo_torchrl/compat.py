@@ -167,6 +167,19 @@ def set_carrier(collector: Collector, root: TensorDictBase) -> None:
     collector._carrier = root
 
 
+def collector_position(collector: Collector) -> dict[str, int]:
+    """Frames collected and batches yielded by ``collector`` (its private ``_frames`` and
+    ``_iter``, which its ``state_dict`` reports but only a full ``load_state_dict`` sets)."""
+    return {"frames": int(_instance_attr(collector, "Collector", "_frames")),
+            "iter": int(_instance_attr(collector, "Collector", "_iter"))}
+
+
+def set_collector_position(collector: Collector, position: dict[str, int]) -> None:
+    """Sets what :func:`collector_position` reads."""
+    collector_position(collector)  # the names must still be Collector's
+    collector._frames, collector._iter = int(position["frames"]), int(position["iter"])
+
+
 def batch_buffer(collector: Collector) -> TensorDictBase:
     """The TensorDict that ``Collector.rollout`` fills in place and yields for each batch
     (its private ``_final_rollout``)."""

@@ -30,6 +30,7 @@ __all__ = [
     "Option",
     "check_number",
     "check_option",
+    "check_seed",
     "default_config",
     "options",
     "preset",
@@ -106,6 +107,17 @@ def check_number(name, value, *, low=None, high=None, low_open=False, high_open=
         lo = "(-inf" if low is None else ("(" if low_open else "[") + f"{low:g}"
         hi = "inf)" if high is None else f"{high:g}" + (")" if high_open else "]")
         raise ValueError(f"{name} must be in {lo}, {hi}, got {number}.")
+
+
+def check_seed(seed: Any) -> int:
+    """``seed`` as an int, checked: torch seeds its generators with an integer in [0, 2**63).
+
+    Raises:
+        ValueError: a seed that is not such an integer, naming it.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise ValueError(f"seed must be an integer in [0, 2**63), got {seed!r}.")
+    return seed
 
 
 def _option(default: Any, help: str, *, scope: str = "loss", node: str | None = None, **bounds):

@@ -65,14 +65,8 @@ def resolve_env(args: argparse.Namespace) -> str:
     family), else any gymnasium id with a model, registered as a level with its make kwargs,
     else a gymnasium id with no model (with make kwargs or ``--max-steps``: registered under a
     new id that makes it with them)."""
-    from erpo_torchrl.envs import (
-        NoModelError,
-        get_level,
-        level_ids,
-        register_gym_env,
-        register_gym_variant,
-        register_layout,
-    )
+    from erpo_torchrl import envs
+    from erpo_torchrl.envs import get_level, level_ids
 
     kwargs = dict(_env_kwarg(text) for text in args.env_kwarg or [])
     if getattr(args, "base_layout", None) is not None and getattr(args, "layout", None) is None:
@@ -81,20 +75,19 @@ def resolve_env(args: argparse.Namespace) -> str:
         # a family's name (erpo/FrozenLake) stands for its level 0
         family = {f"erpo/{get_level(i).family}": i for i in reversed(level_ids())
                   if get_level(i).level == 0}
-        return register_layout(family.get(args.env_id, args.env_id), args.layout,
-                               base_layout=getattr(args, "base_layout", None))
+        return envs.register_layout(family.get(args.env_id, args.env_id), args.layout,
+                                    base_layout=getattr(args, "base_layout", None))
     if args.env_id in level_ids() and not kwargs and args.max_steps is None and args.gamma is None:
         return args.env_id
     if args.env_id.startswith("erpo/"):
-        level_ids_text = ", ".join(i for i in level_ids() if not i.startswith("erpo-user/"))
-        raise KeyError(f"unknown environment id {args.env_id!r}; known ids: {level_ids_text}.")
+        get_level(args.env_id)  # an unknown level: its message names the closest ids
     try:
-        return register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
-                                gamma=0.99 if args.gamma is None else args.gamma)
-    except NoModelError:
+        return envs.register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
+                                     gamma=0.99 if args.gamma is None else args.gamma)
+    except envs.NoModelError:
         pass
     # no model: trained on GymEnv, evaluated by Monte Carlo
-    env_id = register_gym_variant(args.env_id, kwargs=kwargs, max_steps=args.max_steps)
+    env_id = envs.register_gym_variant(args.env_id, kwargs=kwargs, max_steps=args.max_steps)
     import gymnasium as gym
 
     if gym.spec(env_id).max_episode_steps is None:

@@ -22,8 +22,15 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
 from erpo_torchrl import compat
-from erpo_torchrl.builders import BACKENDS, EnvMaker, make_base_policy, make_erpo_collector
-from erpo_torchrl.options import ERPOConfig, default_config
+from erpo_torchrl.builders import (
+    BACKENDS,
+    EnvMaker,
+    WorkerError,
+    make_base_policy,
+    make_erpo_collector,
+    truncate_logs,
+)
+from erpo_torchrl.options import ERPOConfig, check_seed, default_config
 from erpo_torchrl.envs import get_level, level_ids, tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.modules import TabularPolicy
@@ -31,6 +38,13 @@ from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, save_table, table_sha256
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
+from erpo_torchrl.trainers.checkpoint import (
+    CHECKPOINT_FILE,
+    CheckpointError,
+    DirectoryLock,
+    StopOnSignals,
+    checkpoint_frames,
+)
 from erpo_torchrl.trainers.evaluation import EpisodeEndWatch, monte_carlo_return
 from erpo_torchrl.trainers.curves import draw_learning_curve
 
@@ -104,6 +118,7 @@ class ERPORun:
     evaluation: ExactEvaluation | None
     trainer: ERPOTrainer
     episode_watch: EpisodeEndWatch | None = None
+    lock: DirectoryLock | None = None  # the claim on the checkpoint directory
 
     def _monte_carlo(self) -> dict:
         """The returns of the result on an env with no model: Monte-Carlo estimates."""
@@ -111,9 +126,29 @@ class ERPORun:
                                    self.seed)
 
     def train(self) -> dict:
-        """Trains until the stopping rule or the frame budget, then returns :meth:`result`."""
+        """Trains until the stopping rule, the frame budget or SIGINT/SIGTERM (the run then
+        stops at the end of its batch and saves its checkpoint; ``stopped_by`` names the
+        signal), then returns :meth:`result`."""
         start = time.perf_counter()
-        self.trainer.train()  # shuts the collector down at the end
+        dead = None
+        try:
+            with StopOnSignals(self.trainer):
+                self.trainer.train()  # shuts the collector down at the end
+        except RuntimeError:
+            dead = _dead_workers(self.collector)
+            if not dead:
+                raise
+        finally:
+            if self.lock is not None:
+                self.lock.release()
+        if dead:  # raised out here: the error holds no frame of the collector
+            kept = checkpoint_frames(self.trainer.save_trainer_file) if (
+                self.trainer.save_trainer_file is not None) else None
+            raise WorkerError(
+                f"collector {', '.join(dead)} died mid-run; the run stopped at "
+                f"{self.trainer.collected_frames} frames"
+                + (f"; its last checkpoint ({kept} frames) is in {self.trainer.save_trainer_file}"
+                   ": resume it" if kept is not None else "") + ".")
         return self.result(wall_s=time.perf_counter() - start)
 
     def result(self, *, wall_s: float) -> dict:
@@ -210,12 +245,47 @@ def save_policy(run: ERPORun, path: str | Path) -> Path:
 
 
 def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
-    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"`` or ``"frame budget"``."""
+    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"``, ``"SIGINT"`` or
+    ``"SIGTERM"`` (:class:`~erpo_torchrl.trainers.checkpoint.StopOnSignals`) or
+    ``"frame budget"``."""
     if loss.should_stop:
         return "stopping rule"
-    if compat.stop_reason(trainer) == ExactEvaluation.STOP_REASON:
+    reason = compat.stop_reason(trainer)
+    if reason == ExactEvaluation.STOP_REASON:
         return ExactEvaluation.STOP_REASON
+    if reason is not None and reason.startswith("stopped by SIG"):
+        return reason.removeprefix("stopped by ")
     return "frame budget"
+
+
+def _dead_workers(collector: BaseCollector) -> list[str]:
+    """``worker i (exit code c)`` for every worker process of ``collector`` that has died."""
+    procs = getattr(collector, "procs", None) or []
+    return [f"worker {i} (exit code {proc.exitcode})" for i, proc in enumerate(procs)
+            if proc.exitcode not in (None, 0)]
+
+
+def _checked_checkpoint_dir(directory: str | Path | None, resume: bool) -> int | None:
+    """The frames of the checkpoint in ``directory`` to resume from (``None``: a fresh run).
+
+    Raises:
+        CheckpointError: a checkpoint there without ``resume``, none there with it, or one
+            that cannot be read; before anything of the run is built.
+    """
+    if directory is None:
+        if resume:
+            raise CheckpointError("resume needs the checkpoint directory of the run to resume "
+                                  "(--checkpoint DIR).")
+        return None
+    frames = checkpoint_frames(directory)
+    if frames is not None and not resume:
+        raise CheckpointError(
+            f"{directory} holds the checkpoint of a run at {frames} frames: continue it with "
+            "--resume (resume=True), or give another checkpoint directory."
+        )
+    if frames is None and resume:
+        raise CheckpointError(f"no checkpoint in {directory} to resume (no {CHECKPOINT_FILE}).")
+    return frames
 
 
 def build_run(
@@ -232,6 +302,7 @@ def build_run(
     collector_cls: type[BaseCollector] | None = None,
     collector_kwargs: dict[str, Any] | None = None,
     trainer_kwargs: dict[str, Any] | None = None,
+    resume: bool = False,
 ) -> ERPORun:
     """Builds every object of an ERPO run on ``env`` from the building blocks of this module.
 
@@ -244,7 +315,13 @@ def build_run(
             ``ERPOConfig()`` for a gymnasium env outside the families.
         logger (Logger, optional): a TorchRL logger.
         num_workers (int): collector processes (1: collect in this process). Default: 1.
-        checkpoint_path (str or Path, optional): where the trainer saves its checkpoint.
+        checkpoint_path (str or Path, optional): the checkpoint directory: the trainer saves its
+            whole state there (:mod:`~erpo_torchrl.trainers.checkpoint`). One that holds a
+            checkpoint already is refused unless ``resume``.
+        resume (bool): continue the run of the checkpoint in ``checkpoint_path``: the same
+            env, base policy and settings (``config.total_frames`` may differ). On the tabular
+            backend with one collector process the resumed run ends with exactly the table of
+            an uninterrupted one. Default: False.
         progress_bar (bool): show a progress bar. Default: False.
         pi_star: the base policy, see :func:`make_base_policy`. Default: ``"base"``.
         gamma (float, optional): the fitness discount; ``None`` is the level's discount (or
@@ -256,9 +333,22 @@ def build_run(
     Without a tabular model (a gymnasium env outside the families) there is no exact
     evaluation: a warning says so, and the run's returns are Monte-Carlo estimates.
     """
+    check_seed(seed)
     spec = env.spec
     if config is None:
         config = default_config(spec.family) if spec is not None else ERPOConfig()
+    if config.total_frames < config.frames_per_batch:
+        raise ValueError(
+            f"total_frames={config.total_frames} is less than one batch (frames_per_batch="
+            f"{config.frames_per_batch}): give at least {config.frames_per_batch} frames."
+        )
+    lock = DirectoryLock(checkpoint_path) if checkpoint_path is not None else None
+    try:
+        saved_frames = _checked_checkpoint_dir(checkpoint_path, resume)
+    except CheckpointError:
+        if lock is not None:
+            lock.release()
+        raise
     model = tabular_model(env.env_id) if spec is not None else None
     if gamma is None and spec is not None:
         gamma = spec.gamma
@@ -318,6 +408,15 @@ def build_run(
     cap = spec.max_steps if spec is not None else _episode_cap(env.env_id)
     episode_watch = EpisodeEndWatch(limit=_UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
     episode_watch.register(trainer)
+    trainer.checkpoint_run = {
+        "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,
+        "num_envs": env.num_envs, "num_workers": num_workers, "seed": seed,
+        "pi_star_sha256": table_sha256(pi_star), "gamma": loss.gamma, "config": vars(config),
+    }
+    if resume:
+        trainer.load_from_file(checkpoint_path)
+        if logger is not None:
+            truncate_logs(logger, saved_frames)  # the rows logged after the checkpoint go
     return ERPORun(
         env_id=env.env_id,
         backend=env.backend,
@@ -332,6 +431,7 @@ def build_run(
         evaluation=evaluation,
         trainer=trainer,
         episode_watch=episode_watch,
+        lock=lock,
     )
 
 
@@ -350,6 +450,7 @@ def adapt(
     policy_path: str | Path | None = None,
     curve_path: str | Path | None = None,
     gamma: float | None = None,
+    resume: bool = False,
 ) -> dict:
     """Adapts a base policy to ``env_id``: by default its family's (value iteration on level 0),
     or ``pi_star`` (see :func:`~erpo_torchrl.builders.make_base_policy`: a table or a table
@@ -362,7 +463,9 @@ def adapt(
     (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
     The run is :func:`build_run` on :meth:`EnvMaker.for_env`, then :meth:`ERPORun.train`;
-    ``gamma`` is its discount, ``None`` the level's (0.99 for an env with no model).
+    ``gamma`` is its discount, ``None`` the level's (0.99 for an env with no model);
+    ``resume`` continues the run of the checkpoint in ``checkpoint_path`` (see
+    :func:`build_run`).
 
     Returns:
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
@@ -400,6 +503,7 @@ def adapt(
         collector_cls=collector_cls,
         pi_star=pi_star,
         gamma=gamma,
+        resume=resume,
     )
     result = run.train()
     if policy_path is not None:

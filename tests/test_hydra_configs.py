@@ -15,11 +15,11 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector, MultiSyncCollector
 
 from erpo_torchrl.baselines.common import load_hparams
 from erpo_torchrl.cli import main as erpo_main
+from erpo_torchrl.trainers.checkpoint import checkpoint_frames
 from erpo_torchrl.options import ERPOConfig, default_config
 from erpo_torchrl.envs import base_policy
 from erpo_torchrl.modules import TabularPolicy
@@ -188,7 +188,7 @@ def test_train_py_multirun_sweep_logs_results_and_checkpoints(tmp_path, capsys):
             assert logged[key] == expected
         scalars = run_dir / "runs" / f"erpo_FrozenLake_L{level}_seed3" / "scalars"
         assert (scalars / "eval" / "greedy_return.csv").is_file()
-        assert Checkpoint.is_checkpoint(run_dir / "checkpoint")
+        assert checkpoint_frames(run_dir / "checkpoint") == 3000
 
 
 def test_help_lists_erpo_beside_torchrl_trainers():

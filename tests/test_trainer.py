@@ -3,7 +3,6 @@
 import gymnasium as gym
 import pytest
 import torch
-from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import Collector
 from torchrl.envs import GymWrapper
 from torchrl.record.loggers.csv import CSVLogger
@@ -13,6 +12,7 @@ from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, value_iteration
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation
+from erpo_torchrl.trainers.checkpoint import checkpoint_frames
 
 BASE = ["SFFF", "FHFH", "FFFH", "HFFG"]  # gymnasium's 4x4 lake
 CHANGED = ["SFFF", "FHFH", "HFFH", "HFFG"]  # a hole where the base policy walks down
@@ -84,11 +84,17 @@ def test_logs_and_checkpoint_round_trip(tmp_path):
     logged = {str(p.relative_to(tmp_path / "logs" / "erpo" / "scalars")) for p in
               (tmp_path / "logs").rglob("*.csv")}
     assert {"fitness_mean.csv", "w.csv", "entropy.csv", "eval/greedy_return.csv"} <= logged
-    assert Checkpoint.is_checkpoint(tmp_path / "ckpt")
-    fresh = TabularPolicy.from_env(make_env())
-    Checkpoint(policy=fresh).load(tmp_path / "ckpt", components=["policy"])
+    # the project's checkpoint, read with no pickle, restores a trainer built the same way
+    assert checkpoint_frames(tmp_path / "ckpt") == trainer.collected_frames
+    _, make_env, fresh, fresh_loss = small_problem()
+    restored = ERPOTrainer(
+        collector=Collector(make_env, fresh, frames_per_batch=50, total_frames=-1),
+        total_frames=2_000, loss_module=fresh_loss, progress_bar=False, seed=0,
+        hooks=[ExactEvaluation(model, fresh.training_policy)],
+    ).load_from_file(tmp_path / "ckpt")
     torch.testing.assert_close(fresh.pi_new, policy.pi_new)
     torch.testing.assert_close(fresh.w, policy.w)
+    assert restored.collected_frames == trainer.collected_frames
 
 
 def test_stopping_rule_ends_training_before_the_frame_budget():

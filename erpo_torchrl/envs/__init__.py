@@ -9,40 +9,11 @@ from erpo_torchrl.envs import distributionshift  # noqa: F401  (registers Distri
 from erpo_torchrl.envs import frozenlake  # noqa: F401  (registers the FrozenLake family)
 from erpo_torchrl.envs import taxi  # noqa: F401  (registers the Taxi family)
 from erpo_torchrl.envs import wallslava  # noqa: F401  (registers the WallsLava family)
+from erpo_torchrl.envs import registry
 from erpo_torchrl.envs.layouts import LayoutError, read_layout
-from erpo_torchrl.envs.registry import (
-    LevelSpec,
-    NoModelError,
-    base_policy,
-    get_level,
-    level_ids,
-    register_gym_env,
-    register_gym_variant,
-    register_layout,
-    register_level,
-    run_name,
-    tabular_model,
-    variant_source,
-)
+from erpo_torchrl.envs.registry import *  # noqa: F403  (re-exported, as listed in __all__)
 
-__all__ = [
-    "LayoutError",
-    "LevelSpec",
-    "NoModelError",
-    "TabularEnv",
-    "base_policy",
-    "get_level",
-    "level_ids",
-    "make_tabular_env",
-    "read_layout",
-    "register_gym_env",
-    "register_gym_variant",
-    "register_layout",
-    "register_level",
-    "run_name",
-    "tabular_model",
-    "variant_source",
-]
+__all__ = ["LayoutError", "TabularEnv", "make_tabular_env", "read_layout", *registry.__all__]
 
 
 def __getattr__(name: str):

@@ -51,7 +51,34 @@ def level_layout(family_dir: str, level: int | None, layout: str | Path | None) 
     return layout_path(family_dir, f"L{level}.txt")
 
 
-def read_layout(source: str | Path, *, allowed: str, text: str | None = None) -> list[str]:
+# the most states a layout's exact model may have: its [S, A, S] tensors (transitions, rewards,
+# ends) then take at most about 0.6 GB with 6 actions
+MAX_STATES = 2_500
+# a layout file longer than this is not read at all
+_MAX_FILE_BYTES = 1 << 20
+
+
+def read_layout_text(path: str | Path) -> str:
+    """The text of a layout file, read only if it is small enough to be one.
+
+    Raises:
+        LayoutError: a missing file, one over 1 MiB, or one that is not UTF-8 text, named.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > _MAX_FILE_BYTES:
+            raise LayoutError(f"{path}: {size} bytes is not a layout (at most {_MAX_FILE_BYTES} "
+                              f"bytes; a layout's model has at most {MAX_STATES} states).")
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise LayoutError(f"{path}: not a text layout (byte {err.start} is not UTF-8).") from None
+    except OSError as err:
+        raise LayoutError(f"{path}: cannot read the layout: {err.strerror}.") from None
+
+
+def read_layout(source: str | Path, *, allowed: str, text: str | None = None,
+                max_cells: int = MAX_STATES) -> list[str]:
     """Reads a rectangular grid of characters.
 
     Lines starting with ``#`` are comments; blank lines are ignored. Every other line is one row
@@ -61,12 +88,15 @@ def read_layout(source: str | Path, *, allowed: str, text: str | None = None) ->
         source: the file to read (also named in errors).
         allowed: the characters a cell may hold.
         text: the content, if already read (``source`` then only names it).
+        max_cells: the most cells the grid may have (checked while reading, before anything is
+            built from it). Default: :data:`MAX_STATES`.
 
     Raises:
-        LayoutError: for an unknown character or a row of another width, naming line and column.
+        LayoutError: for an unknown character, a row of another width, or a grid over
+            ``max_cells``, naming line and column.
     """
     if text is None:
-        text = Path(source).read_text()
+        text = read_layout_text(source)
     rows: list[str] = []
     width = None
     first_line = None
@@ -88,6 +118,12 @@ def read_layout(source: str | Path, *, allowed: str, text: str | None = None) ->
                 f"this row has {len(row)} cells, the row on line {first_line} has {width}."
             )
         rows.append(row)
+        if len(rows) * width > max_cells:
+            raise LayoutError(
+                f"{source}:{line_no}: the layout has more than {max_cells} cells ({len(rows)} "
+                f"rows of {width} so far): the exact model of a layout has at most {MAX_STATES} "
+                "states."
+            )
     if not rows:
         raise LayoutError(f"{source}: the layout has no rows.")
     return rows
@@ -132,7 +168,7 @@ def read_start_goal_layout(
         LayoutError: unknown character, non-rectangular grid, not exactly one start, no goal, or no
             goal reachable from the start; cells are named by their line and column in the file.
     """
-    text = Path(path).read_text()
+    text = read_layout_text(path)
     rows = read_layout(path, allowed=allowed, text=text)
     starts, goals = find_cells(rows, "S"), find_cells(rows, "G")
     if len(starts) != 1:

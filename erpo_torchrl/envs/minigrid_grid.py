@@ -52,11 +52,13 @@ from minigrid.core.world_object import Goal, Lava, Wall
 from minigrid.minigrid_env import MiniGridEnv
 
 from erpo_torchrl.envs.layouts import (
+    MAX_STATES,
     LayoutError,
     _where,
     find_cells,
     level_layout,
     read_layout,
+    read_layout_text,
     reachable,
 )
 from erpo_torchrl.envs.registry import register_family
@@ -126,8 +128,8 @@ def read_minigrid_layout(path: str | Path, *, family: str) -> MiniGridLayout:
             grid, a border cell that is not a wall, not exactly one start, no goal, or no goal
             reachable from the start without crossing lava.
     """
-    text = Path(path).read_text()
-    rows = read_layout(path, allowed=_CELLS, text=text)
+    text = read_layout_text(path)
+    rows = read_layout(path, allowed=_CELLS, text=text, max_cells=MAX_STATES // 4)  # 4 directions
     height, width = len(rows), len(rows[0])
     for r, row in enumerate(rows):
         for c, char in enumerate(row):

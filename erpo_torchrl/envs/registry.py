@@ -168,13 +168,19 @@ def get_level(env_id: str) -> LevelSpec:
     """The spec of a registered level.
 
     Raises:
-        KeyError: naming the unknown id and listing the known ones.
+        KeyError: naming the unknown id, the closest known ones, and listing them all.
     """
     try:
         return _LEVELS[env_id]
     except KeyError:
+        import difflib
+
+        known = [i for i in _LEVELS if not i.startswith("erpo-user/")]
+        close = difflib.get_close_matches(str(env_id), known, n=3, cutoff=0.6)
         raise KeyError(
-            f"unknown environment id {env_id!r}; known ids: {', '.join(_LEVELS)}."
+            f"unknown environment id {env_id!r}"
+            + (f"; did you mean {' or '.join(close)}?" if close else "")
+            + f" Known ids: {', '.join(known)}."
         ) from None
 
 

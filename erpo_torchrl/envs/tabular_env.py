@@ -453,6 +453,28 @@ class TabularEnv(EnvBase):
         """``[num_envs]`` steps taken by every copy since its last reset (a copy)."""
         return self._steps.reshape(self.num_envs).clone()
 
+    def copies_state(self) -> dict[str, torch.Tensor]:
+        """The copies' states, step counts and the env's generator state: with
+        :meth:`load_copies_state`, what a checkpoint needs to continue the env exactly."""
+        return {"state": self._state.clone(), "steps": self._steps.clone(),
+                "generator": self._generator.get_state()}
+
+    def load_copies_state(self, saved: dict[str, torch.Tensor]) -> None:
+        """Restores :meth:`copies_state`.
+
+        Raises:
+            ValueError: tensors of other shapes than this env's, or states outside it.
+        """
+        state, steps = saved["state"], saved["steps"]
+        if state.shape != self._state.shape or steps.shape != self._steps.shape:
+            raise ValueError(f"saved env copies have shapes {list(state.shape)} and "
+                             f"{list(steps.shape)}; this env has {self.num_envs} copies.")
+        if ((state < 0) | (state >= self.n_states)).any() or (steps < 0).any():
+            raise ValueError(f"saved env states must be in [0, {self.n_states}) with step "
+                             "counts >= 0.")
+        self._generator.set_state(saved["generator"])
+        self._store_copies(state.to(self.device), steps.to(self.device))
+
     def to(self, device: torch.device | str) -> TabularEnv:
         super().to(device)
         if self._next_state.device != self.device:

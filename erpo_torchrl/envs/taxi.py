@@ -47,7 +47,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from erpo_torchrl.envs.layouts import LayoutError, level_layout, read_layout
+from erpo_torchrl.envs.layouts import (
+    MAX_STATES,
+    LayoutError,
+    level_layout,
+    read_layout,
+    read_layout_text,
+)
 from erpo_torchrl.envs.registry import register_family
 
 __all__ = [
@@ -126,8 +132,10 @@ def read_taxi_layout(path: str | Path) -> TaxiLayout:
             belongs, a ``-`` between columns, a gap in the border, ...), a missing or duplicate
             station, or a station that cannot be reached from station R.
     """
-    text = Path(path).read_text()
-    rows = read_layout(path, allowed=_CELL_CHARS + "+-|:", text=text)
+    text = read_layout_text(path)
+    # a state per cell, passenger place (a station or the taxi) and destination; the drawing
+    # has about four characters per cell
+    rows = read_layout(path, allowed=_CELL_CHARS + "+-|:", text=text, max_cells=MAX_STATES // 5)
     line_of = _content_lines(text)
     height, width = len(rows), len(rows[0])
     if height < 3 or height % 2 == 0:

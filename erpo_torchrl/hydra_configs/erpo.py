@@ -184,8 +184,11 @@ class ERPOTrainerConfig(_TrainerOptions):
             there; ``None``: the family's default.
         seed: seeds torch, then the trainer. Default: 0.
         progress_bar: show a progress bar; ``None``: when stderr is a terminal.
-        save_trainer_file: a checkpoint directory (``torchrl.checkpoint``), or ``None``.
+        save_trainer_file: the checkpoint directory (this project's format,
+            :mod:`erpo_torchrl.trainers.checkpoint`; relative to the run's directory), or
+            ``None``. One that holds a checkpoint is refused unless ``resume``.
         save_trainer_interval: frames between two checkpoints; ``None``: the trainer's default.
+        resume: continue the run of the checkpoint in ``save_trainer_file``. Default: False.
         log_interval: frames between two writes of a metric; ``None``: the trainer's default.
     """
 
@@ -198,6 +201,7 @@ class ERPOTrainerConfig(_TrainerOptions):
     progress_bar: bool | None = None
     save_trainer_file: str | None = None
     save_trainer_interval: int | None = None
+    resume: bool = False
     log_interval: int | None = None
     _target_: str = f"{_MODULE}.make_erpo_trainer"
 
@@ -290,6 +294,7 @@ def make_erpo_run(
     progress_bar: bool | None = None,
     save_trainer_file: str | None = None,
     save_trainer_interval: int | None = None,
+    resume: bool = False,
     log_interval: int | None = None,
     **run_options: Any,
 ) -> ERPORun:
@@ -352,6 +357,7 @@ def make_erpo_run(
         collector_cls=collector_cls,
         collector_kwargs=collector_kwargs,
         trainer_kwargs=trainer_kwargs,
+        resume=resume,
     )
 
 

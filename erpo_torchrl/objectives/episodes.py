@@ -114,6 +114,31 @@ class EpisodeAssembler:
         """Number of steps carried over, waiting for their episode to end."""
         return len(self.pending)
 
+    def state_dict(self) -> dict:
+        """The carried-over steps (plain tensors) and what they continue: with
+        :meth:`load_state_dict`, what a checkpoint needs."""
+        n = len(self.pending)
+        steps = self.pending.storage.get(slice(0, n)) if n else None
+        return {"steps": {} if steps is None else {k: v.clone() for k, v in steps.items()},
+                "rows": self._pending_rows}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`.
+
+        Raises:
+            ValueError: steps with other entries than the carry-over's.
+        """
+        steps = state["steps"]
+        if steps and set(steps) != set(STEP_DTYPES):
+            raise ValueError(f"carried-over steps must have the entries {sorted(STEP_DTYPES)}, "
+                             f"got {sorted(steps)}.")
+        n = len(next(iter(steps.values()))) if steps else 0
+        waiting = TensorDict(
+            {k: steps[k] if steps else torch.empty(0, dtype=d) for k, d in STEP_DTYPES.items()},
+            [n],
+        )
+        self._carry_over(waiting, rows=state["rows"])
+
     @staticmethod
     def _pending_buffer(capacity: int, device: torch.device | str = "cpu") -> ReplayBuffer:
         """An empty carry-over buffer of ``capacity`` steps on ``device``, its tensor storage

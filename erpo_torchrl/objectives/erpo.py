@@ -188,6 +188,15 @@ class ERPOLoss(LossModule):
         """Whether the stopping rule is met (``w <= epsilon`` and no more improvement)."""
         return bool(self.stop_flag)
 
+    def get_extra_state(self) -> dict:
+        """What ``state_dict`` holds besides the buffers: the carried-over steps
+        (``credit="episode"``)."""
+        return {} if self.assembler is None else self.assembler.state_dict()
+
+    def set_extra_state(self, state: dict) -> None:
+        if self.assembler is not None:
+            self.assembler.load_state_dict(state)
+
     @property
     def pending(self) -> ReplayBuffer | None:
         """The steps carried over (``credit="episode"``; ``None`` for the model's credit)."""

@@ -136,7 +136,14 @@ def replicator_update(
 
     Returns:
         The updated ``[S, A]`` table (a new tensor) and the number of ``(s, a)`` pairs updated.
+
+    Raises:
+        ValueError: indices that are not integers or lie outside the table (or the
+            episodes), steps of unequal lengths, fitness that is negative or not finite, or
+            options outside their ranges; the message names the argument and what is allowed.
     """
+    fitness = _checked_inputs(pi, states, actions, episodes, fitness, alpha=alpha,
+                              counting=counting, alpha_scope=alpha_scope, min_prob=min_prob)
     keys = step_keys(states, actions, episodes, pi.shape, fitness.numel())
     return replicator_update_on_keys(
         pi, keys, fitness, alpha=alpha, counting=counting, alpha_scope=alpha_scope,
@@ -159,6 +166,8 @@ def replicator_update_reference(
 ) -> tuple[torch.Tensor, int]:
     """:func:`replicator_update`, written to be read beside the paper (same arguments, same
     result up to the rounding of sums taken in another order)."""
+    fitness = _checked_inputs(pi, states, actions, episodes, fitness, alpha=alpha,
+                              counting=counting, alpha_scope=alpha_scope, min_prob=min_prob)
     n_states, n_actions = pi.shape
     f = fitness.double()
     finished = episodes < fitness.numel()  # index E: a step of no finished episode
@@ -204,6 +213,43 @@ def replicator_update_reference(
     changed = updated.any(-1) & mass_left
     out = torch.where(changed.unsqueeze(-1), new, old).to(pi.dtype)
     return out, int(updated[changed].sum())
+
+
+def _checked_inputs(pi, states, actions, episodes, fitness, *, alpha, counting, alpha_scope,
+                    min_prob) -> torch.Tensor:
+    """The arguments of an update checked (see :func:`replicator_update`); the fitness as a
+    float64 tensor."""
+    if not isinstance(pi, torch.Tensor) or pi.dim() != 2 or not pi.is_floating_point():
+        raise ValueError(f"pi must be a [S, A] float tensor, got {getattr(pi, 'shape', pi)!r}.")
+    n_states, n_actions = pi.shape
+    fitness = torch.as_tensor(fitness)
+    if fitness.dim() != 1 or fitness.is_complex():
+        raise ValueError(f"fitness must be a [E] real tensor, got shape {list(fitness.shape)}.")
+    fitness = fitness.double()
+    if not torch.isfinite(fitness).all() or (fitness < 0).any():
+        raise ValueError("fitness must be finite and non-negative.")
+    lengths = {name: t.shape for name, t in (("states", states), ("actions", actions),
+                                             ("episodes", episodes))}
+    if len(set(lengths.values())) != 1 or len(next(iter(lengths.values()))) != 1:
+        raise ValueError(f"states, actions and episodes must be [M] tensors of one length, got "
+                         f"shapes {({k: list(v) for k, v in lengths.items()})}.")
+    for name, values, high in (("states", states, n_states), ("actions", actions, n_actions),
+                               ("episodes", episodes, fitness.numel() + 1)):
+        if values.is_floating_point() or values.dtype == torch.bool or values.is_complex():
+            raise ValueError(f"{name} must be integer indices, got {values.dtype}.")
+        if values.numel() and (int(values.min()) < 0 or int(values.max()) >= high):
+            raise ValueError(f"{name} must lie in [0, {high}), got values in "
+                             f"[{int(values.min())}, {int(values.max())}].")
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not alpha > 0 or (
+            not math.isfinite(alpha)):
+        raise ValueError(f"alpha must be a finite number > 0, got {alpha!r}.")
+    if counting not in ("unique", "occurrence"):
+        raise ValueError(f"counting must be 'unique' or 'occurrence', got {counting!r}.")
+    if alpha_scope not in ("informative", "visited"):
+        raise ValueError(f"alpha_scope must be 'informative' or 'visited', got {alpha_scope!r}.")
+    if not 0 <= min_prob < 1 / n_actions:
+        raise ValueError(f"min_prob must be in [0, 1/{n_actions}), got {min_prob!r}.")
+    return fitness
 
 
 def step_keys(states, actions, episodes, table_shape, n_episodes, out=None) -> torch.Tensor:

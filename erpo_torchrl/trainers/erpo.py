@@ -9,13 +9,13 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.checkpoint import Checkpoint
 from torchrl.collectors import BaseCollector
 from torchrl.record.loggers import Logger
 from torchrl.trainers import OptimizationStepper, Trainer, UpdateWeights
 
 from erpo_torchrl import compat
 from erpo_torchrl.objectives.erpo import ERPOLoss
+from erpo_torchrl.trainers.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["ERPOOptimizationStepper", "ERPOTrainer", "TableTrainer"]
 
@@ -86,6 +86,26 @@ class TableTrainer(Trainer):
             **trainer_kwargs,
         )
 
+    #: what the run is (plain values), saved in its checkpoints and checked on resume
+    checkpoint_run: dict = {}
+
+    def _save_trainer(self) -> None:
+        """Saves to ``save_trainer_file`` in this project's checkpoint format (no pickle on the
+        way back; :mod:`~erpo_torchrl.trainers.checkpoint`), not TorchRL's."""
+        save_checkpoint(self, self.save_trainer_file, run=self.checkpoint_run)
+
+    def load_from_file(self, file: str | pathlib.Path, **kwargs) -> TableTrainer:
+        """Restores the run from the checkpoint directory ``file``
+        (:func:`~erpo_torchrl.trainers.checkpoint.load_checkpoint`; no pickle is read).
+
+        Raises:
+            CheckpointError: a checkpoint that cannot be read or is of another run, named.
+        """
+        if kwargs:
+            raise TypeError(f"load_from_file takes no options here, got {sorted(kwargs)}.")
+        load_checkpoint(self, file, run=self.checkpoint_run)
+        return self
+
     def push_table(self, *, weight_update_map: dict[str, str] | None = None) -> None:
         """Has the policy's table pushed to the collector after every batch, by TorchRL's
         :class:`~torchrl.trainers.UpdateWeights` (also once before the first batch, so that
@@ -137,10 +157,10 @@ class ERPOTrainer(TableTrainer):
         seed (int, optional): seeds torch, numpy and the collector.
         log_interval (int): frames between two writes of a metric to the logger. Default: 0
             (every batch).
-        checkpoint (Checkpoint, optional): a ``torchrl.checkpoint.Checkpoint``; with
-            ``save_trainer_file`` the trainer saves there every ``save_trainer_interval`` frames
-            and at the end.
-        save_trainer_file (str or Path, optional): where to save the checkpoint.
+        save_trainer_file (str or Path, optional): the checkpoint directory: the trainer saves
+            its whole state there every ``save_trainer_interval`` frames and at the end, in this
+            project's format (:mod:`~erpo_torchrl.trainers.checkpoint`), and
+            :meth:`TableTrainer.load_from_file` resumes from it.
         save_trainer_interval (int): frames between two saves. Default: 10,000.
         weight_update_map (dict, optional): for collectors configured with weight sync schemes,
             see :meth:`TableTrainer.push_table`.
@@ -176,7 +196,6 @@ class ERPOTrainer(TableTrainer):
         progress_bar: bool = True,
         seed: int | None = None,
         log_interval: int = 0,
-        checkpoint: Checkpoint | None = None,
         save_trainer_file: str | pathlib.Path | None = None,
         save_trainer_interval: int = 10_000,
         weight_update_map: dict[str, str] | None = None,
@@ -184,8 +203,6 @@ class ERPOTrainer(TableTrainer):
     ) -> None:
         if not isinstance(loss_module, ERPOLoss):
             raise TypeError(f"loss_module must be an ERPOLoss, got {type(loss_module).__name__}.")
-        if save_trainer_file is not None and checkpoint is None:
-            checkpoint = Checkpoint()
         super().__init__(
             collector=collector,
             total_frames=total_frames,
@@ -195,7 +212,6 @@ class ERPOTrainer(TableTrainer):
             progress_bar=progress_bar,
             seed=seed,
             log_interval=log_interval,
-            checkpoint=checkpoint,
             save_trainer_file=save_trainer_file,
             save_trainer_interval=save_trainer_interval,
         )
