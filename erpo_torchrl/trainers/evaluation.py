@@ -115,14 +115,27 @@ class ExactEvaluation(TrainerHookBase):
         trainer.register_module(name, self)
 
     def state_dict(self) -> dict[str, Any]:
+        # the history as three tensors: a checkpoint of a long run writes them as bytes, where
+        # a list of dicts costs a serialised object per evaluation
+        history = self.history
         return {
-            "history": list(self.history),
+            "history": {
+                "frames": torch.tensor([r["frames"] for r in history], dtype=torch.long),
+                "return": torch.tensor([r["return"] for r in history], dtype=torch.float64),
+                "greedy_return": torch.tensor([r["greedy_return"] for r in history],
+                                              dtype=torch.float64),
+            },
             "frames_to_converge": self.frames_to_converge,
             "calls": self._calls,
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.history = list(state_dict["history"])
+        history = state_dict["history"]
+        if isinstance(history, dict):
+            history = [{"frames": int(f), "return": float(r), "greedy_return": float(g)}
+                       for f, r, g in zip(history["frames"].tolist(), history["return"].tolist(),
+                                          history["greedy_return"].tolist())]
+        self.history = list(history)
         self.frames_to_converge = state_dict["frames_to_converge"]
         self._calls = int(state_dict["calls"])
 
