@@ -316,3 +316,59 @@ def test_bad_inputs_are_refused_before_any_work_naming_them(tmp_path, capsys):
     assert erpo_main(["train", "erpo/FrozenLak-L2-v0"]) == 2
     assert "unknown environment id 'erpo/FrozenLak-L2-v0'; did you mean erpo/FrozenLake-L2-v0" \
         in capsys.readouterr().err
+
+
+def test_a_second_run_on_the_directory_of_a_live_one_is_refused(tmp_path, capsys):
+    checkpoint = tmp_path / "ckpt"
+    first = subprocess.Popen([ERPO, "train", LEVEL, "--total-frames", str(FRAMES),
+                              "--checkpoint", str(checkpoint)], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (checkpoint / ".lock").exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert first.poll() is None
+        assert erpo_main(["train", LEVEL, "--checkpoint", str(checkpoint), "--resume"]) == 2
+        assert f"is in use by a live run (pid {first.pid})" in capsys.readouterr().err
+    finally:
+        first.kill()
+        first.wait()
+
+
+def test_no_file_the_project_loads_runs_a_planted_pickle(tmp_path, capsys):
+    """Each loader, given a file whose unpickling would write a marker: refused, nothing run."""
+    import zipfile
+
+    from erpo_torchrl.export import is_actor_file
+    from erpo_torchrl.modules.sb3_file import is_sb3_file
+    from erpo_torchrl.modules.torchrl_file import is_torchrl_policy_file
+    from erpo_torchrl.tabular import load_table
+
+    marker = tmp_path / "ran"
+    planted = _Planted(str(marker))
+    files = {
+        "raw.pt": lambda p: p.write_bytes(pickle.dumps(planted, protocol=2)),
+        "in_torch_save.pt": lambda p: torch.save({"policy": planted, "state_dict": planted,
+                                                  "kind": "q-value", "format": planted}, p),
+        "table.npy": lambda p: p.write_bytes(pickle.dumps(planted, protocol=2)),
+        "model.zip": lambda p: zipfile.ZipFile(p, "w").writestr("policy.pth",
+                                                                pickle.dumps(planted)),
+    }
+    for name, write in files.items():
+        path = tmp_path / name
+        write(path)
+        assert not is_actor_file(path) and not is_torchrl_policy_file(path)
+        assert not is_sb3_file(path) or name == "model.zip"
+        with pytest.raises(ValueError):
+            load_table(path, n_states=16, n_actions=4)
+        # as a base policy, a policy to evaluate, a checkpoint and a layout
+        assert erpo_main(["train", "FrozenLake-v1", "--base-policy", str(path),
+                          "--logger", "none", "--log-dir", str(tmp_path / "runs")]) in (1, 2)
+        assert erpo_main(["eval", "FrozenLake-v1", "--policy", str(path)]) == 2
+        (tmp_path / "ckpt").mkdir(exist_ok=True)
+        (tmp_path / "ckpt" / CHECKPOINT_FILE).write_bytes(path.read_bytes())
+        assert erpo_main(["train", LEVEL, "--checkpoint", str(tmp_path / "ckpt"),
+                          "--resume"]) == 2
+        assert erpo_main(["train", "erpo/FrozenLake", "--layout", str(path)]) == 2
+        capsys.readouterr()
+    assert not marker.exists()

@@ -11,7 +11,7 @@ A checkpoint directory holds ``checkpoint.pt``, written by ``torch.save`` and re
   env, the steps it carries over, its stopping rule);
 - ``"hooks"``: the ``state_dict`` of every hook the trainer registered (the exact
   evaluation's history, ...);
-- ``"rng"``: the global torch generator's state;
+- ``"rng"``: the states of the global generators of torch, numpy and Python;
 - ``"collector"``: for a collector in this process over a batched tabular env, its position,
   the root its next batch starts from and the env copies' states, step counts and generator
   (``None`` otherwise: the env copies then start again on resume).
@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import signal
 import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
@@ -49,7 +51,7 @@ __all__ = [
 CHECKPOINT_FORMAT = "erpo-torchrl-checkpoint"
 CHECKPOINT_FILE = "checkpoint.pt"
 _VERSION = 1
-# settings a resumed run may change: the budget, and how it reports
+# the settings a resumed run may change: its frame budget
 _FREE_SETTINGS = {"total_frames"}
 
 
@@ -96,14 +98,12 @@ def load_checkpoint(trainer: Any, directory: str | Path, *, run: dict) -> dict:
     if not path.is_file():
         raise CheckpointError(f"no checkpoint in {directory} (no {CHECKPOINT_FILE}).")
     content = _read(path)
-    saved = content["run"]
-    differ = sorted(k for k in set(saved) | set(run)
-                    if k != "config" and saved.get(k) != run.get(k))
-    differ += sorted(f"config.{k}" for k in set(saved.get("config", {})) | set(run.get("config", {}))
-                     if k not in _FREE_SETTINGS
-                     and not _same(saved.get("config", {}).get(k), run.get("config", {}).get(k)))
+    saved, now = _flat(content["run"]), _flat(run)
+    differ = sorted(k for k in saved.keys() | now.keys()
+                    if k.removeprefix("config.") not in _FREE_SETTINGS
+                    and not _same(saved.get(k), now.get(k)))
     if differ:
-        shown = ", ".join(f"{k}: saved {_get(saved, k)!r}, now {_get(run, k)!r}" for k in differ)
+        shown = ", ".join(f"{k}: saved {saved.get(k)!r}, now {now.get(k)!r}" for k in differ)
         raise CheckpointError(f"{path} is the checkpoint of another run ({shown}).")
     before = _state(trainer)
     try:
@@ -112,7 +112,7 @@ def load_checkpoint(trainer: Any, directory: str | Path, *, run: dict) -> dict:
         _apply(trainer, before)
         raise CheckpointError(f"{path} does not fit this run: {type(err).__name__}: "
                               f"{str(err).splitlines()[0] if str(err) else ''}") from None
-    return saved
+    return content["run"]
 
 
 def _read(path: Path) -> dict:
@@ -147,7 +147,7 @@ def _state(trainer: Any) -> dict:
         "loss": {k: v.detach().clone() if isinstance(v, torch.Tensor) else v
                  for k, v in trainer.loss_module.state_dict().items()},
         "hooks": {name: module.state_dict() for name, module in trainer._modules.items()},
-        "rng": {"torch": torch.get_rng_state()},
+        "rng": _rng_states(),
         "collector": {
             "position": compat.collector_position(collector),
             "carrier": compat.carrier(collector).to_dict(),
@@ -177,9 +177,29 @@ def _apply(trainer: Any, content: dict) -> None:
         trainer.collector.env.load_copies_state(collector["env"])
         compat.set_carrier(trainer.collector, saved)
         compat.set_collector_position(trainer.collector, collector["position"])
-    torch.set_rng_state(content["rng"]["torch"])
+    _set_rng_states(content["rng"])
     for name, value in content["trainer"].items():
         setattr(trainer, name, dict(value) if isinstance(value, dict) else int(value))
+
+
+def _rng_states() -> dict:
+    """The global generators of torch, numpy and Python, as plain tensors and numbers."""
+    _, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached": float(cached)},
+            "python": {"version": version, "state": torch.tensor(internal, dtype=torch.int64),
+                       "gauss_next": gauss_next}}
+
+
+def _set_rng_states(rng: dict) -> None:
+    torch.set_rng_state(rng["torch"])
+    saved = rng["numpy"]
+    np.random.set_state(("MT19937", saved["keys"].numpy().astype(np.uint32), saved["pos"],
+                         saved["has_gauss"], saved["cached"]))
+    saved = rng["python"]
+    random.setstate((saved["version"], tuple(saved["state"].tolist()), saved["gauss_next"]))
 
 
 def _has_carrier(collector: Any) -> bool:
@@ -195,9 +215,10 @@ def _same(a: Any, b: Any) -> bool:
     return a == b
 
 
-def _get(run: dict, key: str) -> Any:
-    return run.get("config", {}).get(key[len("config."):]) if key.startswith("config.") else (
-        run.get(key))
+def _flat(run: dict) -> dict:
+    """A run's description with its settings as ``config.<name>`` keys."""
+    return {**{k: v for k, v in run.items() if k != "config"},
+            **{f"config.{k}": v for k, v in run.get("config", {}).items()}}
 
 
 class StopOnSignals:
