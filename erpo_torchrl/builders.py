@@ -392,6 +392,30 @@ class WorkerError(RuntimeError):
     """A collector worker process that died: the run stops, naming it."""
 
 
+def new_run_dir(log_dir: str | Path, name: str) -> Path:
+    """A new directory for a run under ``log_dir``: ``name``, or ``name-2``, ``name-3``, ...
+    where that is taken. Made here (``mkdir`` fails on one that exists), so that two runs
+    started together never share one.
+
+    Examples:
+        >>> import tempfile
+        >>> from erpo_torchrl.builders import new_run_dir
+        >>> root = tempfile.mkdtemp()
+        >>> new_run_dir(root, "erpo_Taxi_L2_seed0").name, new_run_dir(root, "erpo_Taxi_L2_seed0").name
+        ('erpo_Taxi_L2_seed0', 'erpo_Taxi_L2_seed0-2')
+    """
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 100_000):
+        run_dir = log_dir / (name if n == 1 else f"{name}-{n}")
+        try:
+            run_dir.mkdir()
+        except FileExistsError:
+            continue
+        return run_dir
+    raise ValueError(f"{log_dir} holds 100,000 runs named {name}: give another --log-dir.")
+
+
 def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
     """A TorchRL logger: ``"csv"`` (:class:`HeaderCSVLogger`), ``"tensorboard"`` or ``None``
     (no logging)."""

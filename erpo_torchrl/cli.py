@@ -100,21 +100,12 @@ def _train(args: argparse.Namespace) -> int:
 
 def _run_dir(args: argparse.Namespace, name: str) -> Path:
     """A run's directory: ``--checkpoint DIR`` where given (the run's checkpoint, logs and
-    table together, so that ``--resume`` continues all of them), else a new directory under
-    ``--log-dir``: ``name``, or ``name-2``, ``name-3``, ... where that is taken (made here, so
-    that two runs never share one)."""
-    if args.checkpoint is not None:
-        return Path(args.checkpoint)
-    log_dir = Path(args.log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    for n in range(1, 100_000):
-        run_dir = log_dir / (name if n == 1 else f"{name}-{n}")
-        try:
-            run_dir.mkdir()
-        except FileExistsError:
-            continue
-        return run_dir
-    raise ValueError(f"{log_dir} holds 100,000 runs named {name}: give another --log-dir.")
+    table together, so that ``--resume`` continues all of them), else a new one under
+    ``--log-dir`` (:func:`~erpo_torchrl.builders.new_run_dir`)."""
+    from erpo_torchrl.builders import new_run_dir
+
+    return Path(args.checkpoint) if args.checkpoint is not None else new_run_dir(args.log_dir,
+                                                                                 name)
 
 
 def _collector_classes() -> dict:
@@ -126,7 +117,9 @@ def _collector_classes() -> dict:
 
 
 def _print_result(result: dict, *, as_json: bool) -> None:
-    """The result of a run of `erpo train`, as one JSON line or as two lines for a reader."""
+    """The result of a run of `erpo train`, as one JSON line or as two lines for a reader (its
+    learning curve is drawn in curve.png, not printed)."""
+    result = {k: v for k, v in result.items() if k != "curve"}
     if as_json:
         print(json.dumps(result))
         return
@@ -310,6 +303,10 @@ def _bench(args: argparse.Namespace) -> int:
         from erpo_torchrl import checkpoint_bench
 
         return checkpoint_bench.main(args.rest)
+    if args.which in ("run", "report"):
+        from erpo_torchrl.benchmark import commands
+
+        return (commands.run_main if args.which == "run" else commands.report_main)(args.rest)
     from erpo_torchrl import bench
 
     return bench.main(args.rest, prog="erpo bench throughput")
@@ -473,13 +470,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     envs.set_defaults(func=_envs)
 
-    bench = sub.add_parser("bench", help="benchmarks: 'erpo bench throughput|checkpoint "
-                           "[--json] ...'")
-    bench.add_argument("which", choices=("throughput", "checkpoint"),
-                       help="throughput: frames per second of the envs and ERPO's loop; "
-                       "checkpoint: a run with and without a checkpoint directory")
+    bench = sub.add_parser("bench", help="benchmarks: 'erpo bench run|report|throughput|"
+                           "checkpoint ...'")
+    bench.add_argument("which", choices=("run", "report", "throughput", "checkpoint"),
+                       help="run: the cells of the paper's Table 1 (resumable); report: its "
+                       "tables and figures; throughput: frames per second of the envs and "
+                       "ERPO's loop; checkpoint: a run with and without a checkpoint directory")
     bench.add_argument("rest", nargs=argparse.REMAINDER,
-                       help="see erpo bench throughput --help, erpo bench checkpoint --help")
+                       help="see erpo bench <which> --help")
     bench.set_defaults(func=_bench)
     return parser
 

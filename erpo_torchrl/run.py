@@ -197,6 +197,8 @@ class ERPORun:
                 self.env_id),
             "backend": self.backend,
             "config": vars(self.config),
+            # the learning curve (exact evaluation only): dropped from what erpo train prints
+            **({"curve": evaluation.curve()} if evaluation is not None else {}),
             "policy": self.policy,
         }
 
@@ -471,8 +473,9 @@ def adapt(
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
         ``final_return`` (the training policy), ``greedy_return`` (its greedy policy),
         ``optimal_return`` (V*), ``base_return`` (the base policy), ``converged``, ``updates``,
-        ``table_sha256`` (the digest of the training policy's table), ``stopped_by``, ``config``
-        and ``policy`` (the adapted TabularPolicy); with ``policy_path``, also ``policy_path``,
+        ``table_sha256`` (the digest of the training policy's table), ``stopped_by``, ``config``,
+        ``curve`` (the exact evaluations: ``frames``, ``return``, ``greedy_return``; not
+        printed by ``erpo train``) and ``policy`` (the adapted TabularPolicy); with ``policy_path``, also ``policy_path``,
         where the adapted table was written (:func:`save_policy`), and with ``curve_path``,
         ``curve_path``, the PNG of the exact returns against the frames
         (:func:`~erpo_torchrl.trainers.curves.draw_learning_curve`).

@@ -123,6 +123,7 @@ def _run_cell(cell) -> dict:
     else:
         result = run(env_id, seed=seed, config=config)
     result.pop("policy", None)
+    result.pop("curve", None)
     result["variant"] = variant
     return result
 

@@ -79,7 +79,7 @@ def _run(algo: str, overrides=()) -> C.BaselineRun:
 
 
 def _without(result: dict) -> dict:
-    return {k: v for k, v in result.items() if k not in {"wall_s", "policy", "initial_policy", "policy_path"}}
+    return {k: v for k, v in result.items() if k not in {"wall_s", "policy", "initial_policy", "policy_path", "curve"}}
 
 
 def _file(algo: str) -> dict:

@@ -45,7 +45,7 @@ def _erpo(overrides=()):
 
 
 def _without(result: dict, *keys) -> dict:
-    return {k: v for k, v in result.items() if k not in {"wall_s", "policy", "policy_path", "curve_path", *keys}}
+    return {k: v for k, v in result.items() if k not in {"wall_s", "policy", "policy_path", "curve_path", "curve", *keys}}
 
 
 def test_erpo_configs_are_stored_beside_torchrl_ones():

@@ -131,7 +131,7 @@ LAYERS = [
     {"collectors", "trainers", "baselines.hparams"},
     {"builders"},
     {"run", "baselines"},
-    {"sweep", "bench", "checkpoint_bench", "export"},
+    {"sweep", "bench", "checkpoint_bench", "benchmark", "export"},
     {"hydra_configs"},
     {"cli", "policy_commands"},
 ]

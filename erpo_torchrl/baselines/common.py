@@ -378,6 +378,7 @@ def make_result(
         "max_steps": spec.max_steps,
         "backend": backend,
         "config": copy.deepcopy(hparams),
+        "curve": evaluation.curve(),
         "policy": policy,
         "initial_policy": initial_policy,
     }

@@ -118,7 +118,7 @@ def train_from_config(
             "cfg.trainer must instantiate to an ERPO trainer (trainer: erpo) or a baseline run "
             f"(trainer: {', '.join(map(baseline_config_name, BASELINE_ALGOS))}), got {trainer!r}."
         )
-    result = {k: v for k, v in result.items() if k not in ("policy", "initial_policy")}
+    result = {k: v for k, v in result.items() if k not in ("policy", "initial_policy", "curve")}
     _log_result(result)
     if result_file is not None:
         with open(result_file, "w") as f:

@@ -94,6 +94,12 @@ class ExactEvaluation(TrainerHookBase):
         self.history.append(record)
         return record
 
+    def curve(self) -> dict[str, list]:
+        """The history as three lists: ``frames``, ``return`` (the training policy) and
+        ``greedy_return``, one entry per evaluation (the learning curve of a run)."""
+        return {key: [record[key] for record in self.history]
+                for key in ("frames", "return", "greedy_return")}
+
     @property
     def min_greedy_return(self) -> float | None:
         """The lowest greedy return of every evaluation so far (``None`` before the first): on a

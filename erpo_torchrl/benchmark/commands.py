@@ -1,0 +1,72 @@
+"""``erpo bench run`` and ``erpo bench report``: the benchmark's command lines."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, load_profiles, make_cells, run_cells
+from erpo_torchrl.benchmark.report import write_report
+
+__all__ = ["report_main", "run_main"]
+
+
+def run_main(argv: list[str] | None = None) -> int:
+    """Runs the cells of a profile not yet in ``--out``'s ``results.jsonl``."""
+    parser = argparse.ArgumentParser(
+        prog="erpo bench run",
+        description="Runs every cell (family x level x algorithm x seed) of a profile with erpo "
+        "train's code path, evaluated exactly, and appends one JSON line per finished cell to "
+        "OUT/results.jsonl. Cells already there are skipped; failed ones run again.",
+    )
+    profiles = load_profiles()
+    parser.add_argument("--profile", default="quick", choices=sorted(profiles),
+                        help="; ".join(f"{k}: {v['description']}" for k, v in profiles.items()))
+    parser.add_argument("--families", nargs="+", choices=FAMILIES, help="default: all five")
+    parser.add_argument("--levels", nargs="+", type=int, choices=(1, 2, 3), default=[1, 2, 3])
+    parser.add_argument("--algos", nargs="+", choices=ALGOS, help="default: all")
+    parser.add_argument("--seeds", nargs="+", type=int,
+                        help="default: the profile's number for each kind of algorithm")
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--out", help="the benchmark's directory (required but with --list)")
+    parser.add_argument("--list", action="store_true", help="list the cells and stop")
+    args = parser.parse_args(argv)
+    try:
+        cells = make_cells(args.profile, families=args.families, levels=args.levels,
+                           algos=args.algos, seeds=args.seeds)
+    except ValueError as err:
+        print(f"erpo bench run: {err}", file=sys.stderr)
+        return 2
+    if args.list:
+        for cell in cells:
+            print(f"{cell.key}  {cell.budget} frames")
+        return 0
+    if args.out is None:
+        parser.error("the following arguments are required: --out")
+    try:
+        counts = run_cells(cells, args.out, jobs=args.jobs, progress=sys.stderr.isatty())
+    except ValueError as err:
+        print(f"erpo bench run: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(counts))
+    return 0 if counts["errors"] == 0 else 1
+
+
+def report_main(argv: list[str] | None = None) -> int:
+    """Writes the report of a benchmark directory."""
+    parser = argparse.ArgumentParser(
+        prog="erpo bench report",
+        description="Writes the tables (the paper's Table 1 beside ours, the ratios to ERPO) "
+        "and the figures of DIR/results.jsonl to OUT (default DIR/report).",
+    )
+    parser.add_argument("dir", help="the benchmark's directory (of erpo bench run --out)")
+    parser.add_argument("--out", help="where the report goes (default DIR/report)")
+    args = parser.parse_args(argv)
+    try:
+        written = write_report(f"{args.dir}/results.jsonl", args.out or f"{args.dir}/report")
+    except ValueError as err:
+        print(f"erpo bench report: {err}", file=sys.stderr)
+        return 2
+    print(written["report"])
+    return 0

@@ -1,0 +1,22 @@
+# The frame budgets of the benchmark's cells (erpo bench run --profile NAME), per family and
+# algorithm kind: erpo (ERPO's default and the paper's literal rule), tabular (Q-learning,
+# Q-learning-B) and deep (every TorchRL deep baseline; a -B variant's level-0 pretraining comes
+# on top, as its hyperparameter file says). A family's own entry replaces the default's kinds.
+quick:
+  description: a test of the pipeline (a few minutes here); says nothing about speed
+  seeds: {erpo: 2, tabular: 2, deep: 1}
+  budgets:
+    default: {erpo: 15000, tabular: 15000, deep: 4096}
+
+paper:
+  description: >-
+    the paper's budgets: its largest timesteps of Table 1 per family for the deep baselines,
+    twice its ERPO column for ERPO and the tabular references; meant for a bigger machine or a
+    Ray cluster, not run here
+  seeds: {erpo: 5, tabular: 5, deep: 3}
+  budgets:
+    WallsLava: {erpo: 400000, tabular: 400000, deep: 10000000}
+    CliffWalking: {erpo: 360000, tabular: 360000, deep: 10000000}
+    Taxi: {erpo: 400000, tabular: 400000, deep: 50000000}
+    DistributionShift: {erpo: 40000, tabular: 40000, deep: 5000000}
+    FrozenLake: {erpo: 500000, tabular: 500000, deep: 1000000}

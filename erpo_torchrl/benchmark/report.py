@@ -1,0 +1,251 @@
+"""The report of a benchmark run (``erpo bench report DIR``): per family, a table in the layout
+of the paper's Table 1 with the paper's own numbers beside ours, the ratios of ERPO to each
+baseline measured in the same run, one figure per family in the manner of Figures 2-6, and a
+summary figure; all from ``DIR/results.jsonl``, nothing by hand.
+
+Frames to converge are read from each cell's exact evaluations (see
+:mod:`~erpo_torchrl.benchmark.cells`); a cell that never converged is "> budget". A cell runs to
+its budget, so its seconds to converge are its wall seconds pro rata of its frames to converge
+(stated in the table).
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, read_results
+from erpo_torchrl.benchmark.paper import paper_cell
+
+__all__ = ["cell_records", "write_report"]
+
+
+def cell_records(records: list[dict]) -> dict[str, dict]:
+    """The record that counts for each cell: its last ``"ok"`` one, else its last error."""
+    chosen: dict[str, dict] = {}
+    for record in records:
+        key = record["key"]
+        if record.get("status") == "ok" or chosen.get(key, {}).get("status") != "ok":
+            chosen[key] = record
+    return chosen
+
+
+def _groups(records: dict[str, dict]):
+    """``{(family, level, algo): [ok records]}`` and the errors."""
+    groups, errors = defaultdict(list), []
+    for record in records.values():
+        if record.get("status") == "ok":
+            groups[record["family"], record["level"], record["algo"]].append(record)
+        else:
+            errors.append(record)
+    return groups, errors
+
+
+def _seconds_to_converge(record: dict) -> float:
+    return record["wall_s"] * record["frames_to_converge"] / max(record["frames"], 1)
+
+
+def _frames_text(runs: list[dict]) -> str:
+    done = [r["frames_to_converge"] for r in runs if r["converged"]]
+    if not done:
+        return f"> {runs[0]['budget']:,} (0/{len(runs)})"
+    median = statistics.median(done)
+    spread = f" [{min(done):,}-{max(done):,}]" if min(done) != max(done) else ""
+    return f"{median:,.0f}{spread} ({len(done)}/{len(runs)})"
+
+
+def _seconds_text(runs: list[dict]) -> str:
+    done = [_seconds_to_converge(r) for r in runs if r["converged"]]
+    return f"{statistics.median(done):.3g}" if done else "-"
+
+
+def _family_table(family: str, groups: dict, levels: list[int]) -> list[str]:
+    algos = [a for a in ALGOS if any((family, level, a) in groups for level in levels)]
+    if not algos:
+        return []
+    first = {level: next(r for (f, lv, _), rs in groups.items() if f == family and lv == level
+                         for r in rs) for level in levels
+             if any(f == family and lv == level for f, lv, _ in groups)}
+    lines = [f"### {family}", ""]
+    lines.append("V*: " + ", ".join(f"L{lv} {r['optimal_return']:.4f}" for lv, r in first.items())
+                 + "; the base policy: " + ", ".join(f"L{lv} {r['base_return']:.4f}"
+                                                     for lv, r in first.items()) + ".")
+    lines.append("")
+    header = ["algorithm"]
+    for level in first:
+        header += [f"L{level} frames to converge", f"L{level} s", f"L{level} greedy return",
+                   f"L{level} paper (timesteps, s)"]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for algo in algos:
+        row = [algo]
+        for level in first:
+            runs = groups.get((family, level, algo), [])
+            if not runs:
+                row += ["", "", "", ""]
+                continue
+            steps, secs = paper_cell(family, level, "erpo" if algo == "erpo-paper" else algo)
+            paper = "" if steps is None and secs is None else f"{steps or ''}, {secs or ''}"
+            if algo == "erpo":
+                paper = ""  # the paper's ERPO row stands beside its literal reading
+            row += [_frames_text(runs), _seconds_text(runs),
+                    f"{statistics.median(r['greedy_return'] for r in runs):.4f}", paper]
+        lines.append("| " + " | ".join(row) + " |")
+    lines.append("")
+    return lines
+
+
+def _ratio_lines(groups: dict, families: list[str], levels: list[int]) -> list[str]:
+    """Each baseline's median frames and seconds to converge over ERPO's (default), per level,
+    where ERPO converged; "> x" where the baseline never did (x: its budget over ERPO's)."""
+    lines = ["### Each algorithm against ERPO, measured in the same run", "",
+             "Median frames (and seconds) to converge over ERPO's; > 1 means ERPO was faster.",
+             "", "| family | level | " + " | ".join(a for a in ALGOS if a != "erpo") + " |",
+             "|---|---|" + "---|" * (len(ALGOS) - 1)]
+    for family in families:
+        for level in levels:
+            erpo = [r for r in groups.get((family, level, "erpo"), []) if r["converged"]]
+            if not erpo:
+                continue
+            base_frames = statistics.median(r["frames_to_converge"] for r in erpo) or 1
+            base_s = statistics.median(_seconds_to_converge(r) for r in erpo) or 1e-9
+            row = [family, f"L{level}"]
+            for algo in ALGOS[1:]:
+                runs = groups.get((family, level, algo), [])
+                done = [r for r in runs if r["converged"]]
+                if not runs:
+                    row.append("")
+                elif not done:
+                    row.append(f"> {runs[0]['budget'] / base_frames:.1f}")
+                else:
+                    frames = statistics.median(r["frames_to_converge"] for r in done)
+                    seconds = statistics.median(_seconds_to_converge(r) for r in done)
+                    row.append(f"{frames / base_frames:.1f} ({seconds / base_s:.1f})")
+            lines.append("| " + " | ".join(row) + " |")
+    return lines + [""]
+
+
+def _step_curve(curve: dict, grid: list[int], key: str) -> list[float]:
+    """``curve[key]`` at the frames of ``grid``, the last value carried forward."""
+    values, j, last = [], 0, float("nan")
+    frames = curve["frames"]
+    for x in grid:
+        while j < len(frames) and frames[j] <= x:
+            last = curve[key][j]
+            j += 1
+        values.append(last)
+    return values
+
+
+def _figure(family: str, groups: dict, levels: list[int], path: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    present = [lv for lv in levels if any(f == family and l_ == lv for f, l_, _ in groups)]
+    if not present:
+        return None
+    fig, axes = plt.subplots(1, len(present), figsize=(5 * len(present), 3.6), dpi=110,
+                             squeeze=False)
+    for ax, level in zip(axes[0], present):
+        optimal = None
+        for algo in ALGOS:
+            runs = [r for r in groups.get((family, level, algo), []) if r["curve"]["frames"]]
+            if not runs:
+                continue
+            optimal = runs[0]["optimal_return"]
+            grid = sorted({x for r in runs for x in r["curve"]["frames"] if x > 0})
+            values = np.array([_step_curve(r["curve"], grid, "return") for r in runs])
+            (line,) = ax.plot(grid, np.nanmedian(values, 0), label=algo, lw=1.2)
+            if len(runs) > 1:
+                ax.fill_between(grid, np.nanmin(values, 0), np.nanmax(values, 0),
+                                color=line.get_color(), alpha=0.15, lw=0)
+        if optimal is not None:
+            ax.axhline(optimal, color="black", ls="--", lw=1, label="V*")
+        ax.set_xscale("log")
+        ax.set_title(f"{family} L{level}")
+        ax.set_xlabel("frames")
+        ax.set_ylabel("exact return of the training policy")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _summary_figure(groups: dict, families: list[str], levels: list[int], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(families), figsize=(4 * len(families), 3.6), dpi=110,
+                             squeeze=False)
+    for ax, family in zip(axes[0], families):
+        algos = [a for a in ALGOS if any((family, lv, a) in groups for lv in levels)]
+        width = 0.8 / max(len(algos), 1)
+        for i, algo in enumerate(algos):
+            for j, level in enumerate(levels):
+                runs = groups.get((family, level, algo), [])
+                if not runs:
+                    continue
+                done = [r["frames_to_converge"] for r in runs if r["converged"]]
+                height = statistics.median(done) if done else runs[0]["budget"]
+                ax.bar(j + i * width, max(height, 1), width, color=f"C{i % 10}",
+                       hatch=None if done else "//", alpha=1.0 if done else 0.4,
+                       label=algo if j == 0 else None)
+        ax.set_yscale("log")
+        ax.set_xticks([j + 0.4 - width / 2 for j in range(len(levels))])
+        ax.set_xticklabels([f"L{lv}" for lv in levels])
+        ax.set_title(family)
+        ax.set_ylabel("frames to converge (hatched: > budget)")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_report(results: str | Path, out: str | Path) -> dict:
+    """Writes ``out/report.md`` and its figures (``out/<family>.png``, ``out/summary.png``)
+    from the records of ``results`` (a ``results.jsonl``); returns the paths written.
+
+    Raises:
+        ValueError: a results file with no finished cell.
+    """
+    records = cell_records(read_results(results))
+    groups, errors = _groups(records)
+    if not groups:
+        raise ValueError(f"{results} holds no finished cell.")
+    out = Path(out)
+    families = [f for f in FAMILIES if any(key[0] == f for key in groups)]
+    levels = sorted({key[1] for key in groups})
+    profiles = sorted({r["profile"] for rs in groups.values() for r in rs})
+    commits = sorted({str(r.get("commit")) for rs in groups.values() for r in rs})
+    lines = ["# Benchmark report", "",
+             f"From `{results}`: {sum(map(len, groups.values()))} finished cells of the profile "
+             f"{', '.join(profiles)} (commit {', '.join(commits)}), {len(errors)} failed. Frames "
+             "to converge: the median over seeds [range] (converged/seeds); seconds: the wall "
+             "seconds to converge pro rata of the run's frames, median over converged seeds; "
+             "greedy return: the final greedy policy's exact return, median over seeds. The "
+             "paper's column gives its Table 1 (timesteps, seconds) as printed; its ERPO row "
+             "stands beside `erpo-paper`, the paper's rule read literally.", ""]
+    written = {"report": out / "report.md", "figures": []}
+    for family in families:
+        lines += _family_table(family, groups, levels)
+        figure = _figure(family, groups, levels, out / f"{family}.png")
+        if figure is not None:
+            written["figures"].append(figure)
+            lines += [f"![{family}]({figure.name})", ""]
+    lines += _ratio_lines(groups, families, levels)
+    written["figures"].append(_summary_figure(groups, families, levels, out / "summary.png"))
+    lines += ["![summary](summary.png)", ""]
+    if errors:
+        lines += ["### Cells that failed", ""] + [f"- `{r['key']}`: {r['error']}" for r in errors]
+    out.mkdir(parents=True, exist_ok=True)
+    written["report"].write_text("\n".join(lines) + "\n")
+    return written

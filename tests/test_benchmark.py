@@ -1,0 +1,91 @@
+"""The benchmark's pipeline on the quick profile: results.jsonl, resuming, failed cells, the
+report and its figures (nothing about timing)."""
+
+import dataclasses
+
+import pytest
+
+from erpo_torchrl.benchmark import cells as cells_module
+from erpo_torchrl.benchmark.cells import make_cells, read_results, run_cells
+from erpo_torchrl.benchmark.paper import paper_cell
+from erpo_torchrl.benchmark.report import write_report
+from erpo_torchrl.cli import main as erpo_main
+
+
+def test_cells_resume_record_failures_and_make_the_report(tmp_path, monkeypatch, capsys):
+    cells = make_cells("quick", families=["FrozenLake"], levels=[1],
+                       algos=["erpo", "qlearning-b", "ppo"], seeds=[0])
+    assert [c.key for c in cells] == ["quick/FrozenLake/L1/erpo/seed0",
+                                      "quick/FrozenLake/L1/qlearning-b/seed0",
+                                      "quick/FrozenLake/L1/ppo/seed0"]
+    # a crashed cell is recorded with its error, the others run
+    train = cells_module._train
+
+    def crash_ppo(cell):
+        if cell.algo == "ppo":
+            raise RuntimeError("a planted failure")
+        return train(cell)
+
+    monkeypatch.setattr(cells_module, "_train", crash_ppo)
+    assert run_cells(cells, tmp_path, progress=False) == {"run": 3, "skipped": 0, "ok": 2,
+                                                          "errors": 1}
+    records = read_results(tmp_path / "results.jsonl")
+    failed = [r for r in records if r["status"] == "error"]
+    assert [r["key"] for r in failed] == ["quick/FrozenLake/L1/ppo/seed0"]
+    assert failed[0]["error"] == "RuntimeError: a planted failure"
+    assert "a planted failure" in (tmp_path / "logs" / "quick_FrozenLake_L1_ppo_seed0.log"
+                                   ).read_text()
+    ok = {r["algo"]: r for r in records if r["status"] == "ok"}
+    for record in ok.values():  # erpo train --json's fields, the cell's, and the curve
+        assert {"env", "frames", "frames_to_converge", "greedy_return", "optimal_return",
+                "converged", "table_sha256", "wall_s", "family", "level", "profile", "budget",
+                "version", "commit", "curve"} <= record.keys()
+        curve = record["curve"]
+        assert len(curve["frames"]) == len(curve["return"]) == len(curve["greedy_return"]) > 1
+        assert curve["frames"] == sorted(curve["frames"]) and curve["frames"][-1] <= \
+            record["frames"]
+    assert ok["erpo"]["converged"] and ok["erpo"]["budget"] == 15_000
+    # resuming: done cells are skipped, the failed one runs again
+    monkeypatch.setattr(cells_module, "_train", train)
+    assert run_cells(cells, tmp_path, progress=False) == {"run": 1, "skipped": 2, "ok": 1,
+                                                          "errors": 0}
+    assert run_cells(cells, tmp_path, progress=False)["run"] == 0
+    # a line cut short by a crash is skipped, and the next record starts on its own line
+    with (tmp_path / "results.jsonl").open("a") as f:
+        f.write('{"key": "cut sh')
+    assert len(read_results(tmp_path / "results.jsonl")) == 4
+    # the report: a table per family with the paper's numbers beside, ratios, figures
+    assert erpo_main(["bench", "report", str(tmp_path)]) == 0
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "### FrozenLake" in report and "V*: L1 0.8429" in report
+    steps, secs = paper_cell("FrozenLake", 1, "ppo")
+    assert f"{steps}, {secs}" in report  # the paper's PPO beside ours
+    assert "### Each algorithm against ERPO, measured in the same run" in report
+    assert (tmp_path / "report" / "FrozenLake.png").stat().st_size > 0
+    assert (tmp_path / "report" / "summary.png").stat().st_size > 0
+    assert "a planted failure" not in report  # the failed cell ran again and counts
+
+
+def test_a_paper_cell_starts_and_resumes_with_a_tiny_budget(tmp_path):
+    cell = make_cells("paper", families=["Taxi"], levels=[2], algos=["erpo"], seeds=[0])[0]
+    assert cell.budget == 400_000
+    tiny = dataclasses.replace(cell, budget=3_000)
+    assert run_cells([tiny], tmp_path, progress=False)["ok"] == 1
+    assert run_cells([tiny], tmp_path, progress=False)["skipped"] == 1
+    (record,) = read_results(tmp_path / "results.jsonl")
+    assert record["profile"] == "paper" and record["frames"] == 3_000
+
+
+def test_bad_benchmark_arguments_are_refused(tmp_path, capsys):
+    with pytest.raises(ValueError, match=r"unknown profile 'nope'; the profiles: \['paper', "
+                                         r"'quick'\]"):
+        make_cells("nope")
+    with pytest.raises(ValueError, match="unknown family 'Mars'"):
+        make_cells("quick", families=["Mars"])
+    with pytest.raises(ValueError, match="jobs must be a positive integer, got 0"):
+        run_cells([], tmp_path, jobs=0)
+    assert erpo_main(["bench", "report", str(tmp_path / "empty")]) == 2
+    assert "holds no finished cell" in capsys.readouterr().err
+    assert erpo_main(["bench", "run", "--families", "Taxi", "--levels", "1", "--list"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert listed[0] == "quick/Taxi/L1/erpo/seed0  15000 frames" and len(listed) == 16
