@@ -375,6 +375,8 @@ def make_erpo_collector(
             **kwargs,
         )
     except RuntimeError as err:
+        if "worker" not in str(err).lower():  # not a worker's death: as TorchRL says it
+            raise
         failure = str(err).split(". ")[0]
     # a worker died while starting: stop the others, which would wait for it forever. Raised
     # out here, the error holds no frame of the half-built collector (whose clean-up at exit
@@ -401,8 +403,8 @@ def new_run_dir(log_dir: str | Path, name: str) -> Path:
         >>> import tempfile
         >>> from erpo_torchrl.builders import new_run_dir
         >>> root = tempfile.mkdtemp()
-        >>> new_run_dir(root, "erpo_Taxi_L2_seed0").name, new_run_dir(root, "erpo_Taxi_L2_seed0").name
-        ('erpo_Taxi_L2_seed0', 'erpo_Taxi_L2_seed0-2')
+        >>> [new_run_dir(root, "erpo_Taxi_L2_seed0").name for _ in range(2)]
+        ['erpo_Taxi_L2_seed0', 'erpo_Taxi_L2_seed0-2']
     """
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)

@@ -307,6 +307,10 @@ def _bench(args: argparse.Namespace) -> int:
         from erpo_torchrl.benchmark import commands
 
         return (commands.run_main if args.which == "run" else commands.report_main)(args.rest)
+    if args.which == "baselines":
+        from erpo_torchrl.benchmark import speed
+
+        return speed.main(args.rest)
     from erpo_torchrl import bench
 
     return bench.main(args.rest, prog="erpo bench throughput")
@@ -470,12 +474,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     envs.set_defaults(func=_envs)
 
-    bench = sub.add_parser("bench", help="benchmarks: 'erpo bench run|report|throughput|"
-                           "checkpoint ...'")
-    bench.add_argument("which", choices=("run", "report", "throughput", "checkpoint"),
+    bench = sub.add_parser("bench", help="benchmarks: run, report, throughput, checkpoint, "
+                           "baselines")
+    bench.add_argument("which", choices=("run", "report", "throughput", "checkpoint",
+                                         "baselines"),
                        help="run: the cells of the paper's Table 1 (resumable); report: its "
-                       "tables and figures; throughput: frames per second of the envs and "
-                       "ERPO's loop; checkpoint: a run with and without a checkpoint directory")
+                       "tables and figures; throughput: the envs' and ERPO's frames per second; "
+                       "checkpoint: a run with and without one; baselines: TorchRL's deep "
+                       "baselines against stable-baselines3's")
     bench.add_argument("rest", nargs=argparse.REMAINDER,
                        help="see erpo bench <which> --help")
     bench.set_defaults(func=_bench)

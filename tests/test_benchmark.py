@@ -2,6 +2,7 @@
 report and its figures (nothing about timing)."""
 
 import dataclasses
+import json
 
 import pytest
 
@@ -89,3 +90,11 @@ def test_bad_benchmark_arguments_are_refused(tmp_path, capsys):
     assert erpo_main(["bench", "run", "--families", "Taxi", "--levels", "1", "--list"]) == 0
     listed = capsys.readouterr().out.splitlines()
     assert listed[0] == "quick/Taxi/L1/erpo/seed0  15000 frames" and len(listed) == 16
+
+
+def test_the_baselines_speed_benchmark_times_both_implementations(capsys):
+    assert erpo_main(["bench", "baselines", "--algos", "a2c", "--scale", "0.02", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert row["algo"] == "a2c" and row["frames"] == 655
+    assert row["torchrl_fps"] > 0 and row["sb3_fps"] > 0
+    assert row["ratio"] == pytest.approx(row["torchrl_fps"] / row["sb3_fps"])
