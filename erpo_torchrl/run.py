@@ -247,14 +247,15 @@ def save_policy(run: ERPORun, path: str | Path) -> Path:
 
 
 def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
-    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"``, ``"SIGINT"`` or
+    """What ended a run: ``"stopping rule"``, ``"exact optimum reached"``, ``"stable at the
+    optimum"``, ``"SIGINT"`` or
     ``"SIGTERM"`` (:class:`~erpo_torchrl.trainers.checkpoint.StopOnSignals`) or
     ``"frame budget"``."""
     if loss.should_stop:
         return "stopping rule"
     reason = compat.stop_reason(trainer)
-    if reason == ExactEvaluation.STOP_REASON:
-        return ExactEvaluation.STOP_REASON
+    if reason in (ExactEvaluation.STOP_REASON, ExactEvaluation.STABLE_REASON):
+        return reason
     if reason is not None and reason.startswith("stopped by SIG"):
         return reason.removeprefix("stopped by ")
     return "frame budget"
@@ -305,6 +306,7 @@ def build_run(
     collector_kwargs: dict[str, Any] | None = None,
     trainer_kwargs: dict[str, Any] | None = None,
     resume: bool = False,
+    stop_when_stable: int | None = None,
 ) -> ERPORun:
     """Builds every object of an ERPO run on ``env`` from the building blocks of this module.
 
@@ -324,6 +326,8 @@ def build_run(
             env, base policy and settings (``config.total_frames`` may differ). On the tabular
             backend with one collector process the resumed run ends with exactly the table of
             an uninterrupted one. Default: False.
+        stop_when_stable (int, optional): stop once the greedy policy has stayed converged for
+            this many frames (:class:`~erpo_torchrl.trainers.ExactEvaluation`). Default: never.
         progress_bar (bool): show a progress bar. Default: False.
         pi_star: the base policy, see :func:`make_base_policy`. Default: ``"base"``.
         gamma (float, optional): the fitness discount; ``None`` is the level's discount (or
@@ -391,6 +395,7 @@ def build_run(
             policy.training_policy,
             interval=config.eval_interval,
             stop_at_optimum=config.stop_at_optimum,
+            stop_when_stable=stop_when_stable,
         )
         if model is not None
         else None
@@ -453,6 +458,7 @@ def adapt(
     curve_path: str | Path | None = None,
     gamma: float | None = None,
     resume: bool = False,
+    stop_when_stable: int | None = None,
 ) -> dict:
     """Adapts a base policy to ``env_id``: by default its family's (value iteration on level 0),
     or ``pi_star`` (see :func:`~erpo_torchrl.builders.make_base_policy`: a table or a table
@@ -466,8 +472,9 @@ def adapt(
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
     The run is :func:`build_run` on :meth:`EnvMaker.for_env`, then :meth:`ERPORun.train`;
     ``gamma`` is its discount, ``None`` the level's (0.99 for an env with no model);
-    ``resume`` continues the run of the checkpoint in ``checkpoint_path`` (see
-    :func:`build_run`).
+    ``resume`` continues the run of the checkpoint in ``checkpoint_path`` and
+    ``stop_when_stable`` ends it once its greedy policy has stayed optimal that many frames
+    (see :func:`build_run`).
 
     Returns:
         A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
@@ -507,6 +514,7 @@ def adapt(
         pi_star=pi_star,
         gamma=gamma,
         resume=resume,
+        stop_when_stable=stop_when_stable,
     )
     result = run.train()
     if policy_path is not None:

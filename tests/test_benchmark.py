@@ -46,6 +46,12 @@ def test_cells_resume_record_failures_and_make_the_report(tmp_path, monkeypatch,
         assert curve["frames"] == sorted(curve["frames"]) and curve["frames"][-1] <= \
             record["frames"]
     assert ok["erpo"]["converged"] and ok["erpo"]["budget"] == 15_000
+    # a converged cell stops once its greedy policy has stayed optimal for a quarter budget
+    for algo in ("erpo", "qlearning-b"):
+        record = ok[algo]
+        assert record["stopped_by"] == "stable at the optimum", algo
+        assert record["stable_frames"] == 3_750 and record["frames"] < record["budget"]
+        assert record["frames"] - record["frames_to_converge"] >= 3_750
     # resuming: done cells are skipped, the failed one runs again
     monkeypatch.setattr(cells_module, "_train", train)
     assert run_cells(cells, tmp_path, progress=False) == {"run": 1, "skipped": 2, "ok": 1,

@@ -100,6 +100,7 @@ def train_baseline(
     logger: Logger | None = None,
     backend: str = "tabular",
     progress_bar: bool = False,
+    stop_when_stable: int | None = None,
 ) -> dict:
     """Runs one baseline on ``env_id`` and returns the result dict of
     :func:`erpo_torchrl.run.adapt` (same fields; ``pretrain_frames`` too for the -B, -DR and -BC
@@ -115,6 +116,8 @@ def train_baseline(
         backend: ``"tabular"`` (the batched env over the exact model) or ``"gym"`` (``GymEnv``);
             the stable-baselines3 references always run on gymnasium's own envs.
         progress_bar: show a progress bar.
+        stop_when_stable: stop once the greedy policy has stayed within 1% of ``V*`` for this
+            many frames (not for the stable-baselines3 references). Default: never.
 
     Raises:
         ValueError: for an unknown ``algo`` (listing the known ones) or a bad hyperparameter.
@@ -137,6 +140,11 @@ def train_baseline(
                **baseline.keywords)
     if baseline.backend:
         run["backend"] = backend
+    if stop_when_stable is not None:
+        if not baseline.backend:
+            raise ValueError(f"stop_when_stable applies to this project's baselines, not to "
+                             f"{algo}.")
+        run["stop_when_stable"] = stop_when_stable
     result = baseline.train_function()(env_id, **run)
     # the deep baselines' functions also return their trainer
     return result[0] if isinstance(result, tuple) else result

@@ -283,15 +283,17 @@ def epsilon_greedy_table(q_values: torch.Tensor, epsilon: float) -> torch.Tensor
 
 def evaluation_for(
     env_id: str, policy_table: Callable[[], torch.Tensor], *, eval_interval_frames: int,
-    frames_per_batch: int, stop_at_optimum: bool = False
+    frames_per_batch: int, stop_at_optimum: bool = False, stop_when_stable: int | None = None
 ) -> ExactEvaluation:
     """An :class:`~erpo_torchrl.trainers.ExactEvaluation` of ``env_id`` that evaluates the table
     ``policy_table()`` every ``eval_interval_frames`` frames (rounded to whole batches); with
     ``stop_at_optimum`` it stops the trainer once the greedy policy is within 1% of ``V*``
-    (pretraining on level 0)."""
+    (pretraining on level 0), with ``stop_when_stable`` once it has stayed there that many
+    frames."""
     interval = max(1, round(eval_interval_frames / frames_per_batch))
     return ExactEvaluation(
-        tabular_model(env_id), policy_table, interval=interval, stop_at_optimum=stop_at_optimum
+        tabular_model(env_id), policy_table, interval=interval, stop_at_optimum=stop_at_optimum,
+        stop_when_stable=stop_when_stable,
     )
 
 
@@ -373,7 +375,7 @@ def make_result(
         "min_greedy_return": evaluation.min_greedy_return,
         "table_sha256": table_sha256(policy),
         "updates": int(updates),
-        "stopped_by": "frame budget",
+        "stopped_by": evaluation.stopped_by or "frame budget",
         "gamma": spec.gamma,
         "max_steps": spec.max_steps,
         "backend": backend,

@@ -59,6 +59,7 @@ class BaselineSetup:
         make_env: ``make_env(num_envs)`` builds the training env (PPO-DR's mixture of levels);
             by default ``num_envs`` copies of ``env_id`` on ``backend``.
         stop_when_converged: stop once the greedy policy is within 1% of ``V*`` (pretraining).
+        stop_when_stable: stop once it has stayed there this many frames (a benchmark's cell).
         total_frames: the budget, instead of the file's ``total_frames``.
 
     Raises:
@@ -84,6 +85,7 @@ class BaselineSetup:
     progress_bar: bool = False
     make_env: EnvFactory | None = None
     stop_when_converged: bool = False
+    stop_when_stable: int | None = None
     total_frames: int | None = None
 
     def __post_init__(self) -> None:
@@ -122,6 +124,7 @@ class BaselineSetup:
         return evaluation_for(
             self.env_id, policy_table, eval_interval_frames=eval_interval_frames,
             frames_per_batch=frames_per_batch, stop_at_optimum=self.stop_when_converged,
+            stop_when_stable=self.stop_when_stable,
         )
 
     def train(

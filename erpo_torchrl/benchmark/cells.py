@@ -3,8 +3,11 @@ code path and appended to ``results.jsonl`` as they finish, so that a long bench
 
 A cell runs ERPO (:func:`~erpo_torchrl.run.adapt`) or a baseline
 (:func:`~erpo_torchrl.baselines.train_baseline`) for its profile's frame budget, evaluated
-exactly along the way (the curve is kept). Its line in ``results.jsonl`` holds the fields of
-``erpo train --json`` plus ``key``, ``family``, ``level``, ``profile``, ``budget``, ``curve``,
+exactly along the way (the curve is kept); it stops earlier once its greedy policy has stayed
+converged for the profile's ``stable_share`` of the budget (``stopped_by: "stable at the
+optimum"``). Its line in ``results.jsonl`` holds the fields of
+``erpo train --json`` plus ``key``, ``family``, ``level``, ``profile``, ``budget``,
+``stable_frames``, ``curve``,
 ``status`` (``"ok"`` or ``"error"``, then with ``error``), ``version`` and ``commit``.
 
 Resuming: a cell whose key has an ``"ok"`` line is skipped; one with only ``"error"`` lines is
@@ -42,7 +45,8 @@ _KIND = {"erpo": "erpo", "erpo-paper": "erpo", "qlearning": "tabular", "qlearnin
 
 @dataclass(frozen=True)
 class Cell:
-    """One run of the benchmark."""
+    """One run of the benchmark: ``budget`` frames at most, fewer once its greedy policy has
+    stayed converged for ``stable_frames``."""
 
     family: str
     level: int
@@ -50,6 +54,7 @@ class Cell:
     seed: int
     profile: str
     budget: int
+    stable_frames: int
 
     @property
     def key(self) -> str:
@@ -93,9 +98,10 @@ def make_cells(profile: str, *, families=None, levels=(1, 2, 3), algos=None,
         for level in levels:
             for algo in algos:
                 kind = _KIND.get(algo, "deep")
+                budget = int(budgets[kind])
                 for seed in (seeds if seeds is not None else range(spec["seeds"][kind])):
-                    cells.append(Cell(family, level, algo, int(seed), profile,
-                                      int(budgets[kind])))
+                    cells.append(Cell(family, level, algo, int(seed), profile, budget,
+                                      int(spec["stable_share"] * budget)))
     return cells
 
 
@@ -123,11 +129,13 @@ def _train(cell: Cell) -> dict:
         config = default_config(cell.family).replace(total_frames=cell.budget)
         if cell.algo == "erpo-paper":
             config = config.replace(**preset("paper"))
-        return adapt(cell.env_id, seed=cell.seed, config=config)
+        return adapt(cell.env_id, seed=cell.seed, config=config,
+                     stop_when_stable=cell.stable_frames)
     from erpo_torchrl.baselines import train_baseline
 
     return train_baseline(cell.env_id, cell.algo, seed=cell.seed,
-                          hparams={"total_frames": cell.budget})
+                          hparams={"total_frames": cell.budget},
+                          stop_when_stable=cell.stable_frames)
 
 
 def read_results(path: str | Path) -> list[dict]:
@@ -204,7 +212,8 @@ def _failed(cell: Cell, err: BaseException) -> dict:
     """The record of a cell whose worker process died (or whose result never came back)."""
     return {"key": cell.key, "family": cell.family, "level": cell.level, "algo": cell.algo,
             "seed": cell.seed, "profile": cell.profile, "budget": cell.budget,
-            "version": _version(), "commit": _commit(), "status": "error",
+            "stable_frames": cell.stable_frames, "version": _version(), "commit": _commit(),
+            "status": "error",
             "error": f"{type(err).__name__}: {err}", "traceback": "", "wall_s": None}
 
 

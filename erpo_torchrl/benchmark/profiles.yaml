@@ -2,9 +2,11 @@
 # algorithm kind: erpo (ERPO's default and the paper's literal rule), tabular (Q-learning,
 # Q-learning-B) and deep (every TorchRL deep baseline; a -B variant's level-0 pretraining comes
 # on top, as its hyperparameter file says). A family's own entry replaces the default's kinds.
+# A cell stops early once its greedy policy has stayed converged for stable_share of its budget.
 quick:
   description: a test of the pipeline (a few minutes here); says nothing about speed
   seeds: {erpo: 2, tabular: 2, deep: 1}
+  stable_share: 0.25
   budgets:
     default: {erpo: 15000, tabular: 15000, deep: 4096}
 
@@ -14,6 +16,7 @@ paper:
     twice its ERPO column for ERPO and the tabular references; meant for a bigger machine or a
     Ray cluster, not run here
   seeds: {erpo: 5, tabular: 5, deep: 3}
+  stable_share: 0.25
   budgets:
     WallsLava: {erpo: 400000, tabular: 400000, deep: 10000000}
     CliffWalking: {erpo: 360000, tabular: 360000, deep: 10000000}

@@ -4,9 +4,9 @@ baseline measured in the same run, one figure per family in the manner of Figure
 summary figure; all from ``DIR/results.jsonl``, nothing by hand.
 
 Frames to converge are read from each cell's exact evaluations (see
-:mod:`~erpo_torchrl.benchmark.cells`); a cell that never converged is "> budget". A cell runs to
-its budget, so its seconds to converge are its wall seconds pro rata of its frames to converge
-(stated in the table).
+:mod:`~erpo_torchrl.benchmark.cells`); a cell that never converged is "> budget". A cell's
+seconds to converge are its wall seconds pro rata of its frames to converge over its frames
+(stated in the report); the figures carry a cell stopped early to its budget at its last value.
 """
 
 from __future__ import annotations
@@ -156,7 +156,9 @@ def _figure(family: str, groups: dict, levels: list[int], path: Path) -> Path | 
             if not runs:
                 continue
             optimal = runs[0]["optimal_return"]
-            grid = sorted({x for r in runs for x in r["curve"]["frames"] if x > 0})
+            # to the budget: a cell stopped early carries its last value forward
+            grid = sorted({x for r in runs for x in r["curve"]["frames"] if x > 0}
+                          | {runs[0]["budget"]})
             values = np.array([_step_curve(r["curve"], grid, "return") for r in runs])
             (line,) = ax.plot(grid, np.nanmedian(values, 0), label=algo, lw=1.2)
             if len(runs) > 1:
@@ -229,8 +231,10 @@ def write_report(results: str | Path, out: str | Path) -> dict:
     lines = ["# Benchmark report", "",
              f"From `{results}`: {sum(map(len, groups.values()))} finished cells of the profile "
              f"{', '.join(profiles)} (commit {', '.join(commits)}), {len(errors)} failed. Frames "
-             "to converge: the median over seeds [range] (converged/seeds); seconds: the wall "
-             "seconds to converge pro rata of the run's frames, median over converged seeds; "
+             "to converge: the median over seeds [range] (converged/seeds); a cell stops once "
+             "its greedy policy has stayed converged for its profile's share of the budget. "
+             "Seconds: the wall seconds to converge pro rata of the run's frames, median over "
+             "converged seeds; "
              "greedy return: the final greedy policy's exact return, median over seeds. The "
              "paper's column gives its Table 1 (timesteps, seconds) as printed; its ERPO row "
              "stands beside `erpo-paper`, the paper's rule read literally.", ""]

@@ -42,9 +42,14 @@ class ExactEvaluation(TrainerHookBase):
         stop_at_optimum (bool): ask the trainer to stop as soon as the greedy policy is within
             ``rel_tol`` of ``V*`` (the time to reach the optimum, measured with the exact model as
             the judge; the run then says nothing about staying there). Default: ``False``.
+        stop_when_stable (int, optional): ask the trainer to stop once the greedy policy has
+            stayed within ``rel_tol`` of ``V*`` for this many frames (a benchmark's cell:
+            ``frames_to_converge`` is then known, and the rest of the budget would only
+            confirm it). Default: ``None`` (never).
     """
 
     STOP_REASON = "exact optimum reached"
+    STABLE_REASON = "stable at the optimum"
 
     def __init__(
         self,
@@ -54,9 +59,16 @@ class ExactEvaluation(TrainerHookBase):
         interval: int = 1,
         rel_tol: float = 0.01,
         stop_at_optimum: bool = False,
+        stop_when_stable: int | None = None,
     ) -> None:
         if isinstance(interval, bool) or not isinstance(interval, int) or interval < 1:
             raise ValueError(f"interval must be a positive integer, got {interval!r}.")
+        if stop_when_stable is not None and (isinstance(stop_when_stable, bool) or not isinstance(
+                stop_when_stable, int) or stop_when_stable < 0):
+            raise ValueError("stop_when_stable must be None or an integer >= 0, got "
+                             f"{stop_when_stable!r}.")
+        self.stop_when_stable = stop_when_stable
+        self.stopped_by: str | None = None  # the reason this hook asked the trainer to stop
         if not isinstance(stop_at_optimum, bool):
             raise ValueError(f"stop_at_optimum must be True or False, got {stop_at_optimum!r}.")
         self.stop_at_optimum = stop_at_optimum
@@ -111,8 +123,14 @@ class ExactEvaluation(TrainerHookBase):
         if self._calls % self.interval:
             return None
         record = self.evaluate(self._trainer.collected_frames)
-        if self.stop_at_optimum and self.frames_to_converge is not None:
-            self._trainer.request_stop(self.STOP_REASON)
+        if self.frames_to_converge is not None:
+            if self.stop_at_optimum:
+                self.stopped_by = self.STOP_REASON
+            elif self.stop_when_stable is not None and (
+                    record["frames"] - self.frames_to_converge >= self.stop_when_stable):
+                self.stopped_by = self.STABLE_REASON
+            if self.stopped_by is not None:
+                self._trainer.request_stop(self.stopped_by)
         return {"eval/return": record["return"], "eval/greedy_return": record["greedy_return"]}
 
     def register(self, trainer, name: str = "exact_evaluation") -> None:
