@@ -351,95 +351,94 @@ def build_run(
     lock = DirectoryLock(checkpoint_path) if checkpoint_path is not None else None
     try:
         saved_frames = _checked_checkpoint_dir(checkpoint_path, resume)
-    except CheckpointError:
+        model = tabular_model(env.env_id) if spec is not None else None
+        if gamma is None and spec is not None:
+            gamma = spec.gamma
+        if model is not None:
+            pi_star = make_base_policy(
+                pi_star, env_id=env.env_id, n_states=model.n_states, n_actions=model.n_actions
+            )
+        torch.manual_seed(seed)
+        torch_env = env()
+        if model is None:
+            _log.warning(
+                "%s has no tabular model: exact evaluation skipped (no V*; the result's returns "
+                "are Monte-Carlo estimates); only the training metrics are logged.",
+                env.env_id,
+            )
+            n_states, _ = discrete_encoding(
+                torch_env.observation_spec_unbatched["observation"], "observation"
+            )
+            n_actions, _ = discrete_encoding(torch_env.action_spec_unbatched, "action")
+            pi_star = make_base_policy(
+                pi_star, env_id=env.env_id, n_states=n_states, n_actions=n_actions
+            )
+        policy = make_policy(torch_env, pi_star=pi_star, w=config.w)
+        loss = make_loss(policy, config=config, gamma=gamma)
+        collector = make_erpo_collector(
+            env,
+            policy,
+            config.frames_per_batch,
+            num_workers=num_workers,
+            env=torch_env,
+            collector_cls=collector_cls,
+            **(collector_kwargs or {}),
+        )
+        evaluation = (
+            ExactEvaluation(
+                model,
+                policy.training_policy,
+                interval=config.eval_interval,
+                stop_at_optimum=config.stop_at_optimum,
+                stop_when_stable=stop_when_stable,
+            )
+            if model is not None
+            else None
+        )
+        trainer = make_trainer(
+            collector=collector,
+            loss=loss,
+            config=config,
+            evaluation=evaluation,
+            seed=seed,
+            logger=logger,
+            checkpoint_path=checkpoint_path,
+            progress_bar=progress_bar,
+            **(trainer_kwargs or {}),
+        )
+        # an error if the episodes never end: mid-run with no cap, at the end for a cap too long
+        cap = spec.max_steps if spec is not None else _episode_cap(env.env_id)
+        episode_watch = EpisodeEndWatch(limit=_UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
+        episode_watch.register(trainer)
+        trainer.checkpoint_run = {
+            "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,
+            "num_envs": env.num_envs, "num_workers": num_workers, "seed": seed,
+            "pi_star_sha256": table_sha256(pi_star), "gamma": loss.gamma, "config": vars(config),
+        }
+        if resume:
+            trainer.load_from_file(checkpoint_path)
+            if logger is not None:
+                truncate_logs(logger, saved_frames)  # the rows logged after the checkpoint go
+        return ERPORun(
+            env_id=env.env_id,
+            backend=env.backend,
+            seed=seed,
+            config=config,
+            spec=spec,
+            model=model,
+            pi_star=pi_star,
+            policy=policy,
+            loss=loss,
+            collector=collector,
+            evaluation=evaluation,
+            trainer=trainer,
+            episode_watch=episode_watch,
+            lock=lock,
+        )
+    except BaseException:  # the directory is not left claimed by a run never built
         if lock is not None:
             lock.release()
         raise
-    model = tabular_model(env.env_id) if spec is not None else None
-    if gamma is None and spec is not None:
-        gamma = spec.gamma
-    if model is not None:
-        pi_star = make_base_policy(
-            pi_star, env_id=env.env_id, n_states=model.n_states, n_actions=model.n_actions
-        )
-    torch.manual_seed(seed)
-    torch_env = env()
-    if model is None:
-        _log.warning(
-            "%s has no tabular model: exact evaluation skipped (no V*; the result's returns are "
-            "Monte-Carlo estimates); "
-            "only the training metrics are logged.",
-            env.env_id,
-        )
-        n_states, _ = discrete_encoding(
-            torch_env.observation_spec_unbatched["observation"], "observation"
-        )
-        n_actions, _ = discrete_encoding(torch_env.action_spec_unbatched, "action")
-        pi_star = make_base_policy(
-            pi_star, env_id=env.env_id, n_states=n_states, n_actions=n_actions
-        )
-    policy = make_policy(torch_env, pi_star=pi_star, w=config.w)
-    loss = make_loss(policy, config=config, gamma=gamma)
-    collector = make_erpo_collector(
-        env,
-        policy,
-        config.frames_per_batch,
-        num_workers=num_workers,
-        env=torch_env,
-        collector_cls=collector_cls,
-        **(collector_kwargs or {}),
-    )
-    evaluation = (
-        ExactEvaluation(
-            model,
-            policy.training_policy,
-            interval=config.eval_interval,
-            stop_at_optimum=config.stop_at_optimum,
-            stop_when_stable=stop_when_stable,
-        )
-        if model is not None
-        else None
-    )
-    trainer = make_trainer(
-        collector=collector,
-        loss=loss,
-        config=config,
-        evaluation=evaluation,
-        seed=seed,
-        logger=logger,
-        checkpoint_path=checkpoint_path,
-        progress_bar=progress_bar,
-        **(trainer_kwargs or {}),
-    )
-    # an error if the episodes never end: mid-run with no cap, at the end for a cap too long
-    cap = spec.max_steps if spec is not None else _episode_cap(env.env_id)
-    episode_watch = EpisodeEndWatch(limit=_UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
-    episode_watch.register(trainer)
-    trainer.checkpoint_run = {
-        "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,
-        "num_envs": env.num_envs, "num_workers": num_workers, "seed": seed,
-        "pi_star_sha256": table_sha256(pi_star), "gamma": loss.gamma, "config": vars(config),
-    }
-    if resume:
-        trainer.load_from_file(checkpoint_path)
-        if logger is not None:
-            truncate_logs(logger, saved_frames)  # the rows logged after the checkpoint go
-    return ERPORun(
-        env_id=env.env_id,
-        backend=env.backend,
-        seed=seed,
-        config=config,
-        spec=spec,
-        model=model,
-        pi_star=pi_star,
-        policy=policy,
-        loss=loss,
-        collector=collector,
-        evaluation=evaluation,
-        trainer=trainer,
-        episode_watch=episode_watch,
-        lock=lock,
-    )
 
 
 def adapt(
@@ -482,7 +481,8 @@ def adapt(
         ``optimal_return`` (V*), ``base_return`` (the base policy), ``converged``, ``updates``,
         ``table_sha256`` (the digest of the training policy's table), ``stopped_by``, ``config``,
         ``curve`` (the exact evaluations: ``frames``, ``return``, ``greedy_return``; not
-        printed by ``erpo train``) and ``policy`` (the adapted TabularPolicy); with ``policy_path``, also ``policy_path``,
+        printed by ``erpo train``) and ``policy`` (the adapted TabularPolicy); with
+        ``policy_path``, also ``policy_path``,
         where the adapted table was written (:func:`save_policy`), and with ``curve_path``,
         ``curve_path``, the PNG of the exact returns against the frames
         (:func:`~erpo_torchrl.trainers.curves.draw_learning_curve`).

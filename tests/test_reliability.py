@@ -372,3 +372,14 @@ def test_no_file_the_project_loads_runs_a_planted_pickle(tmp_path, capsys):
         assert erpo_main(["train", "erpo/FrozenLake", "--layout", str(path)]) == 2
         capsys.readouterr()
     assert not marker.exists()
+
+
+def test_a_run_that_cannot_be_built_leaves_its_directory_unclaimed(tmp_path):
+    from erpo_torchrl.builders import EnvMaker
+    from erpo_torchrl.run import build_run
+
+    (tmp_path / "bad.npy").write_bytes(b"not a table")
+    with pytest.raises(ValueError, match="bad.npy is not a policy table"):
+        build_run(EnvMaker.for_level(LEVEL, num_envs=30), pi_star=tmp_path / "bad.npy",
+                  checkpoint_path=tmp_path / "ckpt")
+    assert not (tmp_path / "ckpt" / ".lock").exists()

@@ -139,16 +139,19 @@ def _train(cell: Cell) -> dict:
 
 
 def read_results(path: str | Path) -> list[dict]:
-    """The records of a ``results.jsonl`` (a line cut short by a crash is skipped)."""
+    """The records of a ``results.jsonl`` (a line cut short by a crash, or that is no cell's
+    record, is skipped)."""
     path = Path(path)
     if not path.is_file():
         return []
     records = []
     for line in path.read_text().splitlines():
         try:
-            records.append(json.loads(line))
+            record = json.loads(line)
         except json.JSONDecodeError:
             continue
+        if isinstance(record, dict) and "key" in record:
+            records.append(record)
     return records
 
 
