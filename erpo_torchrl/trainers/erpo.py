@@ -104,7 +104,14 @@ class TableTrainer(Trainer):
         if kwargs:
             raise TypeError(f"load_from_file takes no options here, got {sorted(kwargs)}.")
         load_checkpoint(self, file, run=self.checkpoint_run)
+        # TorchRL's progress bar starts at 0 when training starts: move it to where the run is
+        self.register_op("setup", self._progress_from_checkpoint)
         return self
+
+    def _progress_from_checkpoint(self) -> None:
+        bar = getattr(self, "_pbar", None)
+        if bar is not None and bar.n < self.collected_frames:
+            bar.update(self.collected_frames - bar.n)
 
     def push_table(self, *, weight_update_map: dict[str, str] | None = None) -> None:
         """Has the policy's table pushed to the collector after every batch, by TorchRL's
