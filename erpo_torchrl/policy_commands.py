@@ -88,9 +88,9 @@ def resolve_env(args: argparse.Namespace) -> str:
         pass
     # no model: trained on GymEnv, evaluated by Monte Carlo
     env_id = envs.register_gym_variant(args.env_id, kwargs=kwargs, max_steps=args.max_steps)
-    import gymnasium as gym
+    from erpo_torchrl.trainers.evaluation import episode_cap
 
-    if gym.spec(env_id).max_episode_steps is None:
+    if episode_cap(env_id) is None:
         raise ValueError(
             f"{args.env_id!r} has no model and no episode cap (no TimeLimit): give it one with "
             "--max-steps N, or an episode that never ends never counts."
@@ -182,21 +182,18 @@ def _returns(env_id: str, tables: dict, *, gamma: float | None) -> dict:
         if "greedy" in tables:
             result["converged"] = is_converged(result["greedy_return"], optimal)
         return result
-    import gymnasium as gym
-
-    from erpo_torchrl.run import MONTE_CARLO_EPISODES
-    from erpo_torchrl.trainers.evaluation import monte_carlo_return
+    from erpo_torchrl.trainers.evaluation import (
+        MONTE_CARLO_EPISODES,
+        episode_cap,
+        monte_carlo_estimates,
+    )
 
     gamma = 0.99 if gamma is None else gamma
-    cap = gym.spec(env_id).max_episode_steps
     result = {}
-    for name, table in tables.items():
-        mean, stderr = monte_carlo_return(lambda: gym.make(env_id), table,
-                                          episodes=MONTE_CARLO_EPISODES, gamma=gamma,
-                                          max_steps=cap or 10_000)
+    for name, (mean, stderr) in monte_carlo_estimates(env_id, tables, gamma=gamma).items():
         result[names[name]], result[f"{names[name]}_stderr"] = mean, stderr
     result.update(optimal_return=None, evaluation="monte-carlo", mc_episodes=MONTE_CARLO_EPISODES,
-                  gamma=gamma, max_steps=cap)
+                  gamma=gamma, max_steps=episode_cap(env_id))
     if "greedy" in tables:
         result["converged"] = None
     return result

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +44,13 @@ from erpo_torchrl.trainers.checkpoint import (
     StopOnSignals,
     checkpoint_frames,
 )
-from erpo_torchrl.trainers.evaluation import EpisodeEndWatch, monte_carlo_return
+from erpo_torchrl.trainers.evaluation import (
+    MONTE_CARLO_EPISODES,
+    UNCAPPED_LIMIT,
+    EpisodeEndWatch,
+    episode_cap,
+    monte_carlo_estimates,
+)
 from erpo_torchrl.trainers.curves import draw_learning_curve
 
 __all__ = [
@@ -193,7 +198,7 @@ class ERPORun:
             "updates": int(loss.updates),
             "stopped_by": _stopped_by(trainer, loss),
             "gamma": self.spec.gamma if self.spec is not None else loss.gamma,
-            "max_steps": self.spec.max_steps if self.spec is not None else _episode_cap(
+            "max_steps": self.spec.max_steps if self.spec is not None else episode_cap(
                 self.env_id),
             "backend": self.backend,
             "config": vars(self.config),
@@ -203,36 +208,22 @@ class ERPORun:
         }
 
 
-MONTE_CARLO_EPISODES = 1_000
-# steps of every env copy without an episode end after which a run on an env with no cap stops
-_UNCAPPED_LIMIT = 10_000
-
-
-def _episode_cap(env_id: str) -> int | None:
-    """The ``TimeLimit`` of a gymnasium id, ``None`` if it has none."""
-    import gymnasium as gym
-
-    return gym.spec(env_id).max_episode_steps
-
-
 def _monte_carlo_fields(env_id: str, policy: TabularPolicy, pi_star: torch.Tensor,
                         gamma: float, seed: int) -> dict:
     """The result's returns of a run on an env with no model, estimated from
-    :data:`MONTE_CARLO_EPISODES` episodes each (with their standard errors)."""
-    import gymnasium as gym
-
-    cap = _episode_cap(env_id) or _UNCAPPED_LIMIT
-    estimate = partial(monte_carlo_return, lambda: gym.make(env_id), episodes=MONTE_CARLO_EPISODES,
-                       gamma=gamma, seed=seed, max_steps=cap)
-    final, final_err = estimate(policy.training_policy())
-    greedy, greedy_err = estimate(policy.training_policy(), greedy=True)
-    base, base_err = estimate(pi_star)
+    :data:`~erpo_torchrl.trainers.evaluation.MONTE_CARLO_EPISODES` episodes each (with their
+    standard errors)."""
+    estimates = monte_carlo_estimates(
+        env_id, {"final": policy.training_policy(), "greedy": policy.training_policy(),
+                 "base": pi_star}, gamma=gamma, seed=seed, greedy=("greedy",))
+    (final, final_err), (greedy, greedy_err), (base, base_err) = estimates.values()
     return {
         "frames_to_converge": None, "optimal_return": None, "converged": None,
         "final_return": final, "final_return_stderr": final_err,
         "greedy_return": greedy, "greedy_return_stderr": greedy_err, "min_greedy_return": None,
         "base_return": base, "base_return_stderr": base_err,
-        "evaluation": "monte-carlo", "mc_episodes": MONTE_CARLO_EPISODES, "mc_max_steps": cap,
+        "evaluation": "monte-carlo", "mc_episodes": MONTE_CARLO_EPISODES,
+        "mc_max_steps": episode_cap(env_id) or UNCAPPED_LIMIT,
     }
 
 
@@ -254,10 +245,9 @@ def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
     if loss.should_stop:
         return "stopping rule"
     reason = compat.stop_reason(trainer)
-    if reason in (ExactEvaluation.STOP_REASON, ExactEvaluation.STABLE_REASON):
+    if reason in (ExactEvaluation.STOP_REASON, ExactEvaluation.STABLE_REASON,
+                  *StopOnSignals.SIGNALS):
         return reason
-    if reason is not None and reason.startswith("stopped by SIG"):
-        return reason.removeprefix("stopped by ")
     return "frame budget"
 
 
@@ -407,8 +397,8 @@ def build_run(
             **(trainer_kwargs or {}),
         )
         # an error if the episodes never end: mid-run with no cap, at the end for a cap too long
-        cap = spec.max_steps if spec is not None else _episode_cap(env.env_id)
-        episode_watch = EpisodeEndWatch(limit=_UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
+        cap = spec.max_steps if spec is not None else episode_cap(env.env_id)
+        episode_watch = EpisodeEndWatch(limit=UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
         episode_watch.register(trainer)
         trainer.checkpoint_run = {
             "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,

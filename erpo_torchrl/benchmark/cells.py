@@ -116,9 +116,7 @@ def run_cell(cell: Cell) -> dict:
                 "wall_s": time.perf_counter() - start}
     for name in ("policy", "initial_policy"):
         result.pop(name, None)
-    record = {k: v for k, v in _failed(cell, None).items()
-              if k not in ("status", "error", "traceback", "wall_s")}
-    return {**result, **record, "status": "ok"}
+    return {**result, **_identity(cell), "status": "ok"}
 
 
 def _train(cell: Cell) -> dict:
@@ -211,13 +209,18 @@ def _records(cells: list[Cell], jobs: int):
         pool.shutdown(cancel_futures=True)
 
 
-def _failed(cell: Cell, err: BaseException) -> dict:
-    """The record of a cell whose worker process died (or whose result never came back)."""
+def _identity(cell: Cell) -> dict:
+    """What every record of ``cell`` says of it, and of the code that ran it."""
     return {"key": cell.key, "family": cell.family, "level": cell.level, "algo": cell.algo,
             "seed": cell.seed, "profile": cell.profile, "budget": cell.budget,
-            "stable_frames": cell.stable_frames, "version": _version(), "commit": _commit(),
-            "status": "error",
-            "error": f"{type(err).__name__}: {err}", "traceback": "", "wall_s": None}
+            "stable_frames": cell.stable_frames, "version": _version(), "commit": _commit()}
+
+
+def _failed(cell: Cell, err: BaseException) -> dict:
+    """The record of a cell that failed (its worker process died, or its result never came
+    back)."""
+    return {**_identity(cell), "status": "error", "error": f"{type(err).__name__}: {err}",
+            "traceback": "", "wall_s": None}
 
 
 def _one_thread() -> None:

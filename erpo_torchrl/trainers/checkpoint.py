@@ -252,7 +252,7 @@ class StopOnSignals:
             signal.raise_signal(signum)
             return
         self.signum = signum
-        self.trainer.request_stop(f"stopped by {signal.Signals(signum).name}")
+        self.trainer.request_stop(signal.Signals(signum).name)  # the reason: "SIGTERM", ...
 
     def __enter__(self) -> StopOnSignals:
         if threading.current_thread() is threading.main_thread():

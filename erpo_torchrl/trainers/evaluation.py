@@ -10,10 +10,14 @@ from torchrl.trainers import TrainerHookBase
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, greedy_policy, value_iteration
 
 __all__ = [
+    "MONTE_CARLO_EPISODES",
+    "UNCAPPED_LIMIT",
     "EpisodeEndWatch",
     "ExactEvaluation",
     "NoEpisodeEndedError",
+    "episode_cap",
     "is_converged",
+    "monte_carlo_estimates",
     "monte_carlo_return",
 ]
 
@@ -218,6 +222,35 @@ def monte_carlo_return(
     return float(returns.mean()), stderr
 
 
+#: episodes of each Monte-Carlo estimate of a result (an env with no model)
+MONTE_CARLO_EPISODES = 1_000
+#: steps an episode of an env with no cap may take in an estimate; also the steps every env
+#: copy of a run on such an env may go without an episode end
+UNCAPPED_LIMIT = 10_000
+
+
+def episode_cap(env_id: str) -> int | None:
+    """The ``TimeLimit`` of a gymnasium id, ``None`` if it has none."""
+    import gymnasium as gym
+
+    return gym.spec(env_id).max_episode_steps
+
+
+def monte_carlo_estimates(env_id: str, tables: dict[str, torch.Tensor], *, gamma: float,
+                          seed: int = 0, greedy: tuple[str, ...] = ()
+                          ) -> dict[str, tuple[float, float]]:
+    """``{name: (mean, stderr)}`` of :func:`monte_carlo_return` for each table, from
+    :data:`MONTE_CARLO_EPISODES` episodes of the gymnasium id ``env_id`` (its cap, else
+    :data:`UNCAPPED_LIMIT` steps); the tables named in ``greedy`` act greedily."""
+    import gymnasium as gym
+
+    cap = episode_cap(env_id) or UNCAPPED_LIMIT
+    return {name: monte_carlo_return(lambda: gym.make(env_id), table,
+                                     episodes=MONTE_CARLO_EPISODES, gamma=gamma, seed=seed,
+                                     greedy=name in greedy, max_steps=cap)
+            for name, table in tables.items()}
+
+
 class NoEpisodeEndedError(ValueError):
     """A run in which no episode ends: ERPO learns from whole episodes, so it learns nothing."""
 
@@ -246,6 +279,8 @@ class EpisodeEndWatch(TrainerHookBase):
         self.any_ended = False
 
     def __call__(self, batch):
+        if self.any_ended and self.cap is not None:
+            return batch  # a cap ends every episode: nothing more to watch
         done = batch.get(("next", "done"))
         done = done.reshape(*done.shape[: batch.batch_dims], -1).any(-1)
         steps = done.shape[-1] if done.dim() > 1 else done.numel()
