@@ -280,10 +280,12 @@ def make_base_policy(
 
 
 def make_collector(
-    env: EnvBase, policy, frames_per_batch: int, *, cls: type[Collector] = Collector, **kwargs
+    env: EnvBase, policy, frames_per_batch: int, *, cls: type[Collector] = TabularCollector,
+    **kwargs
 ) -> Collector:
-    """A TorchRL ``Collector`` (or subclass ``cls``) running ``policy`` on ``env`` without end
-    (the trainer counts).
+    """A TorchRL ``Collector`` subclass ``cls`` running ``policy`` on ``env`` without end (the
+    trainer counts): by default :class:`~erpo_torchrl.collectors.TabularCollector`, which
+    fuses the steps of a ``TabularEnv`` and is ``Collector`` itself for any other env.
 
     The collector lives on the env's device: otherwise it keeps a device-less carrier and casts
     every step's data to the env's device. A tabular policy needs no env transform, so none is
@@ -297,7 +299,7 @@ def make_collector(
         total_frames=-1,
         device=env.device,
         auto_register_policy_transforms=False,
-        **kwargs,
+        **{"track_traj_ids": False, **kwargs},
     )
 
 
@@ -345,9 +347,7 @@ def make_erpo_collector(
                 "multi-process collector (MultiSyncCollector or MultiAsyncCollector) for workers."
             )
         env = env if env is not None else create_env_fn()
-        return make_collector(
-            env, policy, frames_per_batch, cls=collector_cls, **{"track_traj_ids": False, **kwargs}
-        )
+        return make_collector(env, policy, frames_per_batch, cls=collector_cls, **kwargs)
     if kwargs.pop("track_traj_ids", True) is not True:
         raise ValueError(
             "track_traj_ids=False applies to Collector only: multi-process collectors always "

@@ -38,22 +38,29 @@ _BATCH_KEYS = frozenset(_STEP_KEYS + _ROOT_FLAGS)
 
 
 class TabularCollector(Collector):
-    """TorchRL's ``Collector``, fused for a :class:`TabularEnv` under a :class:`TabularPolicy`.
+    """TorchRL's ``Collector``, with the steps of a :class:`TabularEnv` fused into tensor ops.
 
     Everything is ``Collector``'s (its arguments, iteration, frame counting, seeding,
     ``state_dict``, weight updates, ``shutdown``) but the rollout of a batch. When the env is a
-    ``TabularEnv`` and the policy a ``TabularPolicy`` over it, both with categorical encodings,
-    a rollout runs each step as the policy's :meth:`~TabularPolicy.act` on the copies' states
-    and the env's transition with its restart of finished copies, on plain tensors, and writes
-    every entry of the batch with one stack. The batch is the one ``Collector`` yields: the same
-    keys, shapes and dtypes, and the same values, since the same draws are taken from the same
-    generators in the same order (tested step for step). A step then costs a fraction of
-    what it costs through TensorDicts (``erpo bench throughput``).
+    ``TabularEnv``, a rollout steps it on plain tensors, with its restart of finished copies,
+    and writes every entry of the batch with one stack:
 
-    Any other case takes ``Collector``'s own rollout, checked at every batch: other envs or
-    policies, one-hot encodings, env transforms or hooks, a replay buffer, trajectory ids,
-    initial random frames, a pre-collect hook, an interruptor, compiled policies, casts
-    between devices.
+    - under a :class:`TabularPolicy` over it, both with categorical encodings, each step is the
+      policy's :meth:`~TabularPolicy.act` on the copies' states;
+    - under any other policy (a TorchRL actor, a Q-value actor and its exploration module),
+      each step calls the policy on the root TensorDict that ``Collector`` would give it (the
+      observation and cleared done flags), and its outputs are recorded as ``Collector``
+      records them.
+
+    The batch is the one ``Collector`` yields: the same keys, shapes and dtypes, and the same
+    values, since the same draws are taken from the same generators in the same order (tested
+    step for step). A step then costs a fraction of what it costs through TensorDicts
+    (``erpo bench throughput``).
+
+    Any other case takes ``Collector``'s own rollout, checked at every batch: other envs, env
+    transforms or hooks, a replay buffer, trajectory ids, initial random frames, a pre-collect
+    hook, an interruptor, compiled policies, casts between devices, policy outputs under
+    ``"next"``.
 
     Examples:
         >>> import erpo_torchrl
@@ -70,15 +77,10 @@ class TabularCollector(Collector):
 
     def fuses(self) -> bool:
         """Whether the next rollout runs fused (else it is ``Collector``'s own)."""
-        env, policy = self.env, compat.acting_policy(self)
-        return (
+        env = self.env
+        if not (
             isinstance(env, TabularEnv)
-            and isinstance(policy, TabularPolicy)
-            and policy is self.policy
-            and env.categorical_encoding
-            and policy.observation_encoding == policy.action_encoding == "categorical"
-            and policy.observation_key == "observation"
-            and policy.action_key == env.action_key
+            and compat.acting_policy(self) is self.policy
             and not env.run_type_checks
             and not compat.takes_generic_step(env)
             and self.replay_buffer is None
@@ -93,7 +95,21 @@ class TabularCollector(Collector):
             and env.device == self.env_device == self.policy_device == self.storing_device
             and not self.compact_obs
             and set(compat.carrier(self).keys()) == set(_ROOT_FLAGS) | {"observation"}
-            and set(compat.batch_buffer(self).keys(True, True)) == _BATCH_KEYS
+        ):
+            return False
+        keys = set(compat.batch_buffer(self).keys(True, True))
+        if isinstance(self.policy, TabularPolicy):
+            policy = self.policy
+            return (
+                keys == _BATCH_KEYS
+                and env.categorical_encoding
+                and policy.observation_encoding == policy.action_encoding == "categorical"
+                and policy.observation_key == "observation"
+                and policy.action_key == env.action_key
+            )
+        # any other policy: what it writes must be root entries of the batch
+        return env.action_key == "action" and _BATCH_KEYS <= keys and all(
+            isinstance(key, str) for key in keys - _BATCH_KEYS
         )
 
     @torch.no_grad()
@@ -101,20 +117,56 @@ class TabularCollector(Collector):
         """One batch, as ``Collector.rollout`` computes it (fused where :meth:`fuses`)."""
         if not self.fuses():
             return super().rollout()
-        env, policy = self.env, self.policy
-        state = compat.carrier(self).get("observation")
-        steps = []
-        with set_exploration_type(self.exploration_type):
-            for _ in range(self.frames_per_batch):
-                action = policy.act(state)
-                reached, reward, terminated, truncated, done, next_state = env._advance(action)
-                steps.append((state, action, reached, reward, done, terminated, truncated))
-                state = next_state
         batch = compat.batch_buffer(self)
+        with set_exploration_type(self.exploration_type):
+            if isinstance(self.policy, TabularPolicy):
+                steps, observation = self._tabular_policy_steps()
+            else:
+                steps, observation = self._module_policy_steps(sorted(
+                    set(batch.keys(True, True)) - _BATCH_KEYS))
         # the batch is [copies, time]: each entry's steps stacked along dim 1, in place
-        for key, values in zip(_STEP_KEYS, zip(*steps)):
+        for key, values in steps.items():
             torch.stack(values, 1, out=batch.get(key))
         for key in _ROOT_FLAGS:
             batch.get(key).fill_(False)
-        compat.set_carrier(self, env._root(state))  # what Collector carries to the next batch
+        compat.set_carrier(self, self.env._root(observation))  # what Collector carries on
         return compat.mark_last_step_truncated(self, batch)
+
+    def _tabular_policy_steps(self) -> tuple[dict, torch.Tensor]:
+        """The steps under a TabularPolicy, and the observation the next batch starts from."""
+        env, policy = self.env, self.policy
+        state = compat.carrier(self).get("observation")
+        steps = []
+        for _ in range(self.frames_per_batch):
+            action = policy.act(state)
+            reached, reward, terminated, truncated, done, next_state = env._advance(action)
+            steps.append((state, action, reached, reward, done, terminated, truncated))
+            state = next_state
+        return dict(zip(_STEP_KEYS, zip(*steps))), state
+
+    def _module_policy_steps(self, policy_keys: list[str]) -> tuple[dict, torch.Tensor]:
+        """The steps under a TensorDict policy (``policy_keys``: what it writes to the batch
+        besides the action), and the observation the next batch starts from."""
+        env, policy = self.env, self.policy
+        root = compat.carrier(self)
+        flags = {key: root.get(key) for key in _ROOT_FLAGS}  # cleared: copies restarted
+        observation = root.get("observation")
+        steps = {key: [] for key in (*_STEP_KEYS, *policy_keys)}
+        for _ in range(self.frames_per_batch):
+            td = compat.unchecked_tensordict({"observation": observation, **flags},
+                                             batch_size=env.batch_size, device=env.device)
+            td = policy(td)
+            action = td.get("action")
+            index = action if env.categorical_encoding else action.argmax(-1)
+            reached, reward, terminated, truncated, done, state = env._advance(index)
+            next_observation = env._observation(state)
+            # without a restart, the state reached is the state the next step starts from
+            reached_observation = env._observation(reached) if done.any() else next_observation
+            for key, value in zip(_STEP_KEYS, (
+                observation, action, reached_observation, reward, done, terminated, truncated
+            )):
+                steps[key].append(value)
+            for key in policy_keys:
+                steps[key].append(td.get(key))
+            observation = next_observation
+        return steps, observation

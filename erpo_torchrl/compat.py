@@ -73,6 +73,24 @@ def _instance_attr(obj: Any, owner: str, name: str) -> Any:
 
 _require(TensorDict, "_new_unsafe")
 
+# Every TensorDictModule passes each of its outputs through TensorDict.from_any, which, for an
+# object of none of the kinds it converts (a plain tensor among them), asks
+# importlib.util.find_spec("pandas"): a search of sys.path on every output while pandas is not
+# imported (25 us here, a PPO minibatch step writes a dozen outputs). A tensor comes back as it
+# is either way, so it is returned first. Waits for: a from_any that checks for tensors before
+# pandas (tensordict 0.14 does so last).
+_from_any = TensorDictBase.__dict__["from_any"].__func__
+
+
+def _from_any_tensors_first(cls, obj, **kwargs):
+    if isinstance(obj, torch.Tensor):
+        return obj
+    return _from_any(cls, obj, **kwargs)
+
+
+_from_any_tensors_first.__doc__ = _from_any.__doc__
+TensorDictBase.from_any = classmethod(_from_any_tensors_first)
+
 
 def unchecked_tensordict(
     source: dict[str, torch.Tensor], batch_size: torch.Size, device: torch.device | None = None

@@ -1,6 +1,7 @@
 """The baselines: every one trains, is evaluated exactly, and runs from `erpo train --algo`."""
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -122,9 +123,35 @@ def test_bad_values_are_named():
         train_baseline("erpo/FrozenLake-L1-v0", "ppo", hparams={"batch_size": 100})
     with pytest.raises(ValueError, match="algo must be one of ppo, a2c"):
         train_baseline("erpo/FrozenLake-L1-v0", "sac")
+    with pytest.raises(ValueError, match="compile must be true, false or 'auto', got 'yes'"):
+        train_baseline("erpo/FrozenLake-L1-v0", "ppo", hparams={"compile": "yes"})
     for algo in ("qlearning", "ppo", "ppo-dr", "dqn-b"):
         with pytest.raises(ValueError, match="backend must be one of"):
             train_baseline("erpo/FrozenLake-L1-v0", algo, backend="ray")
+
+
+def test_compile_auto_compiles_long_runs_only(monkeypatch):
+    from erpo_torchrl.baselines.common import COMPILE_FROM_FRAMES, compiles
+
+    assert compiles("auto", COMPILE_FROM_FRAMES) is (shutil.which("g++") is not None)
+    assert not compiles("auto", COMPILE_FROM_FRAMES - 1)
+    assert compiles(True, 1) and compiles("True", 1) and not compiles("false", 10**9)
+    monkeypatch.setenv("CXX", "no-such-compiler")
+    assert not compiles("auto", 10**9)
+
+
+def test_compiled_ppo_makes_the_updates_of_eager_ppo():
+    """torch.compile changes how the loss is computed, not what: the same minibatches give the
+    same networks, up to float rounding."""
+    tables = {}
+    for compiled in (False, True):
+        result = train_baseline("erpo/FrozenLake-L1-v0", "ppo", seed=0, hparams={
+            "total_frames": 2048, "n_steps": 128, "n_epochs": 2, "compile": compiled})
+        assert result["updates"] == 2 * 2 * 1024 // 64
+        tables[compiled] = result["policy"]
+        learned = (result["policy"] - result["initial_policy"]).abs().max()
+        assert learned > 1e-3  # ten times the tolerance below
+    assert torch.allclose(tables[True], tables[False], atol=1e-4)
 
 
 def test_qlearning_pushes_its_table_and_epsilon_to_a_collector_with_its_own_copy():

@@ -85,7 +85,7 @@ def test_a_paper_cell_starts_and_resumes_with_a_tiny_budget(tmp_path):
 
 def test_bad_benchmark_arguments_are_refused(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"unknown profile 'nope'; the profiles: \['paper', "
-                                         r"'quick'\]"):
+                                         r"'quick', 'standard'\]"):
         make_cells("nope")
     with pytest.raises(ValueError, match="unknown family 'Mars'"):
         make_cells("quick", families=["Mars"])
@@ -102,5 +102,15 @@ def test_the_baselines_speed_benchmark_times_both_implementations(capsys):
     assert erpo_main(["bench", "baselines", "--algos", "a2c", "--scale", "0.02", "--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert row["algo"] == "a2c" and row["frames"] == 655
+    assert row["torchrl_fps"] > 0 and row["sb3_fps"] > 0
+    assert row["ratio"] == pytest.approx(row["torchrl_fps"] / row["sb3_fps"])
+
+
+def test_bench_baselines_times_torchrl_beside_sb3_with_the_same_frames(capsys):
+    from erpo_torchrl.cli import main
+
+    assert main(["bench", "baselines", "--algos", "a2c", "--scale", "0.07", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert row["algo"] == "a2c" and row["frames"] == int(32_768 * 0.07)
     assert row["torchrl_fps"] > 0 and row["sb3_fps"] > 0
     assert row["ratio"] == pytest.approx(row["torchrl_fps"] / row["sb3_fps"])

@@ -132,3 +132,40 @@ def test_erpo_runs_collect_fused_by_default_and_train_as_with_torchrl_collector(
     (fused_frames, fused_table), (frames, table) = results.values()
     assert fused_frames == frames is not None
     assert torch.equal(fused_table, table)
+
+
+def _deep_policy(kind, env):
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import EGreedyModule
+
+    from erpo_torchrl.baselines.common import make_actor_critic
+    from erpo_torchrl.baselines.dqn import make_q_network
+
+    if kind == "actor":  # PPO's and A2C's: samples a one-hot action, writes logits and log-prob
+        return make_actor_critic(env, hidden=[16])[0]
+    if kind == "q-values":  # DQN's: greedy on Q-values, then epsilon-greedy
+        greedy = EGreedyModule(env.action_spec_unbatched, eps_init=0.5, eps_end=0.1,
+                               annealing_num_steps=100)
+        return TensorDictSequential(make_q_network(env, hidden=[16]), greedy)
+    # a tabular policy inside a sequence: the categorical encodings through the module path
+    return TensorDictSequential(TabularPolicy.from_env(env, w=0.3))
+
+
+@pytest.mark.parametrize("env_id", ["erpo/FrozenLake-L1-v0", "erpo/Taxi-L1-v0"])
+@pytest.mark.parametrize("kind", ["actor", "q-values", "sequence"])
+def test_fused_batches_under_torchrl_policies_equal_torchrl_collector_batches(env_id, kind):
+    """Any TensorDict policy (the deep baselines' actors) is called on the root Collector
+    would give it, and its outputs land in the batch as Collector's own rollout writes them."""
+    batches = {}
+    for cls in (TabularCollector, Collector):
+        torch.manual_seed(0)
+        env = TabularEnv(tabular_model(env_id), num_envs=8, seed=3,
+                         categorical_encoding=kind == "sequence")
+        collector = cls(env, _deep_policy(kind, env), frames_per_batch=400, total_frames=2400,
+                        track_traj_ids=False, auto_register_policy_transforms=False,
+                        device="cpu")
+        batches[cls] = list(collector)
+        if cls is TabularCollector:
+            assert collector.fuses()
+    assert_same_batches(batches[TabularCollector], batches[Collector])
+    assert sum(int(batch["next", "done"].sum()) for batch in batches[Collector]) > 0

@@ -102,3 +102,22 @@ def test_set_writer_cursor_moves_the_next_write():
 
     with pytest.raises(compat.CompatError, match="_cursor"):
         compat.set_writer_cursor(Writer(), 0)
+
+
+def test_module_outputs_skip_the_pandas_lookup_and_from_any_still_converts(monkeypatch):
+    import importlib.util
+
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    lookups = []
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: lookups.append(name) or real(name, *a))
+    module = TensorDictModule(torch.nn.Linear(3, 2), in_keys=["x"], out_keys=["y"])
+    out = module(TensorDict({"x": torch.ones(4, 3)}, batch_size=[4]))
+    assert out["y"].shape == (4, 2) and lookups == []
+    tensor = torch.zeros(2)
+    assert TensorDict.from_any(tensor) is tensor
+    converted = TensorDict.from_any({"a": torch.zeros(2, 3)}, auto_batch_size=True)
+    assert isinstance(converted, TensorDict) and converted.batch_size == (2, 3)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import shutil
 import time
 from typing import Any, Callable
 
@@ -36,6 +38,7 @@ __all__ = [
     "UpdateCounter",
     "actor_critic_loss",
     "actor_table",
+    "compiles",
     "env_sizes",
     "epsilon_greedy_table",
     "evaluation_for",
@@ -72,6 +75,25 @@ def unit_float(hparams: dict, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
         raise ValueError(f"{name} must be in [0, 1], got {value!r}.")
     return float(value)
+
+
+# where compiling PPO's loss pays back the time it takes (docs/performance.md): from about
+# 150,000 frames with a cold compile cache, on one thread here
+COMPILE_FROM_FRAMES = 250_000
+
+
+def compiles(setting, total_frames: int) -> bool:
+    """Whether a run of ``total_frames`` compiles its loss, by its ``compile`` setting: ``true``
+    or ``false``, or ``"auto"``: from :data:`COMPILE_FROM_FRAMES` frames, where a C++ compiler
+    (what ``torch.compile`` builds its CPU kernels with) is found. Hydra gives a string field's
+    ``true``/``false`` as text, so those are read too."""
+    text = str(setting).lower() if isinstance(setting, (bool, str)) else None
+    if text not in ("true", "false", "auto"):
+        raise ValueError(f"compile must be true, false or 'auto', got {setting!r}.")
+    if text != "auto":
+        return text == "true"
+    compiler = os.environ.get("CXX") or "g++"
+    return total_frames >= COMPILE_FROM_FRAMES and shutil.which(compiler) is not None
 
 
 def family_levels(env_id: str) -> list[str]:
@@ -237,18 +259,19 @@ class EpochMinibatches:
         self.batch_size = batch_size
         self.updates = 0
         self._frames = None
-        self._order = None
         self._position = 0
 
     def start_epoch(self, batch):
-        self._frames = batch.reshape(-1)
-        self._order = torch.randperm(self._frames.numel())
+        # one gather per epoch: the minibatches are then slices of the shuffled frames (views),
+        # not a gather of every entry at every step
+        frames = batch.reshape(-1)
+        self._frames = frames[torch.randperm(frames.numel())]
         self._position = 0
         return batch
 
     def next_minibatch(self, batch):
         start, self._position = self._position, self._position + self.batch_size
-        return self._frames[self._order[start:self._position]]
+        return self._frames[start:self._position]
 
     def count_update(self) -> None:
         self.updates += 1

@@ -106,7 +106,7 @@ def train_dqn(
     # stable-baselines3 counts the target interval in frames; here it is in gradient steps
     target_steps = max(1, round(target_interval / frames_per_update * gradient_steps))
     target_updater = HardUpdate(loss, value_network_update_interval=target_steps)
-    optimizer = torch.optim.Adam(loss.parameters(), lr=learning_rate, foreach=True)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=learning_rate, fused=True)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(min(buffer_size, budget)), batch_size=batch_size
     )

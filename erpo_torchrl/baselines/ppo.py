@@ -19,6 +19,7 @@ from torchrl.trainers.algorithms import PPOTrainer
 
 from erpo_torchrl.baselines.common import (
     EpochMinibatches,
+    compiles,
     actor_critic_loss,
     actor_table,
     make_actor_critic,
@@ -100,7 +101,11 @@ def train_ppo(
     # stable-baselines3 normalises advantages per minibatch only (the loss's option), not
     # over the whole batch as TorchRL's default GAE of the on-policy trainers does
     gae = GAE(gamma=gamma, lmbda=gae_lambda, value_network=critic, average_gae=False)
-    optimizer = torch.optim.Adam(loss.parameters(), lr=learning_rate, eps=1e-5, foreach=True)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=learning_rate, eps=1e-5, fused=True)
+    if compiles(hp["compile"], budget):
+        # the loss's forward and backward as compiled graphs: the same computation, without the
+        # Python of TensorDict and distribution calls at every minibatch (docs/performance.md)
+        loss.compile()
     minibatches = EpochMinibatches(batch_size)
     collector = make_collector(env, actor, frames_per_batch)
     evaluation = run.evaluation(

@@ -10,6 +10,20 @@ quick:
   budgets:
     default: {erpo: 15000, tabular: 15000, deep: 4096}
 
+standard:
+  description: >-
+    the committed benchmark (docs/results.md): every deep budget twice the paper's ERPO column
+    for the family, ERPO and the tabular references the same; about 4 hours here with --jobs 2,
+    run in chunks of families
+  seeds: {erpo: 5, tabular: 5, deep: 2}
+  stable_share: 0.25
+  budgets:
+    WallsLava: {erpo: 400000, tabular: 400000, deep: 400000}
+    CliffWalking: {erpo: 360000, tabular: 360000, deep: 360000}
+    Taxi: {erpo: 400000, tabular: 400000, deep: 400000}
+    DistributionShift: {erpo: 40000, tabular: 40000, deep: 200000}
+    FrozenLake: {erpo: 500000, tabular: 500000, deep: 500000}
+
 paper:
   description: >-
     the paper's budgets: its largest timesteps of Table 1 per family for the deep baselines,

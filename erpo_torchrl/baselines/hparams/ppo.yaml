@@ -18,6 +18,10 @@ defaults:
   # TorchRL only: recompute GAE with the current critic before every epoch (TorchRL's on-policy
   # trainers), or compute it once per batch (false: stable-baselines3's way)
   gae_per_epoch: true
+  # TorchRL only: torch.compile the loss: true, false, or auto (from 250,000 frames, where a
+  # C++ compiler is found). The same updates, faster per minibatch; compiling takes seconds
+  # (tens the first time on a machine), so it pays on long runs only (docs/performance.md)
+  compile: auto
   # not in the paper: the budget and how often the policy is evaluated exactly
   total_frames: 500000
   eval_interval_frames: 4096
