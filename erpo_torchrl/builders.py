@@ -22,11 +22,13 @@ from torchrl.collectors import (
     MultiAsyncCollector,
     MultiSyncCollector,
 )
+from torchrl.collectors.distributed import RayCollector
 from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
 
 from erpo_torchrl.collectors import TabularCollector
+from erpo_torchrl.distributed import check_ray_cpus, ray_errors, ray_failure, ray_lease
 from erpo_torchrl.envs import (
     base_policy,
     get_level,
@@ -48,6 +50,7 @@ __all__ = [
     "make_env_for",
     "make_erpo_collector",
     "make_logger",
+    "make_ray_collector",
 ]
 
 BACKENDS = ("tabular", "gym")
@@ -290,7 +293,9 @@ def make_collector(
     The collector lives on the env's device: otherwise it keeps a device-less carrier and casts
     every step's data to the env's device. A tabular policy needs no env transform, so none is
     registered (which also keeps the collector from wrapping the env and warning about it).
-    ``kwargs`` go to the collector as they are.
+    ``kwargs`` go to the collector as they are; ``track_traj_ids`` is ``False`` unless given:
+    GAE, the losses and ERPO's one-process credit go by the done flags, and the ids cost every
+    step.
     """
     return cls(
         env,
@@ -311,9 +316,11 @@ def make_erpo_collector(
     num_workers: int = 1,
     env: EnvBase | None = None,
     collector_cls: type[BaseCollector] | None = None,
+    ray_address: str | None = None,
     **kwargs,
 ) -> BaseCollector:
-    """The collector of an ERPO run: one process, or ``num_workers`` worker processes.
+    """The collector of an ERPO run: one process, ``num_workers`` worker processes, or
+    ``num_workers`` Ray workers (``collector_cls=RayCollector``, :func:`make_ray_collector`).
 
     Args:
         create_env_fn (callable): makes the env (an :class:`EnvMaker`); called in every worker.
@@ -328,7 +335,9 @@ def make_erpo_collector(
             :class:`~erpo_torchrl.collectors.TabularCollector` (the default for one worker:
             TorchRL's ``Collector``, with the steps of a ``TabularEnv`` fused) or TorchRL's
             ``Collector`` itself, or a multi-process one such as ``MultiSyncCollector`` (the
-            default for more) or ``MultiAsyncCollector``.
+            default for more) or ``MultiAsyncCollector``, or TorchRL's ``RayCollector``.
+        ray_address (str, optional): with ``RayCollector``, the Ray cluster to connect to
+            (``"auto"`` or ``HOST:PORT``); ``None`` starts a local one if Ray is not running.
         **kwargs: more keyword arguments of the collector class. For ``Collector``,
             ``track_traj_ids`` is ``False`` unless given: ERPOLoss finds episodes from the done
             flags of each row of a batch, and the collector's trajectory ids would add to the cost
@@ -339,6 +348,13 @@ def make_erpo_collector(
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if collector_cls is None:
         collector_cls = TabularCollector if num_workers == 1 else MultiSyncCollector
+    if isinstance(collector_cls, type) and issubclass(collector_cls, RayCollector):
+        return make_ray_collector(create_env_fn, policy, frames_per_batch,
+                                  num_workers=num_workers, address=ray_address,
+                                  device=env.device if env is not None else None, **kwargs)
+    if ray_address is not None:
+        raise ValueError(f"ray_address={ray_address!r} is the cluster of a RayCollector, got "
+                         f"collector_cls={getattr(collector_cls, '__name__', collector_cls)!r}.")
     if isinstance(collector_cls, type) and issubclass(collector_cls, Collector):
         if num_workers != 1:
             raise ValueError(
@@ -360,8 +376,8 @@ def make_erpo_collector(
         and not issubclass(collector_cls, AsyncCollector)
     ):
         raise ValueError(
-            "collector_cls must be TabularCollector, Collector, MultiSyncCollector or "
-            "MultiAsyncCollector, got "
+            "collector_cls must be TabularCollector, Collector, MultiSyncCollector, "
+            "MultiAsyncCollector or RayCollector, got "
             f"{getattr(collector_cls, '__name__', collector_cls)!r}."
         )
     kwargs = {"auto_register_policy_transforms": False, **kwargs}
@@ -392,6 +408,102 @@ def make_erpo_collector(
 
 class WorkerError(RuntimeError):
     """A collector worker process that died: the run stops, naming it."""
+
+
+def make_ray_collector(
+    create_env_fn,
+    policy,
+    frames_per_batch: int,
+    *,
+    num_workers: int = 1,
+    address: str | None = None,
+    device: torch.device | str | None = None,
+    **kwargs,
+) -> RayCollector:
+    """TorchRL's ``RayCollector`` over ``num_workers`` Ray workers, laid out for ERPOLoss.
+
+    Each worker is a Ray actor of one CPU and no GPU (CPU-only machines and clusters work)
+    holding a :class:`~erpo_torchrl.collectors.TabularCollector` (a
+    :class:`WorkerTabularCollector`: the run's seed also seeds the
+    worker's draws) over its own ``create_env_fn()``, the batched ``TabularEnv`` of the
+    level. The collection is synchronous: every batch is the stack of one batch per worker,
+    ``[workers, copies, steps]``, ``frames_per_batch / num_workers`` frames each, in the same
+    worker order every time. So row ``r`` of a batch continues row ``r`` of the one before, the
+    layout ERPOLoss reads episodes from when there are no trajectory ids (none are written:
+    each worker would number its own from 0). The policy's table reaches the workers through
+    TorchRL's ``RayWeightSyncScheme`` (the collector's default): the trainer pushes it before
+    the first batch and after every update (:meth:`~erpo_torchrl.trainers.TableTrainer.push_table`).
+
+    Ray is used if it runs in this process already; otherwise it is started (a local cluster
+    with a logical CPU for each worker, at least as many as this machine has cores) or, with
+    ``address``, connected to; the collector then shuts it down with itself (at the end of
+    training, or when a run fails).
+
+    Args:
+        create_env_fn (callable): makes the env in each worker (a picklable :class:`EnvMaker`).
+        policy: the policy; the workers run copies of it.
+        frames_per_batch (int): frames per batch, all workers together: a multiple of
+            ``num_workers``.
+
+    Keyword Args:
+        num_workers (int): Ray workers. Default: 1.
+        address (str, optional): the Ray cluster (``"auto"`` or ``HOST:PORT``).
+        device: the device of the workers' collectors and envs. Default: CPU.
+        **kwargs: more keyword arguments of ``RayCollector``; ``sync`` must stay ``True``.
+
+    Raises:
+        ImportError: Ray is not installed (it is the ``ray`` extra).
+        ValueError: a bad ``num_workers`` or ``frames_per_batch``, ``sync=False``, or a cluster
+            with fewer CPUs than workers (Ray would wait for them forever).
+        WorkerError: a worker died while starting.
+    """
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
+    if frames_per_batch % num_workers:
+        raise ValueError(f"frames_per_batch={frames_per_batch} must be a multiple of the "
+                         f"{num_workers} Ray workers: each collects the same share of a batch.")
+    if not kwargs.pop("sync", True):
+        raise ValueError("sync=False: ERPO's Ray collection is synchronous, so that every batch "
+                         "holds each worker's rows in the same order (its episodes go on in "
+                         "the same row of the next batch).")
+    what = f"collecting on {num_workers} Ray workers"
+    cpus = None if address else max(num_workers, os.cpu_count() or 1)
+    lease = ray_lease(address, num_cpus=cpus, what=what)
+    try:
+        check_ray_cpus(num_workers, what)
+        return RayCollector(
+            [create_env_fn] * num_workers,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=_NO_END,
+            device=device if device is not None else torch.device("cpu"),
+            sync=True,
+            collector_class=WorkerTabularCollector,
+            collector_kwargs={"track_traj_ids": False, "auto_register_policy_transforms": False},
+            remote_configs={"num_cpus": 1, "num_gpus": 0},
+            **kwargs,
+        )
+    except ray_errors() as err:
+        raise WorkerError(f"a Ray collector worker died while starting: {ray_failure(err)}; the "
+                          "run stopped before its first batch.") from None
+    finally:
+        lease.release()  # the collector holds Ray from here on
+
+
+class WorkerTabularCollector(TabularCollector):
+    """A :class:`~erpo_torchrl.collectors.TabularCollector` that owns its process, the actor of
+    a Ray worker: :meth:`set_seed` also seeds the process's torch generator, which the policy
+    draws its actions from (in the run's own process, the run seeds it), so that a run on Ray
+    workers is repeated by its seed."""
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        torch.manual_seed(seed)
+        return super().set_seed(seed, static_seed=static_seed)
+
+
+# RayCollector yields until it has collected total_frames, with -1 read as nothing at all:
+# the trainer counts the frames, so the collector is given a count it never reaches
+_NO_END = 2**62
 
 
 def new_run_dir(log_dir: str | Path, name: str) -> Path:

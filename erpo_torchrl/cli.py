@@ -13,6 +13,7 @@ from pathlib import Path
 # building the parser reads these two tables only: no torch, no TorchRL
 from erpo_torchrl.baselines import REGISTRY
 from erpo_torchrl.baselines.hparams import hparam_file
+from erpo_torchrl.collector_options import add_collector_options, collector_class
 from erpo_torchrl.options import FAMILY_DEFAULTS, Option, options
 from erpo_torchrl.policy_commands import (
     base_policy_source,
@@ -72,14 +73,15 @@ def _train(args: argparse.Namespace) -> int:
             num_workers=args.num_workers,
             checkpoint_path=args.checkpoint,
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
-            collector_cls=_collector_classes()[args.collector],
+            collector_cls=collector_class(args.collector),
+            ray_address=args.ray_address,
             pi_star=base_policy_source(args.base_policy, env_id),
             policy_path=run_dir / "policy.pt",
             curve_path=run_dir / "curve.png",
             gamma=None if spec is not None else args.gamma,  # a level has its own
             resume=args.resume,
         )
-    except (ValueError, TypeError) as err:
+    except (ValueError, TypeError, ImportError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
         return 2
     except WorkerError as err:
@@ -106,14 +108,6 @@ def _run_dir(args: argparse.Namespace, name: str) -> Path:
 
     return Path(args.checkpoint) if args.checkpoint is not None else new_run_dir(args.log_dir,
                                                                                  name)
-
-
-def _collector_classes() -> dict:
-    from torchrl.collectors import Collector
-
-    from erpo_torchrl.collectors import TabularCollector
-
-    return {None: None, "tabular": TabularCollector, "torchrl": Collector}
 
 
 def _print_result(result: dict, *, as_json: bool) -> None:
@@ -151,7 +145,7 @@ def _print_result(result: dict, *, as_json: bool) -> None:
 
 # options of `erpo train` that only ERPO has
 _ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
-    "preset", "checkpoint", "collector"
+    "preset", "checkpoint", "collector", "ray_address"
 )
 
 
@@ -311,6 +305,10 @@ def _bench(args: argparse.Namespace) -> int:
         from erpo_torchrl.benchmark import speed
 
         return speed.main(args.rest)
+    if args.which == "ray":
+        from erpo_torchrl.benchmark import ray_scaling
+
+        return ray_scaling.main(args.rest)
     from erpo_torchrl import bench
 
     return bench.main(args.rest, prog="erpo bench throughput")
@@ -371,13 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="named setting of the objective, applied over the family's "
                        "defaults: model (the default), episode (the paper's rule with "
                        "whole-episode returns), paper (its literal reading)")
-    train.add_argument("--num-workers", type=int, default=1, help="collector processes")
-    train.add_argument(
-        "--collector",
-        choices=("tabular", "torchrl"),
-        help="one-process collector: tabular, TorchRL's Collector with the steps of the tabular "
-        "backend fused (default); torchrl, TorchRL's Collector itself (the same batches)",
-    )
+    add_collector_options(train)
     _add_threads_option(train)
     train.add_argument(
         "--logger",
@@ -475,13 +467,14 @@ def build_parser() -> argparse.ArgumentParser:
     envs.set_defaults(func=_envs)
 
     bench = sub.add_parser("bench", help="benchmarks: run, report, throughput, checkpoint, "
-                           "baselines")
+                           "baselines, ray")
     bench.add_argument("which", choices=("run", "report", "throughput", "checkpoint",
-                                         "baselines"),
+                                         "baselines", "ray"),
                        help="run: the cells of the paper's Table 1 (resumable); report: its "
                        "tables and figures; throughput: the envs' and ERPO's frames per second; "
                        "checkpoint: a run with and without one; baselines: TorchRL's deep "
-                       "baselines against stable-baselines3's")
+                       "baselines against stable-baselines3's; ray: ERPO and the cells on Ray "
+                       "workers beside local ones")
     bench.add_argument("rest", nargs=argparse.REMAINDER,
                        help="see erpo bench <which> --help")
     bench.set_defaults(func=_bench)

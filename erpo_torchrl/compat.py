@@ -13,6 +13,8 @@ This module imports torch, tensordict and torchrl only: every other module may u
 
 from __future__ import annotations
 
+import importlib
+from datetime import timedelta
 from typing import Any, Callable
 
 import tensordict
@@ -30,6 +32,7 @@ __all__ = [
     "mark_last_step_truncated",
     "overrides_step_and_maybe_reset",
     "overrides_step_proc_data",
+    "ray_runtime_lease",
     "rollout_is_plain",
     "set_carrier",
     "set_writer_cursor",
@@ -223,6 +226,34 @@ def weight_sync_schemes(collector: BaseCollector) -> dict | None:
     ``_weight_sync_schemes``, which its own ``UpdateWeights`` reads too).
     """
     return getattr(collector, "_weight_sync_schemes", None)
+
+
+# TorchRL's Ray weight sync gives every Ray worker 60 s (the module constant _DIST_TIMEOUT) to
+# join its torch.distributed store, and the workers import torch and TorchRL first: on a loaded
+# machine or a busy cluster they miss it, and the run fails with DistStoreError. It is widened
+# here, in the run's process and in every worker (each imports this module to unpickle its
+# collector). Waits for: a timeout option of RayWeightSyncScheme (torchrl 0.14 has none).
+RAY_WEIGHT_SYNC_TIMEOUT = timedelta(minutes=3)
+_RAY_SYNC_MODULE = "torchrl.weight_update._ray"
+_ray_sync = importlib.import_module(_RAY_SYNC_MODULE)  # imports no Ray itself
+if not isinstance(getattr(_ray_sync, "_DIST_TIMEOUT", None), timedelta):
+    raise _missing(_RAY_SYNC_MODULE, "_DIST_TIMEOUT")
+_ray_sync._DIST_TIMEOUT = RAY_WEIGHT_SYNC_TIMEOUT
+
+
+def ray_runtime_lease(ray_init_config: dict[str, Any]) -> Any:
+    """A hold on the Ray runtime of this process, the one TorchRL's ``RayCollector`` takes:
+    ``ray.init(**ray_init_config)`` unless Ray is initialised already; its ``release()`` by the
+    last holder shuts down a runtime that a lease started (one that was running is left).
+
+    Waits for: a public TorchRL API for it (torchrl 0.14 keeps it in the private
+    ``torchrl._comm.ray_runtime._RayRuntimeLease``). Checked on use: Ray is optional.
+    """
+    try:
+        from torchrl._comm.ray_runtime import _RayRuntimeLease
+    except ImportError:
+        raise _missing("torchrl._comm.ray_runtime", "_RayRuntimeLease") from None
+    return _RayRuntimeLease.acquire(ray_init_config)
 
 
 def stop_reason(trainer: Any) -> str | None:

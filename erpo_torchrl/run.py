@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 from torchrl.collectors import BaseCollector
+from torchrl.collectors.distributed import RayCollector
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
@@ -29,6 +30,7 @@ from erpo_torchrl.builders import (
     make_erpo_collector,
     truncate_logs,
 )
+from erpo_torchrl.distributed import ray_errors, ray_failure
 from erpo_torchrl.options import ERPOConfig, check_seed, default_config
 from erpo_torchrl.envs import get_level, level_ids, tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
@@ -139,8 +141,11 @@ class ERPORun:
         try:
             with StopOnSignals(self.trainer):
                 self.trainer.train()  # shuts the collector down at the end
-        except RuntimeError:
-            dead = _dead_workers(self.collector)
+        except BaseException as err:
+            failed = isinstance(err, (RuntimeError, *ray_errors()))
+            dead = _dead_workers(self.collector, err) if failed else []
+            if isinstance(self.collector, RayCollector):  # its other workers and Ray end too
+                self.collector.shutdown()
             if not dead:
                 raise
         finally:
@@ -251,8 +256,18 @@ def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
     return "frame budget"
 
 
-def _dead_workers(collector: BaseCollector) -> list[str]:
-    """``worker i (exit code c)`` for every worker process of ``collector`` that has died."""
+def _dead_workers(collector: BaseCollector, error: BaseException) -> list[str]:
+    """``worker i (exit code c)`` for every worker process of ``collector`` that has died, or
+    ``Ray worker i`` for every Ray worker that no longer answers (with what ``error`` says of
+    the death)."""
+    if isinstance(collector, RayCollector):
+        if not isinstance(error, ray_errors()):
+            return []
+        # the workers that answer within the timeout are alive (a bounded wait, not a hang)
+        stats = collector.stats("per_worker", timeout=10.0)
+        dead = [f"Ray worker {i}" for i in range(stats["workers"])
+                if not any(key.startswith(f"worker_{i}/") for key in stats)]
+        return [*dead[:-1], f"{dead[-1]} ({ray_failure(error)})"] if dead else []
     procs = getattr(collector, "procs", None) or []
     return [f"worker {i} (exit code {proc.exitcode})" for i, proc in enumerate(procs)
             if proc.exitcode not in (None, 0)]
@@ -297,6 +312,7 @@ def build_run(
     trainer_kwargs: dict[str, Any] | None = None,
     resume: bool = False,
     stop_when_stable: int | None = None,
+    ray_address: str | None = None,
 ) -> ERPORun:
     """Builds every object of an ERPO run on ``env`` from the building blocks of this module.
 
@@ -308,7 +324,11 @@ def build_run(
         config (ERPOConfig, optional): defaults to the family's (``default_config``), or
             ``ERPOConfig()`` for a gymnasium env outside the families.
         logger (Logger, optional): a TorchRL logger.
-        num_workers (int): collector processes (1: collect in this process). Default: 1.
+        num_workers (int): collector processes (1: collect in this process), or Ray workers
+            with ``collector_cls=RayCollector``. Default: 1.
+        ray_address (str, optional): the Ray cluster of a ``RayCollector`` (``"auto"`` or
+            ``HOST:PORT``); ``None`` starts a local one where Ray is not running
+            (:func:`~erpo_torchrl.builders.make_ray_collector`).
         checkpoint_path (str or Path, optional): the checkpoint directory: the trainer saves its
             whole state there (:mod:`~erpo_torchrl.trainers.checkpoint`). One that holds a
             checkpoint already is refused unless ``resume``.
@@ -372,6 +392,7 @@ def build_run(
             num_workers=num_workers,
             env=torch_env,
             collector_cls=collector_cls,
+            ray_address=ray_address,
             **(collector_kwargs or {}),
         )
         evaluation = (
@@ -448,6 +469,7 @@ def adapt(
     gamma: float | None = None,
     resume: bool = False,
     stop_when_stable: int | None = None,
+    ray_address: str | None = None,
 ) -> dict:
     """Adapts a base policy to ``env_id``: by default its family's (value iteration on level 0),
     or ``pi_star`` (see :func:`~erpo_torchrl.builders.make_base_policy`: a table or a table
@@ -455,8 +477,9 @@ def adapt(
 
     Collection runs through a TorchRL collector (:class:`~erpo_torchrl.collectors.TabularCollector`,
     TorchRL's ``Collector`` with the tabular backend's steps fused, or ``collector_cls``;
-    ``MultiSyncCollector`` with ``num_workers > 1``) over ``config.num_envs`` copies of the
-    level: the batched :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
+    ``MultiSyncCollector`` with ``num_workers > 1``; TorchRL's ``RayCollector`` for
+    ``num_workers`` Ray workers, on the cluster at ``ray_address`` if given) over
+    ``config.num_envs`` copies of the level: the batched :class:`~erpo_torchrl.envs.tabular_env.TabularEnv` simulating its exact model
     (``backend="tabular"``), or ``GymEnv`` over the gymnasium env (``backend="gym"``, copies in a
     ``SerialEnv``). Every number of the result is computed exactly on the level's tabular model.
     The run is :func:`build_run` on :meth:`EnvMaker.for_env`, then :meth:`ERPORun.train`;
@@ -505,6 +528,7 @@ def adapt(
         gamma=gamma,
         resume=resume,
         stop_when_stable=stop_when_stable,
+        ray_address=ray_address,
     )
     result = run.train()
     if policy_path is not None:

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Creates .venv (if missing) and installs erpo-torchrl into it, with the test extras.
+# Creates .venv (if missing) and installs erpo-torchrl into it, with the test extras
+# (EXTRAS, default "dev"; scripts/test.sh adds "ray", so that the Ray tests run).
 # torch is installed first at a version torchrl supports, so that pip does not pick the
 # newest torch for the package's open range. Set TORCH_SPEC to choose another build or version,
 # e.g. TORCH_SPEC="torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu".
@@ -18,5 +19,5 @@ log=.venv/setup.log
     .venv/bin/python -m pip install --quiet ${TORCH_SPEC:-torch==2.13.0}
   fi
   # the versions the whole test suite is run with (pyproject.toml states the range that works)
-  .venv/bin/python -m pip install --quiet -e ".[dev]" -c scripts/tested-versions.txt
+  .venv/bin/python -m pip install --quiet -e ".[${EXTRAS:-dev}]" -c scripts/tested-versions.txt
 } >"$log" 2>&1 || { cat "$log" >&2; echo "set-up failed (log: $log)" >&2; exit 1; }

@@ -114,3 +114,38 @@ def test_bench_baselines_times_torchrl_beside_sb3_with_the_same_frames(capsys):
     assert row["algo"] == "a2c" and row["frames"] == int(32_768 * 0.07)
     assert row["torchrl_fps"] > 0 and row["sb3_fps"] > 0
     assert row["ratio"] == pytest.approx(row["torchrl_fps"] / row["sb3_fps"])
+
+
+def _record(algo, seed, frames_to_converge, *, frames=20_000, wall_s=10.0, budget=20_000):
+    converged = frames_to_converge is not None
+    return {"key": f"standard/FrozenLake/L1/{algo}/seed{seed}", "family": "FrozenLake",
+            "level": 1, "algo": algo, "seed": seed, "profile": "standard", "commit": "abc",
+            "status": "ok", "converged": converged, "frames_to_converge": frames_to_converge,
+            "frames": frames, "wall_s": wall_s, "budget": budget, "optimal_return": 0.8429,
+            "base_return": 0.0, "greedy_return": 0.8429 if converged else 0.0,
+            "curve": {"frames": [0, frames], "return": [0.0, 0.5],
+                      "greedy_return": [0.0, 0.8429 if converged else 0.0]}}
+
+
+def test_the_summary_table_sets_erpo_beside_the_best_of_each_kind_and_fills_the_readme(
+        tmp_path, capsys):
+    records = [_record("erpo", 0, 1_000), _record("erpo", 1, 3_000),
+               _record("ppo", 0, 8_000), _record("dqn", 0, None), _record("a2c", 0, 4_000),
+               _record("a2c", 1, None), _record("qlearning-b", 0, 500, wall_s=1.0)]
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    readme = tmp_path / "README.md"
+    readme.write_text("# Title\n\nbefore\n<!-- benchmark summary: start -->\nold table\n"
+                      "<!-- benchmark summary: end -->\nafter\n")
+    assert erpo_main(["bench", "report", str(tmp_path), "--readme", str(readme)]) == 0
+    summary = (tmp_path / "report" / "summary.md").read_text()
+    # ppo converged on every seed (a2c on half): the best deep baseline, 8,000 over ERPO's
+    # median 2,000 frames; seconds pro rata: 8,000/20,000 x 10 s over ERPO's median 1 s
+    assert ("| FrozenLake | L1 | 0.8429 | 2,000 [1,000-3,000] (2/2) | ppo | 8,000 (1/1) | "
+            "4.0 (4.0) | qlearning-b | 500 (1/1) | 0.2 (0.0) |") in summary
+    text = readme.read_text()
+    assert "old table" not in text and summary.strip() in text
+    assert text.startswith("# Title\n\nbefore\n") and text.endswith("end -->\nafter\n")
+    assert summary.strip() in (tmp_path / "report" / "report.md").read_text()
+    readme.write_text("no markers\n")
+    assert erpo_main(["bench", "report", str(tmp_path), "--readme", str(readme)]) == 2
+    assert "has no <!-- benchmark summary: start -->" in capsys.readouterr().err

@@ -121,3 +121,10 @@ def test_module_outputs_skip_the_pandas_lookup_and_from_any_still_converts(monke
     assert TensorDict.from_any(tensor) is tensor
     converted = TensorDict.from_any({"a": torch.zeros(2, 3)}, auto_batch_size=True)
     assert isinstance(converted, TensorDict) and converted.batch_size == (2, 3)
+
+
+def test_the_ray_weight_sync_gives_workers_longer_to_join():
+    import torchrl.weight_update._ray as ray_sync
+
+    assert ray_sync._DIST_TIMEOUT == compat.RAY_WEIGHT_SYNC_TIMEOUT
+    assert compat.RAY_WEIGHT_SYNC_TIMEOUT.total_seconds() > 60  # TorchRL's own

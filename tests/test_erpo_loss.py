@@ -355,7 +355,7 @@ def test_collector_batches_with_and_without_trajectory_ids_give_the_same_table(
 
     env = make_tabular_env(env_id, num_envs=16, categorical_encoding=True, seed=0)
     collector = make_collector(env, TabularPolicy.from_env(env, pi_star=base_policy(env_id), w=0.5),
-                               frames_per_batch=16 * 25)
+                               frames_per_batch=16 * 25, track_traj_ids=True)
     batches = [b.clone() for b, _ in zip(collector, range(12))]
     collector.shutdown()
     with_ids, without_ids = (

@@ -277,6 +277,12 @@ def test_collector_nodes_give_the_class_workers_and_changed_fields():
     make_env = instantiate(cfg.env)
     settings = CE._collector_settings(instantiate(cfg.collector), make_env)
     assert settings == (MultiSyncCollector, 2, None, {})
+    # ERPO's own node for TorchRL's RayCollector (tests/test_ray.py runs it)
+    from torchrl.collectors.distributed import RayCollector
+
+    cfg = _erpo(["collector=ray", "collector.num_workers=2", "collector.ray_address=auto"])
+    settings = CE._collector_settings(instantiate(cfg.collector), make_env)
+    assert settings == (RayCollector, 2, None, {"ray_address": "auto"})
     cfg = _erpo(["collector.frames_per_batch=600", "collector.max_frames_per_traj=50"])
     settings = CE._collector_settings(instantiate(cfg.collector), make_env)
     assert settings == (Collector, 1, 600, {"max_frames_per_traj": 50})

@@ -127,13 +127,13 @@ def test_family_defaults_pass_the_schemas_checks():
 # ---- the layers ------------------------------------------------------------------------------
 # Bottom to top. A module may import its own layer or lower ones only.
 LAYERS = [
-    {"compat", "options", "tabular", "envs", "modules", "objectives"},
+    {"compat", "distributed", "options", "tabular", "envs", "modules", "objectives"},
     {"collectors", "trainers", "baselines.hparams"},
     {"builders"},
     {"run", "baselines"},
     {"sweep", "bench", "checkpoint_bench", "benchmark", "export"},
     {"hydra_configs"},
-    {"cli", "policy_commands"},
+    {"cli", "collector_options", "policy_commands"},
 ]
 
 

@@ -11,7 +11,10 @@ optimum"``). Its line in ``results.jsonl`` holds the fields of
 ``status`` (``"ok"`` or ``"error"``, then with ``error``), ``version`` and ``commit``.
 
 Resuming: a cell whose key has an ``"ok"`` line is skipped; one with only ``"error"`` lines is
-run again. Convergence is :func:`~erpo_torchrl.trainers.is_converged` as everywhere: the first
+run again. The cells run on an executor (:class:`LocalExecutor`: this process or a pool of
+worker processes; :class:`RayExecutor`: Ray tasks on a local or remote cluster), which yields
+each record as its cell finishes; everything else (the skipping, the appending, the logs) is the
+same whichever runs them. Convergence is :func:`~erpo_torchrl.trainers.is_converged` as everywhere: the first
 exact evaluation from which the greedy return stays within 1% of ``|V*|`` to the end of the run
 (``frames_to_converge``); a cell with none did not converge within its budget.
 """
@@ -24,15 +27,18 @@ import os
 import subprocess
 import time
 import traceback
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Protocol
 
 import yaml
 
-__all__ = ["ALGOS", "FAMILIES", "Cell", "load_profiles", "make_cells", "read_results",
+__all__ = ["ALGOS", "EXECUTORS", "FAMILIES", "Cell", "CellExecutor", "LocalExecutor",
+           "RayExecutor", "load_profiles", "make_cells", "make_executor", "read_results",
            "run_cell", "run_cells"]
 
 # the paper's five families, and the algorithms of the comparison: ERPO's default and the
@@ -153,17 +159,34 @@ def read_results(path: str | Path) -> list[dict]:
     return records
 
 
-def run_cells(cells: list[Cell], out: str | Path, *, jobs: int = 1,
+def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
+              executor: str | CellExecutor = "local", ray_address: str | None = None,
               progress: bool = True) -> dict:
-    """Runs the cells not yet done in ``out/results.jsonl``, ``jobs`` at a time (worker
-    processes with one torch thread each), appending each record as it finishes and writing
-    ``out/logs/<key>.log``; returns ``{"run", "skipped", "ok", "errors"}`` counts.
+    """Runs the cells not yet done in ``out/results.jsonl`` on ``executor``, appending each
+    record as it finishes and writing ``out/logs/<key>.log``; returns ``{"run", "skipped",
+    "ok", "errors"}`` counts.
+
+    Args:
+        cells (list of Cell): the cells (:func:`make_cells`).
+        out (str or Path): the benchmark's directory.
+
+    Keyword Args:
+        jobs (int, optional): cells at a time: worker processes of the local executor (default
+            1), or the CPUs of the local Ray cluster that the Ray executor starts (default: the
+            machine's cores); not with ``ray_address`` (the cluster's own CPUs count there).
+        executor: ``"local"``, ``"ray"`` (:func:`make_executor`) or a :class:`CellExecutor`.
+        ray_address (str, optional): ``executor="ray"``: the cluster (``"auto"`` or
+            ``HOST:PORT``).
+        progress (bool): show a progress bar. Default: True.
 
     Raises:
-        ValueError: a ``jobs`` that is not a positive integer.
+        ValueError: a bad ``jobs``, executor or address (see :func:`make_executor`).
     """
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"jobs must be a positive integer, got {jobs!r}.")
+    if not hasattr(executor, "records"):
+        executor = make_executor(executor, jobs=jobs, ray_address=ray_address)
+    elif jobs is not None or ray_address is not None:
+        raise ValueError("jobs and ray_address set up a named executor ('local' or 'ray'); an "
+                         f"executor object has its own, got {type(executor).__name__}.")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.jsonl"
@@ -178,7 +201,7 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int = 1,
     with results.open("a") as sink:
         if results.stat().st_size and not results.read_bytes().endswith(b"\n"):
             sink.write("\n")  # after a line cut short by a crash
-        for record in _records(todo, jobs):
+        for record in executor.records(todo) if todo else ():
             sink.write(json.dumps(record) + "\n")
             sink.flush()
             os.fsync(sink.fileno())
@@ -192,21 +215,126 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int = 1,
     return counts
 
 
-def _records(cells: list[Cell], jobs: int):
-    if jobs == 1:
-        yield from map(run_cell, cells)
-        return
-    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_one_thread)
-    try:
-        futures = {pool.submit(run_cell, cell): cell for cell in cells}
-        for future in as_completed(futures):
+EXECUTORS = ("local", "ray")
+
+
+class CellExecutor(Protocol):
+    """What runs the benchmark's cells: :meth:`records` yields the record of every cell given
+    (``run(cell)``, or :func:`_failed`'s record when the cell's worker died), in the order
+    they finish, never raising for a cell."""
+
+    def records(self, cells: list[Cell]) -> Iterator[dict]:
+        ...
+
+
+def make_executor(name: str = "local", *, jobs: int | None = None,
+                  ray_address: str | None = None) -> CellExecutor:
+    """The executor ``name``: ``"local"`` (:class:`LocalExecutor` of ``jobs`` processes) or
+    ``"ray"`` (:class:`RayExecutor` on the cluster at ``ray_address``, or on a local one of
+    ``jobs`` CPUs).
+
+    Raises:
+        ValueError: an unknown name, a ``jobs`` that is not a positive integer, an address for
+            the local executor, or ``jobs`` with an address.
+
+    Examples:
+        >>> from erpo_torchrl.benchmark.cells import make_executor
+        >>> make_executor("local", jobs=2).jobs, make_executor("ray", jobs=2).num_cpus
+        (2, 2)
+    """
+    if name not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {name!r}.")
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}.")
+    if name == "local":
+        if ray_address is not None:
+            raise ValueError(f"ray_address={ray_address!r} is for the Ray executor "
+                             "(executor='ray'), not the local one.")
+        return LocalExecutor(jobs=jobs or 1)
+    if ray_address is not None and jobs is not None:
+        raise ValueError(f"jobs={jobs} sets the CPUs of a local Ray cluster; the cluster at "
+                         f"{ray_address} runs as many cells at a time as it has CPUs.")
+    return RayExecutor(address=ray_address, num_cpus=jobs)
+
+
+class LocalExecutor:
+    """The cells in this process (``jobs=1``), or in ``jobs`` spawned worker processes with one
+    torch thread each; a worker process that dies fails its cell (:func:`_failed`).
+
+    Keyword Args:
+        jobs (int): cells at a time. Default: 1.
+        run (callable): what runs a cell and returns its record. Default: :func:`run_cell`.
+    """
+
+    def __init__(self, *, jobs: int = 1, run: Callable[[Cell], dict] | None = None) -> None:
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise ValueError(f"jobs must be a positive integer, got {jobs!r}.")
+        self.jobs = jobs
+        self.run = run or run_cell
+
+    def records(self, cells: list[Cell]) -> Iterator[dict]:
+        if self.jobs == 1:
+            yield from map(self.run, cells)
+            return
+        pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_one_thread)
+        try:
+            futures = {pool.submit(self.run, cell): cell for cell in cells}
+            for future in as_completed(futures):
+                try:
+                    yield future.result()
+                except Exception as err:  # noqa: BLE001  a worker that died: the cell is recorded
+                    yield _failed(futures[future], err)
+        finally:
+            pool.shutdown(cancel_futures=True)
+
+
+class RayExecutor:
+    """Every cell a Ray task of one CPU (``num_cpus=1``, one torch thread), all submitted at
+    once: the cluster runs as many at a time as it has CPUs, and each record comes back as its
+    task ends. A task whose worker process dies is not retried by Ray (``max_retries=0``): its
+    cell is recorded as failed (:func:`_failed`), so the next invocation runs it again. Ray is
+    held for :meth:`records` (:func:`~erpo_torchrl.distributed.ray_session`): the Ray running
+    in this process, else the cluster at ``address``, else a local cluster started for the
+    cells and shut down after them. The cluster's workers need erpo-torchrl installed.
+
+    Keyword Args:
+        address (str, optional): the Ray cluster (``"auto"`` or ``HOST:PORT``).
+        num_cpus (int, optional): the CPUs of a local cluster (default: the machine's cores).
+        run (callable): what a task runs on its cell (a picklable function returning the
+            record). Default: :func:`run_cell`.
+    """
+
+    def __init__(self, *, address: str | None = None, num_cpus: int | None = None,
+                 run: Callable[[Cell], dict] | None = None) -> None:
+        from erpo_torchrl.distributed import ray_init_config
+
+        ray_init_config(address, num_cpus=num_cpus)  # checks both now, not at the first cell
+        self.address, self.num_cpus = address, num_cpus
+        self.run = run or run_cell
+
+    def records(self, cells: list[Cell]) -> Iterator[dict]:
+        from erpo_torchrl.distributed import ray_errors, ray_session
+
+        with ray_session(self.address, num_cpus=self.num_cpus, what="the Ray executor") as ray:
+            task = ray.remote(num_cpus=1, max_retries=0)(_in_one_thread)
+            pending = {task.remote(self.run, cell): cell for cell in cells}
             try:
-                yield future.result()
-            except Exception as err:  # noqa: BLE001  a worker that died: the cell is recorded
-                yield _failed(futures[future], err)
-    finally:
-        pool.shutdown(cancel_futures=True)
+                while pending:
+                    ready, _ = ray.wait(list(pending), num_returns=1)
+                    cell = pending.pop(ready[0])
+                    try:
+                        yield ray.get(ready[0])
+                    except ray_errors() as err:  # its worker died, or the task was cancelled
+                        yield _failed(cell, err)
+            finally:  # stopped early (an interrupt): the cells not yet done are not left running
+                for ref in pending:
+                    ray.cancel(ref, force=True)
+
+
+def _in_one_thread(run: Callable[[Cell], dict], cell: Cell) -> dict:
+    _one_thread()
+    return run(cell)
 
 
 def _identity(cell: Cell) -> dict:

@@ -6,8 +6,15 @@ import argparse
 import json
 import sys
 
-from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, load_profiles, make_cells, run_cells
-from erpo_torchrl.benchmark.report import write_report
+from erpo_torchrl.benchmark.cells import (
+    ALGOS,
+    EXECUTORS,
+    FAMILIES,
+    load_profiles,
+    make_cells,
+    run_cells,
+)
+from erpo_torchrl.benchmark.report import README_END, README_START, update_readme, write_report
 
 __all__ = ["report_main", "run_main"]
 
@@ -28,7 +35,15 @@ def run_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algos", nargs="+", choices=ALGOS, help="default: all")
     parser.add_argument("--seeds", nargs="+", type=int,
                         help="default: the profile's number for each kind of algorithm")
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--jobs", type=int, help="cells at a time: worker processes (default "
+                        "1), or with --executor ray the CPUs of the local Ray cluster it starts "
+                        "(default: the machine's cores)")
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
+                        help="local: this process or --jobs worker processes (default); ray: "
+                        "each cell a Ray task of one CPU (the ray extra; docs/distributed.md)")
+    parser.add_argument("--ray-address", metavar="ADDR",
+                        help="with --executor ray: the cluster to run the cells on (auto, or "
+                        "HOST:PORT of `ray start --head`); default: a local cluster")
     parser.add_argument("--out", help="the benchmark's directory (required but with --list)")
     parser.add_argument("--list", action="store_true", help="list the cells and stop")
     args = parser.parse_args(argv)
@@ -45,8 +60,9 @@ def run_main(argv: list[str] | None = None) -> int:
     if args.out is None:
         parser.error("the following arguments are required: --out")
     try:
-        counts = run_cells(cells, args.out, jobs=args.jobs, progress=sys.stderr.isatty())
-    except ValueError as err:
+        counts = run_cells(cells, args.out, jobs=args.jobs, executor=args.executor,
+                           ray_address=args.ray_address, progress=sys.stderr.isatty())
+    except (ValueError, ImportError) as err:
         print(f"erpo bench run: {err}", file=sys.stderr)
         return 2
     print(json.dumps(counts))
@@ -62,10 +78,15 @@ def report_main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("dir", help="the benchmark's directory (of erpo bench run --out)")
     parser.add_argument("--out", help="where the report goes (default DIR/report)")
+    parser.add_argument("--readme", metavar="README",
+                        help="also put the summary table in this file, between its "
+                        f"'{README_START}' and '{README_END}' lines")
     args = parser.parse_args(argv)
     try:
         written = write_report(f"{args.dir}/results.jsonl", args.out or f"{args.dir}/report")
-    except ValueError as err:
+        if args.readme is not None:
+            update_readme(args.readme, written["summary"])
+    except (ValueError, OSError) as err:
         print(f"erpo bench report: {err}", file=sys.stderr)
         return 2
     print(written["report"])

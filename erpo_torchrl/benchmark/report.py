@@ -18,7 +18,7 @@ from pathlib import Path
 from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, read_results
 from erpo_torchrl.benchmark.paper import paper_cell
 
-__all__ = ["cell_records", "write_report"]
+__all__ = ["cell_records", "summary_lines", "update_readme", "write_report"]
 
 
 def cell_records(records: list[dict]) -> dict[str, dict]:
@@ -125,6 +125,62 @@ def _ratio_lines(groups: dict, families: list[str], levels: list[int]) -> list[s
     return lines + [""]
 
 
+_DEEP = [a for a in ALGOS if a not in ("erpo", "erpo-paper", "qlearning", "qlearning-b")]
+_TABULAR = ["qlearning", "qlearning-b"]
+
+
+def _best(groups: dict, family: str, level: int, algos: list[str]) -> str | None:
+    """The algorithm of ``algos`` that converged on most seeds of the level, then in the fewest
+    median frames (``None`` if none ran)."""
+    ranked = []
+    for algo in algos:
+        runs = groups.get((family, level, algo), [])
+        if runs:
+            done = [r["frames_to_converge"] for r in runs if r["converged"]]
+            share = len(done) / len(runs)
+            ranked.append((-share, statistics.median(done) if done else float("inf"), algo))
+    return min(ranked)[2] if ranked else None
+
+
+def _over_erpo(runs: list[dict], erpo: list[dict]) -> str:
+    """The median frames (and seconds) to converge of ``runs`` over ERPO's, as in the ratio
+    table."""
+    erpo_done = [r for r in erpo if r["converged"]]
+    done = [r for r in runs if r["converged"]]
+    if not erpo_done:
+        return "ERPO did not converge"
+    base_frames = statistics.median(r["frames_to_converge"] for r in erpo_done) or 1
+    base_s = statistics.median(_seconds_to_converge(r) for r in erpo_done) or 1e-9
+    if not done:
+        return f"> {runs[0]['budget'] / base_frames:.1f}"
+    frames = statistics.median(r["frames_to_converge"] for r in done)
+    seconds = statistics.median(_seconds_to_converge(r) for r in done)
+    return f"{frames / base_frames:.1f} ({seconds / base_s:.1f})"
+
+
+def summary_lines(groups: dict, families: list[str], levels: list[int]) -> list[str]:
+    """The summary table: per level, ERPO (default) against the best deep baseline and the best
+    tabular reference of the same run (most seeds converged, then fewest frames)."""
+    lines = ["| family | level | V* | ERPO: frames to converge | best deep baseline | its frames "
+             "| over ERPO | best tabular reference | its frames | over ERPO |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for family in families:
+        for level in levels:
+            erpo = groups.get((family, level, "erpo"), [])
+            if not erpo:
+                continue
+            row = [family, f"L{level}", f"{erpo[0]['optimal_return']:.4f}", _frames_text(erpo)]
+            for algos in (_DEEP, _TABULAR):
+                best = _best(groups, family, level, algos)
+                if best is None:
+                    row += ["", "", ""]
+                    continue
+                runs = groups[family, level, best]
+                row += [best, _frames_text(runs), _over_erpo(runs, erpo)]
+            lines.append("| " + " | ".join(row) + " |")
+    return lines + [""]
+
+
 def _step_curve(curve: dict, grid: list[int], key: str) -> list[float]:
     """``curve[key]`` at the frames of ``grid``, the last value carried forward."""
     values, j, last = [], 0, float("nan")
@@ -213,7 +269,8 @@ def _summary_figure(groups: dict, families: list[str], levels: list[int], path: 
 
 
 def write_report(results: str | Path, out: str | Path) -> dict:
-    """Writes ``out/report.md`` and its figures (``out/<family>.png``, ``out/summary.png``)
+    """Writes ``out/report.md``, its figures (``out/<family>.png``, ``out/summary.png``) and
+    its summary table alone (``out/summary.md``, what :func:`update_readme` puts in a README)
     from the records of ``results`` (a ``results.jsonl``); returns the paths written.
 
     Raises:
@@ -238,7 +295,11 @@ def write_report(results: str | Path, out: str | Path) -> dict:
              "greedy return: the final greedy policy's exact return, median over seeds. The "
              "paper's column gives its Table 1 (timesteps, seconds) as printed; its ERPO row "
              "stands beside `erpo-paper`, the paper's rule read literally.", ""]
-    written = {"report": out / "report.md", "figures": []}
+    summary = summary_lines(groups, families, levels)
+    lines += ["### Summary: ERPO against the best baseline of each kind", "",
+              "Over ERPO: the median frames (and seconds) to converge of the best over ERPO's; "
+              "> x where it never converged (x: its budget over ERPO's frames).", "", *summary]
+    written = {"report": out / "report.md", "summary": out / "summary.md", "figures": []}
     for family in families:
         lines += _family_table(family, groups, levels)
         figure = _figure(family, groups, levels, out / f"{family}.png")
@@ -252,4 +313,24 @@ def write_report(results: str | Path, out: str | Path) -> dict:
         lines += ["### Cells that failed", ""] + [f"- `{r['key']}`: {r['error']}" for r in errors]
     out.mkdir(parents=True, exist_ok=True)
     written["report"].write_text("\n".join(lines) + "\n")
+    written["summary"].write_text("\n".join(summary))
     return written
+
+
+README_START, README_END = "<!-- benchmark summary: start -->", "<!-- benchmark summary: end -->"
+
+
+def update_readme(readme: str | Path, summary: str | Path) -> None:
+    """Replaces what stands between the README's two summary markers with ``summary`` (a
+    report's ``summary.md``), so that the README's results table is the report's.
+
+    Raises:
+        ValueError: the README lacks the markers, naming them.
+    """
+    readme = Path(readme)
+    text = readme.read_text()
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise ValueError(f"{readme} has no {README_START} ... {README_END} section to update.")
+    table = Path(summary).read_text().strip()
+    readme.write_text(text[:start + len(README_START)] + "\n" + table + "\n" + text[end:])

@@ -15,10 +15,11 @@ env        ``erpo_<family>`` for every registered family, e.g. ``erpo_frozenlake
 trainer    ``baseline_ppo``, ``baseline_a2c``, ``baseline_dqn`` (:class:`PPOBaselineConfig`,
            :class:`A2CBaselineConfig`, :class:`DQNBaselineConfig`): the TorchRL baselines of
            ``erpo train --algo ppo|a2c|dqn``
+collector  ``ray`` (:class:`RayCollectorConfig`): ERPO's collection on Ray workers
 ========== ============================================================================
 
-Collectors and loggers are TorchRL's own (``collector: sync``, ``multi_sync``, ...;
-``logger: csv``, ``tensorboard``, ...). The hyperparameters are those of
+Collectors and loggers are TorchRL's own (``collector: sync``, ``multi_sync``, ...; ``ray``
+builds TorchRL's ``RayCollector``; ``logger: csv``, ``tensorboard``, ...). The hyperparameters are those of
 :class:`~erpo_torchrl.options.ERPOConfig` (the loss node's fields are derived from it): a field left ``None`` takes the family's default
 (:func:`~erpo_torchrl.options.default_config`), so no default is written twice.
 
@@ -74,6 +75,7 @@ from erpo_torchrl.hydra_configs.envs import (
 from erpo_torchrl.hydra_configs.erpo import (
     ERPOLossConfig,
     ERPOTrainerConfig,
+    RayCollectorConfig,
     TabularPolicyConfig,
     make_erpo_loss,
     make_erpo_run,
@@ -91,6 +93,7 @@ __all__ = [
     "ERPOGymEnvConfig",
     "ERPOLossConfig",
     "ERPOTrainerConfig",
+    "RayCollectorConfig",
     "PPOBaselineConfig",
     "TabularPolicyConfig",
     "baseline_config_name",
@@ -120,6 +123,7 @@ def register_configs() -> None:
     cs.store(group="trainer", name="erpo", node=ERPOTrainerConfig)
     cs.store(group="loss", name="erpo", node=ERPOLossConfig)
     cs.store(group="model", name="tabular_policy", node=TabularPolicyConfig)
+    cs.store(group="collector", name="ray", node=RayCollectorConfig)
     for family in families():
         cs.store(group="env", name=env_config_name(family), node=ERPOEnvConfig(family=family))
     cs.store(group="env", name="erpo_gym", node=ERPOGymEnvConfig)

@@ -31,6 +31,7 @@ from erpo_torchrl.trainers.erpo import ERPOTrainer
 __all__ = [
     "ERPOLossConfig",
     "ERPOTrainerConfig",
+    "RayCollectorConfig",
     "make_erpo_loss",
     "make_erpo_run",
     "make_erpo_trainer",
@@ -170,7 +171,8 @@ class ERPOTrainerConfig(_TrainerOptions):
         actor_network: the policy node (``${model}``), a :class:`TabularPolicyConfig`.
         loss_module: the objective node (``${loss}``), an :class:`ERPOLossConfig`.
         collector: a TorchRL collector node instantiated as a partial (``collector: sync``,
-            ``multi_sync`` or ``multi_async``, with ``_partial_: true``). Its class (``sync``'s
+            ``multi_sync``, ``multi_async`` or ``ray`` (:class:`RayCollectorConfig`), with
+            ``_partial_: true``). Its class (``sync``'s
             ``Collector`` runs as :class:`~erpo_torchrl.collectors.TabularCollector`, as in
             ``erpo train``: the same batches, fused on the tabular backend), ``num_workers`` and
             ``frames_per_batch`` (``None``: the family's default) are read;
@@ -209,6 +211,34 @@ class ERPOTrainerConfig(_TrainerOptions):
         super().__post_init__()
 
 
+@dataclass
+class RayCollectorConfig(_torchrl_collectors.BaseCollectorConfig):
+    """ERPO's collection on Ray workers (``collector: ray``): TorchRL's ``RayCollector`` as
+    :func:`~erpo_torchrl.builders.make_ray_collector` builds it, as ``erpo train --collector
+    ray`` does (TorchRL registers no Ray collector config of its own).
+
+    Attributes:
+        create_env_fn: the trainer's env (``${env}``) or unset.
+        num_workers: Ray workers, one CPU each, a batched env in each. Default: 1.
+        frames_per_batch: frames per batch, all workers together; ``None``: the family's
+            default. A multiple of ``num_workers``.
+        ray_address: the Ray cluster (``auto`` or ``HOST:PORT``); ``None``: a local cluster
+            started for the run (or the Ray already running in the process).
+        total_frames: ignored (the trainer counts).
+    """
+
+    create_env_fn: Any = None
+    num_workers: int = 1
+    frames_per_batch: Optional[int] = None
+    ray_address: Optional[str] = None
+    total_frames: int = -1
+    _target_: str = "torchrl.collectors.distributed.RayCollector"
+    _partial_: bool = True
+
+    def __post_init__(self) -> None:
+        pass
+
+
 def _node_settings(node: Any, config: type, what: str) -> dict[str, Any]:
     """The settings of a plain node (``None``: none set), checked against the fields of its
     config class ``config``."""
@@ -237,6 +267,7 @@ def _collector_config_defaults(cls: type) -> dict[str, Any]:
         _torchrl_collectors.MultiSyncCollectorConfig,
         _torchrl_collectors.MultiAsyncCollectorConfig,
         _torchrl_collectors.AsyncCollectorConfig,
+        RayCollectorConfig,
     )
     for config in configs:
         if get_class(config._target_) is cls:

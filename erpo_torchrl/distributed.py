@@ -1,0 +1,128 @@
+"""The Ray runtime of a run: what ERPO's collection on Ray workers and the benchmark's Ray
+tasks share.
+
+Ray is an optional extra (``pip install "erpo-torchrl[ray]"``): nothing here imports it before a
+function needs it, and then :func:`require_ray` says how to install it. Ray is held through
+TorchRL's own lease on it (:func:`~erpo_torchrl.compat.ray_runtime_lease`, the one its
+``RayCollector`` takes): a runtime already initialised in this process is used and left running;
+otherwise one is started (or connected to, with an address) and shut down when the last holder
+lets go, so a run that started Ray always ends it.
+
+Examples:
+    >>> from erpo_torchrl.distributed import ray_init_config
+    >>> ray_init_config(num_cpus=2)["num_cpus"], ray_init_config("auto")["address"]
+    (2, 'auto')
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from erpo_torchrl import compat
+
+__all__ = ["RAY_EXTRA", "check_ray_cpus", "ray_errors", "ray_failure", "ray_init_config",
+           "ray_lease", "ray_session", "require_ray"]
+
+RAY_EXTRA = 'pip install "erpo-torchrl[ray]"'
+
+
+def require_ray(what: str = "this") -> Any:
+    """The ``ray`` module.
+
+    Raises:
+        ImportError: Ray is not installed, saying how to install the extra.
+    """
+    try:
+        import ray
+    except ImportError as err:
+        raise ImportError(f"{what} needs Ray, an optional extra of erpo-torchrl: {RAY_EXTRA}"
+                          ) from err
+    return ray
+
+
+def ray_init_config(address: str | None = None, *, num_cpus: int | None = None) -> dict:
+    """The arguments of ``ray.init``: connect to the cluster at ``address`` (``"auto"``, or
+    ``HOST:PORT`` of ``ray start --head``), or start a local one of ``num_cpus`` logical CPUs
+    (default: this machine's cores). Both without the dashboard and with warnings only: the
+    workers' logs stay in Ray's session directory.
+
+    Raises:
+        ValueError: an empty or non-string ``address``, a ``num_cpus`` that is not a positive
+            integer, or ``num_cpus`` with an ``address`` (a cluster has its own CPUs).
+    """
+    if address is not None and (not isinstance(address, str) or not address.strip()):
+        raise ValueError(f"the Ray address must be 'auto' or HOST:PORT, got {address!r}.")
+    if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int)
+                                 or num_cpus < 1):
+        raise ValueError(f"num_cpus must be a positive integer, got {num_cpus!r}.")
+    quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
+    if address is not None:
+        if num_cpus is not None:
+            raise ValueError(f"num_cpus={num_cpus} sets the CPUs of a local Ray cluster; the "
+                             f"cluster at {address} has its own.")
+        return {"address": address, **quiet}
+    return {"num_cpus": num_cpus or os.cpu_count() or 1, "include_dashboard": False, **quiet}
+
+
+def ray_lease(address: str | None = None, *, num_cpus: int | None = None, what: str = "this"
+              ) -> Any:
+    """A hold on Ray (:func:`~erpo_torchrl.compat.ray_runtime_lease`) with
+    :func:`ray_init_config`'s settings; ``release()`` it when done."""
+    require_ray(what)
+    return compat.ray_runtime_lease(ray_init_config(address, num_cpus=num_cpus))
+
+
+@contextmanager
+def ray_session(address: str | None = None, *, num_cpus: int | None = None,
+                what: str = "this") -> Iterator[Any]:
+    """Ray for the block (:func:`ray_lease`), yielding the ``ray`` module."""
+    lease = ray_lease(address, num_cpus=num_cpus, what=what)
+    try:
+        yield require_ray(what)
+    finally:
+        lease.release()
+
+
+def check_ray_cpus(needed: int, what: str) -> None:
+    """Checks that the Ray cluster has ``needed`` CPUs: Ray would wait forever to place what
+    asks for more.
+
+    Raises:
+        ValueError: the cluster has fewer, naming both numbers.
+    """
+    ray = require_ray(what)
+    have = ray.cluster_resources().get("CPU", 0)
+    if have < needed:
+        raise ValueError(f"{what} needs {needed} CPUs of the Ray cluster, which has {have:g}: "
+                         "use fewer workers, or a cluster with more CPUs.")
+
+
+def ray_errors() -> tuple[type[BaseException], ...]:
+    """The class of Ray's errors (a dead actor or worker, a failed task), to catch; none where
+    Ray is not installed."""
+    try:
+        from ray.exceptions import RayError
+    except ImportError:
+        return ()
+    return (RayError,)
+
+
+def ray_failure(error: BaseException) -> str:
+    """What a Ray error says of the failure, in one line: the dead actor's process id and why
+    it died, where the error says.
+
+    Examples:
+        >>> from erpo_torchrl.distributed import ray_failure
+        >>> ray_failure(RuntimeError("The actor died.\\n  pid: 7\\nThe actor is dead because "
+        ...                          "it was killed by `ray.kill`. Some common causes: ..."))
+        'pid 7: The actor is dead because it was killed by `ray.kill`.'
+    """
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    cause = next((line for line in lines if line.startswith("The actor is dead because")), None)
+    cause = (cause or (lines[0] if lines else type(error).__name__)).split(" Some common")[0]
+    pid = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("pid:")), None)
+    return f"pid {pid}: {cause}" if pid else cause
