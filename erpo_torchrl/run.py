@@ -261,13 +261,15 @@ def _dead_workers(collector: BaseCollector, error: BaseException) -> list[str]:
     ``Ray worker i`` for every Ray worker that no longer answers (with what ``error`` says of
     the death)."""
     if isinstance(collector, RayCollector):
-        if not isinstance(error, ray_errors()):
-            return []
-        # the workers that answer within the timeout are alive (a bounded wait, not a hang)
+        # a death shows first either as Ray's error or as the weight push's closed connection
+        # (gloo's RuntimeError); the workers that answer within the timeout are alive (a
+        # bounded wait, not a hang)
         stats = collector.stats("per_worker", timeout=10.0)
         dead = [f"Ray worker {i}" for i in range(stats["workers"])
                 if not any(key.startswith(f"worker_{i}/") for key in stats)]
-        return [*dead[:-1], f"{dead[-1]} ({ray_failure(error)})"] if dead else []
+        why = (ray_failure(error) if isinstance(error, ray_errors())
+               else "the table's push to it lost its connection")
+        return [*dead[:-1], f"{dead[-1]} ({why})"] if dead else []
     procs = getattr(collector, "procs", None) or []
     return [f"worker {i} (exit code {proc.exitcode})" for i, proc in enumerate(procs)
             if proc.exitcode not in (None, 0)]

@@ -155,9 +155,10 @@ def test_a_killed_ray_worker_stops_the_run_naming_it():
 
     run.trainer.register_op("batch_process", kill_after_three)
     start = time.perf_counter()
-    with bounded(180), pytest.raises(WorkerError, match=r"collector Ray worker 1 \(pid \d+: The "
-                                     r"actor is dead because .+\) died mid-run; the run stopped "
-                                     r"at \d+ frames"):
+    # Ray or the table's push notices first: either way the worker is named, with what is known
+    why = r"(pid \d+: The actor is dead because .+|the table's push to it lost its connection)"
+    with bounded(180), pytest.raises(WorkerError, match=rf"collector Ray worker 1 \({why}\) "
+                                     r"died mid-run; the run stopped at \d+ frames"):
         run.train()
     assert time.perf_counter() - start < 60
     assert run.collector.remote_collectors == []  # the other worker was stopped with the run
