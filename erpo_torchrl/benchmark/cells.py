@@ -224,7 +224,7 @@ class CellExecutor(Protocol):
     they finish, never raising for a cell."""
 
     def records(self, cells: list[Cell]) -> Iterator[dict]:
-        ...
+        """The record of each of ``cells``, as each finishes."""
 
 
 def make_executor(name: str = "local", *, jobs: int | None = None,
