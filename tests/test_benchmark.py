@@ -73,11 +73,14 @@ def test_cells_resume_record_failures_and_make_the_report(tmp_path, monkeypatch,
     assert "a planted failure" not in report  # the failed cell ran again and counts
 
 
-def test_a_paper_cell_starts_and_resumes_with_a_tiny_budget(tmp_path):
+def test_a_paper_cell_starts_and_resumes_with_a_tiny_budget(tmp_path, capsys):
     cell = make_cells("paper", families=["Taxi"], levels=[2], algos=["erpo"], seeds=[0])[0]
     assert cell.budget == 400_000
     tiny = dataclasses.replace(cell, budget=3_000)
-    assert run_cells([tiny], tmp_path, progress=False)["ok"] == 1
+    assert run_cells([tiny], tmp_path, progress="lines")["ok"] == 1
+    # the progress a log file gets: a line per cell, no carriage returns
+    assert capsys.readouterr().err == ("erpo bench run: 1/1 cells, paper/Taxi/L2/erpo/seed0 "
+                                       "ok, about 0 min left\n")
     assert run_cells([tiny], tmp_path, progress=False)["skipped"] == 1
     (record,) = read_results(tmp_path / "results.jsonl")
     assert record["profile"] == "paper" and record["frames"] == 3_000
@@ -91,6 +94,8 @@ def test_bad_benchmark_arguments_are_refused(tmp_path, capsys):
         make_cells("quick", families=["Mars"])
     with pytest.raises(ValueError, match="jobs must be a positive integer, got 0"):
         run_cells([], tmp_path, jobs=0)
+    with pytest.raises(ValueError, match="progress must be True, False or 'lines', got 'bar'"):
+        run_cells([], tmp_path, progress="bar")
     assert erpo_main(["bench", "report", str(tmp_path / "empty")]) == 2
     assert "holds no finished cell" in capsys.readouterr().err
     assert erpo_main(["bench", "run", "--families", "Taxi", "--levels", "1", "--list"]) == 0
@@ -149,3 +154,28 @@ def test_the_summary_table_sets_erpo_beside_the_best_of_each_kind_and_fills_the_
     readme.write_text("no markers\n")
     assert erpo_main(["bench", "report", str(tmp_path), "--readme", str(readme)]) == 2
     assert "has no <!-- benchmark summary: start -->" in capsys.readouterr().err
+
+
+def test_the_whole_report_goes_into_a_results_page_with_its_figures_linked_from_there(
+        tmp_path, capsys):
+    records = [_record("erpo", 0, 1_000), _record("ppo", 0, 8_000)]
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    doc = tmp_path / "docs" / "results.md"
+    doc.parent.mkdir()
+    doc.write_text("# Results\n\n## The run\n<!-- benchmark report: start -->\nstale\n"
+                   "<!-- benchmark report: end -->\n\n## Next\n")
+    assert erpo_main(["bench", "report", str(tmp_path), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "stale" not in text and text.startswith("# Results\n\n## The run\n")
+    assert text.endswith("<!-- benchmark report: end -->\n\n## Next\n")
+    # the report's title is dropped, its headings go one level down, its tables are verbatim
+    assert "# Benchmark report" not in text and "#### FrozenLake" in text
+    table = [line for line in report.splitlines() if line.startswith("| erpo |")]
+    assert table and all(line in text for line in table)
+    # docs/results.md links the figures written in report/, one folder up
+    assert "![FrozenLake](../report/FrozenLake.png)" in text
+    assert "![summary](../report/summary.png)" in text
+    doc.write_text("no markers\n")
+    assert erpo_main(["bench", "report", str(tmp_path), "--doc", str(doc)]) == 2
+    assert "has no <!-- benchmark report: start -->" in capsys.readouterr().err

@@ -25,6 +25,7 @@ import json
 import multiprocessing
 import os
 import subprocess
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -161,7 +162,7 @@ def read_results(path: str | Path) -> list[dict]:
 
 def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
               executor: str | CellExecutor = "local", ray_address: str | None = None,
-              progress: bool = True) -> dict:
+              progress: bool | str = True) -> dict:
     """Runs the cells not yet done in ``out/results.jsonl`` on ``executor``, appending each
     record as it finishes and writing ``out/logs/<key>.log``; returns ``{"run", "skipped",
     "ok", "errors"}`` counts.
@@ -177,7 +178,9 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
         executor: ``"local"``, ``"ray"`` (:func:`make_executor`) or a :class:`CellExecutor`.
         ray_address (str, optional): ``executor="ray"``: the cluster (``"auto"`` or
             ``HOST:PORT``).
-        progress (bool): show a progress bar. Default: True.
+        progress (bool or str): ``True``: a progress bar; ``"lines"``: a line on stderr per
+            finished cell with the count and the time left at the pace so far (for a log
+            file, where a bar's carriage returns pile up); ``False``: nothing. Default: True.
 
     Raises:
         ValueError: a bad ``jobs``, executor or address (see :func:`make_executor`).
@@ -193,8 +196,10 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
     done = {r["key"] for r in read_results(results) if r.get("status") == "ok"}
     todo = [cell for cell in cells if cell.key not in done]
     counts = {"run": len(todo), "skipped": len(cells) - len(todo), "ok": 0, "errors": 0}
-    bar = None
-    if progress:
+    if progress not in (True, False, "lines"):
+        raise ValueError(f"progress must be True, False or 'lines', got {progress!r}.")
+    bar, started = None, time.monotonic()
+    if progress is True:
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), unit="cell", desc="erpo bench run")
@@ -210,6 +215,12 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(f"{record['key']} {record['status']}")
+            elif progress == "lines":
+                finished = counts["ok"] + counts["errors"]
+                left = (time.monotonic() - started) / finished * (len(todo) - finished)
+                print(f"erpo bench run: {finished}/{len(todo)} cells, {record['key']} "
+                      f"{record['status']}, about {left / 60:.0f} min left", file=sys.stderr,
+                      flush=True)
     if bar is not None:
         bar.close()
     return counts

@@ -14,7 +14,8 @@ from erpo_torchrl.benchmark.cells import (
     make_cells,
     run_cells,
 )
-from erpo_torchrl.benchmark.report import README_END, README_START, update_readme, write_report
+from erpo_torchrl.benchmark.report import (
+    DOC_END, DOC_START, README_END, README_START, update_doc, update_readme, write_report)
 
 __all__ = ["report_main", "run_main"]
 
@@ -61,7 +62,7 @@ def run_main(argv: list[str] | None = None) -> int:
         parser.error("the following arguments are required: --out")
     try:
         counts = run_cells(cells, args.out, jobs=args.jobs, executor=args.executor,
-                           ray_address=args.ray_address, progress=sys.stderr.isatty())
+                           ray_address=args.ray_address, progress=sys.stderr.isatty() or "lines")
     except (ValueError, ImportError) as err:
         print(f"erpo bench run: {err}", file=sys.stderr)
         return 2
@@ -81,11 +82,16 @@ def report_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--readme", metavar="README",
                         help="also put the summary table in this file, between its "
                         f"'{README_START}' and '{README_END}' lines")
+    parser.add_argument("--doc", metavar="DOC",
+                        help="also put the whole report (tables and figures) in this file, "
+                        f"between its '{DOC_START}' and '{DOC_END}' lines")
     args = parser.parse_args(argv)
     try:
         written = write_report(f"{args.dir}/results.jsonl", args.out or f"{args.dir}/report")
         if args.readme is not None:
             update_readme(args.readme, written["summary"])
+        if args.doc is not None:
+            update_doc(args.doc, written["report"])
     except (ValueError, OSError) as err:
         print(f"erpo bench report: {err}", file=sys.stderr)
         return 2

@@ -11,6 +11,7 @@ seconds to converge are its wall seconds pro rata of its frames to converge over
 
 from __future__ import annotations
 
+import os
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -18,7 +19,7 @@ from pathlib import Path
 from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, read_results
 from erpo_torchrl.benchmark.paper import paper_cell
 
-__all__ = ["cell_records", "summary_lines", "update_readme", "write_report"]
+__all__ = ["cell_records", "summary_lines", "update_doc", "update_readme", "write_report"]
 
 
 def cell_records(records: list[dict]) -> dict[str, dict]:
@@ -193,6 +194,18 @@ def _step_curve(curve: dict, grid: list[int], key: str) -> list[float]:
     return values
 
 
+def _style(algo: str) -> dict:
+    """One look per algorithm across every figure: ERPO black, the paper's rule grey, the
+    ten others a colour each (the default cycle alone repeats after ten, and has a grey)."""
+    if algo == "erpo":
+        return {"color": "black", "lw": 1.8}
+    if algo == "erpo-paper":
+        return {"color": "grey", "lw": 1.4, "ls": ":"}
+    others = [a for a in ALGOS if not a.startswith("erpo")]
+    colours = ["C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9", "navy"]
+    return {"color": colours[others.index(algo)], "lw": 1.2}
+
+
 def _figure(family: str, groups: dict, levels: list[int], path: Path) -> Path | None:
     import matplotlib
 
@@ -216,20 +229,21 @@ def _figure(family: str, groups: dict, levels: list[int], path: Path) -> Path | 
             grid = sorted({x for r in runs for x in r["curve"]["frames"] if x > 0}
                           | {runs[0]["budget"]})
             values = np.array([_step_curve(r["curve"], grid, "return") for r in runs])
-            (line,) = ax.plot(grid, np.nanmedian(values, 0), label=algo, lw=1.2)
+            style = _style(algo)
+            ax.plot(grid, np.nanmedian(values, 0), label=algo, **style)
             if len(runs) > 1:
                 ax.fill_between(grid, np.nanmin(values, 0), np.nanmax(values, 0),
-                                color=line.get_color(), alpha=0.15, lw=0)
+                                color=style["color"], alpha=0.15, lw=0)
         if optimal is not None:
-            ax.axhline(optimal, color="black", ls="--", lw=1, label="V*")
+            ax.axhline(optimal, color="black", ls="--", lw=0.8, label="V*")
         ax.set_xscale("log")
         ax.set_title(f"{family} L{level}")
         ax.set_xlabel("frames")
         ax.set_ylabel("exact return of the training policy")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
+    axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -252,18 +266,21 @@ def _summary_figure(groups: dict, families: list[str], levels: list[int], path: 
                     continue
                 done = [r["frames_to_converge"] for r in runs if r["converged"]]
                 height = statistics.median(done) if done else runs[0]["budget"]
-                ax.bar(j + i * width, max(height, 1), width, color=f"C{i % 10}",
+                ax.bar(j + i * width, max(height, 1), width, color=_style(algo)["color"],
                        hatch=None if done else "//", alpha=1.0 if done else 0.4,
                        label=algo if j == 0 else None)
+                if 0 < len(done) < len(runs):  # a bar of the seeds that converged only
+                    ax.text(j + i * width, max(height, 1), f"{len(done)}/{len(runs)}",
+                            fontsize=5, ha="center", va="bottom", rotation=90)
         ax.set_yscale("log")
         ax.set_xticks([j + 0.4 - width / 2 for j in range(len(levels))])
         ax.set_xticklabels([f"L{lv}" for lv in levels])
         ax.set_title(family)
-        ax.set_ylabel("frames to converge (hatched: > budget)")
-    axes[0][-1].legend(fontsize=7)
+        ax.set_ylabel("frames to converge (hatched: > budget)", fontsize=8)
+    axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -318,6 +335,20 @@ def write_report(results: str | Path, out: str | Path) -> dict:
 
 
 README_START, README_END = "<!-- benchmark summary: start -->", "<!-- benchmark summary: end -->"
+DOC_START, DOC_END = "<!-- benchmark report: start -->", "<!-- benchmark report: end -->"
+
+
+def _replace_between(path: Path, start_marker: str, end_marker: str, text: str) -> None:
+    """Replaces what stands between ``path``'s two marker lines with ``text``.
+
+    Raises:
+        ValueError: the file lacks the markers, naming them.
+    """
+    old = path.read_text()
+    start, end = old.find(start_marker), old.find(end_marker)
+    if start < 0 or end < start:
+        raise ValueError(f"{path} has no {start_marker} ... {end_marker} section to update.")
+    path.write_text(old[:start + len(start_marker)] + "\n" + text.strip() + "\n" + old[end:])
 
 
 def update_readme(readme: str | Path, summary: str | Path) -> None:
@@ -327,10 +358,26 @@ def update_readme(readme: str | Path, summary: str | Path) -> None:
     Raises:
         ValueError: the README lacks the markers, naming them.
     """
-    readme = Path(readme)
-    text = readme.read_text()
-    start, end = text.find(README_START), text.find(README_END)
-    if start < 0 or end < start:
-        raise ValueError(f"{readme} has no {README_START} ... {README_END} section to update.")
-    table = Path(summary).read_text().strip()
-    readme.write_text(text[:start + len(README_START)] + "\n" + table + "\n" + text[end:])
+    _replace_between(Path(readme), README_START, README_END, Path(summary).read_text())
+
+
+def update_doc(doc: str | Path, report: str | Path) -> None:
+    """Puts the whole of ``report`` (a ``report.md``: its tables and figures) between ``doc``'s
+    two report markers, its headings one level down and its figures linked from ``doc``'s
+    folder, so that a results page carries the tables themselves, not a hand-made copy.
+
+    Raises:
+        ValueError: ``doc`` lacks the markers, naming them.
+    """
+    doc, report = Path(doc), Path(report)
+    # Figures are written beside report.md; the doc may live elsewhere.
+    where = Path(os.path.relpath(report.parent.resolve(), doc.parent.resolve())).as_posix()
+    lines = []
+    for line in report.read_text().splitlines()[1:]:  # the report's own title is the doc's
+        if line.startswith("#"):
+            line = "#" + line
+        elif line.startswith("![") and line.endswith(".png)") and where != ".":
+            label, name = line[:-1].split("](", 1)
+            line = f"{label}]({where}/{name})"
+        lines.append(line)
+    _replace_between(doc, DOC_START, DOC_END, "\n".join(lines))
