@@ -294,9 +294,9 @@ def _envs(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.which == "checkpoint":
-        from erpo_torchrl import checkpoint_bench
+        from erpo_torchrl.benchmark import checkpoint
 
-        return checkpoint_bench.main(args.rest)
+        return checkpoint.main(args.rest)
     if args.which in ("run", "report"):
         from erpo_torchrl.benchmark import commands
 
@@ -309,9 +309,9 @@ def _bench(args: argparse.Namespace) -> int:
         from erpo_torchrl.benchmark import ray_scaling
 
         return ray_scaling.main(args.rest)
-    from erpo_torchrl import bench
+    from erpo_torchrl.benchmark import throughput
 
-    return bench.main(args.rest, prog="erpo bench throughput")
+    return throughput.main(args.rest, prog="erpo bench throughput")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -131,7 +131,7 @@ LAYERS = [
     {"collectors", "trainers", "baselines.hparams"},
     {"builders"},
     {"run", "baselines"},
-    {"sweep", "bench", "checkpoint_bench", "benchmark", "export"},
+    {"sweep", "benchmark", "export"},
     {"hydra_configs"},
     {"cli", "collector_options", "policy_commands"},
 ]

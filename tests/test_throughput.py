@@ -1,4 +1,5 @@
-"""The throughput benchmark: its fields, its ratios and its command line (never its timings)."""
+"""The speed benchmarks of ERPO itself (``erpo bench throughput``, ``erpo bench checkpoint``): their
+fields, their ratios, their checks and their command lines (never their timings)."""
 
 import json
 import math
@@ -6,7 +7,8 @@ import math
 import pytest
 import torch
 
-from erpo_torchrl.bench import TARGETS, main, throughput
+from erpo_torchrl.benchmark import checkpoint
+from erpo_torchrl.benchmark.throughput import TARGETS, main, throughput
 
 ENV = "erpo/FrozenLake-L1-v0"
 RATES = ("raw_gym_fps", "gym_collector_fps", "tabular_collector_fps", "erpo_loop_fps")
@@ -117,3 +119,18 @@ def test_main_without_json_prints_only_the_table(capsys):
 def test_main_reports_bad_arguments(capsys, argv, message):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_checkpoint_cost_compares_runs_that_end_with_one_table(capsys, monkeypatch):
+    threads = torch.get_num_threads()
+    assert checkpoint.main(["--env", ENV, "--total-frames", "6000", "--repeats", "1",
+                            "--num-threads", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["env"] == ENV and result["total_frames"] == 6000 and result["repeats"] == 1
+    assert result["ratio"] == pytest.approx(result["with_s"] / result["without_s"])
+    assert torch.get_num_threads() == threads
+    # a checkpoint that changed the run would make the ratio meaningless: refused
+    tables = iter(["a", "b"])
+    monkeypatch.setattr(checkpoint, "adapt", lambda *a, **k: {"table_sha256": next(tables)})
+    with pytest.raises(RuntimeError, match="ended with 2 tables"):
+        checkpoint.checkpoint_cost(ENV, total_frames=6000, repeats=1)

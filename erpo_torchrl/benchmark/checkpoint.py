@@ -64,8 +64,12 @@ def main(argv: list[str] | None = None, prog: str = "erpo bench checkpoint") -> 
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.total_frames < 1 or args.num_threads < 1:
         parser.error("--repeats, --total-frames and --num-threads must be positive.")
+    threads = torch.get_num_threads()
     torch.set_num_threads(args.num_threads)
-    result = checkpoint_cost(args.env, total_frames=args.total_frames, repeats=args.repeats)
+    try:
+        result = checkpoint_cost(args.env, total_frames=args.total_frames, repeats=args.repeats)
+    finally:
+        torch.set_num_threads(threads)
     if args.json:
         print(json.dumps(result))
     else:

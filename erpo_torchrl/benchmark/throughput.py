@@ -25,7 +25,7 @@ Running them in one process, interleaved, is the point: on a small shared machin
 numbers drift by tens of percent from one minute to the next, while ratios of cases measured in
 turn are far steadier.
 
-Run it with ``python -m erpo_torchrl.bench [--env ID] [--num-envs N] [--seconds S] [--json]``.
+Run it with ``python -m erpo_torchrl.benchmark.throughput [--env ID] [--num-envs N] [--seconds S] [--json]``.
 """
 
 from __future__ import annotations
@@ -261,7 +261,7 @@ def throughput(
         ValueError: if a count or a budget is not positive.
 
     Examples:
-        >>> from erpo_torchrl.bench import throughput
+        >>> from erpo_torchrl.benchmark.throughput import throughput
         >>> result = throughput(seconds_per_case=0.2, num_envs=64)
         >>> result["speedup"] == result["tabular_collector_fps"] / result["gym_collector_fps"]
         True
@@ -463,7 +463,7 @@ def _quiet_torchrl() -> Iterator[None]:
         logger.setLevel(level)
 
 
-def main(argv: list[str] | None = None, prog: str = "python -m erpo_torchrl.bench") -> int:
+def main(argv: list[str] | None = None, prog: str = "python -m erpo_torchrl.benchmark.throughput") -> int:
     """The benchmark's command line: prints the table, and the JSON result last with ``--json``.
 
     Returns:
