@@ -98,30 +98,22 @@ def _family_table(family: str, groups: dict, levels: list[int]) -> list[str]:
 
 def _ratio_lines(groups: dict, families: list[str], levels: list[int]) -> list[str]:
     """Each baseline's median frames and seconds to converge over ERPO's (default), per level,
-    where ERPO converged; "> x" where the baseline never did (x: its budget over ERPO's)."""
+    where ERPO converged (:func:`_over_erpo`)."""
     lines = ["### Each algorithm against ERPO, measured in the same run", "",
-             "Median frames (and seconds) to converge over ERPO's; > 1 means ERPO was faster.",
+             "Median frames (and seconds) to converge over ERPO's; > 1 means ERPO was faster; "
+             "> x where it never converged (x: its budget over ERPO's frames); k/n where only "
+             "k of its n seeds converged (the median is theirs).",
              "", "| family | level | " + " | ".join(a for a in ALGOS if a != "erpo") + " |",
              "|---|---|" + "---|" * (len(ALGOS) - 1)]
     for family in families:
         for level in levels:
-            erpo = [r for r in groups.get((family, level, "erpo"), []) if r["converged"]]
-            if not erpo:
+            erpo = groups.get((family, level, "erpo"), [])
+            if not any(r["converged"] for r in erpo):
                 continue
-            base_frames = statistics.median(r["frames_to_converge"] for r in erpo) or 1
-            base_s = statistics.median(_seconds_to_converge(r) for r in erpo) or 1e-9
             row = [family, f"L{level}"]
             for algo in ALGOS[1:]:
                 runs = groups.get((family, level, algo), [])
-                done = [r for r in runs if r["converged"]]
-                if not runs:
-                    row.append("")
-                elif not done:
-                    row.append(f"> {runs[0]['budget'] / base_frames:.1f}")
-                else:
-                    frames = statistics.median(r["frames_to_converge"] for r in done)
-                    seconds = statistics.median(_seconds_to_converge(r) for r in done)
-                    row.append(f"{frames / base_frames:.1f} ({seconds / base_s:.1f})")
+                row.append(_over_erpo(runs, erpo) if runs else "")
             lines.append("| " + " | ".join(row) + " |")
     return lines + [""]
 
@@ -144,8 +136,9 @@ def _best(groups: dict, family: str, level: int, algos: list[str]) -> str | None
 
 
 def _over_erpo(runs: list[dict], erpo: list[dict]) -> str:
-    """The median frames (and seconds) to converge of ``runs`` over ERPO's, as in the ratio
-    table."""
+    """The median frames (and seconds) to converge of ``runs`` over ERPO's converged seeds;
+    "> x" where none of ``runs`` converged (x: the budget over ERPO's frames), and "k/n" after
+    the ratio where only k of the n runs did, whose median it is."""
     erpo_done = [r for r in erpo if r["converged"]]
     done = [r for r in runs if r["converged"]]
     if not erpo_done:
@@ -156,7 +149,8 @@ def _over_erpo(runs: list[dict], erpo: list[dict]) -> str:
         return f"> {runs[0]['budget'] / base_frames:.1f}"
     frames = statistics.median(r["frames_to_converge"] for r in done)
     seconds = statistics.median(_seconds_to_converge(r) for r in done)
-    return f"{frames / base_frames:.1f} ({seconds / base_s:.1f})"
+    share = f", {len(done)}/{len(runs)}" if len(done) < len(runs) else ""
+    return f"{frames / base_frames:.1f} ({seconds / base_s:.1f}){share}"
 
 
 def summary_lines(groups: dict, families: list[str], levels: list[int]) -> list[str]:
@@ -315,7 +309,8 @@ def write_report(results: str | Path, out: str | Path) -> dict:
     summary = summary_lines(groups, families, levels)
     lines += ["### Summary: ERPO against the best baseline of each kind", "",
               "Over ERPO: the median frames (and seconds) to converge of the best over ERPO's; "
-              "> x where it never converged (x: its budget over ERPO's frames).", "", *summary]
+              "> x where it never converged (x: its budget over ERPO's frames); k/n where only "
+              "k of its n seeds converged (the median is theirs).", "", *summary]
     written = {"report": out / "report.md", "summary": out / "summary.md", "figures": []}
     for family in families:
         lines += _family_table(family, groups, levels)
