@@ -86,7 +86,9 @@ def _family_table(family: str, groups: dict, levels: list[int]) -> list[str]:
                 row += ["", "", "", ""]
                 continue
             steps, secs = paper_cell(family, level, "erpo" if algo == "erpo-paper" else algo)
-            paper = "" if steps is None and secs is None else f"{steps or ''}, {secs or ''}"
+            # "(empty)": a cell the paper's table leaves blank (its CliffWalking L1 DQN)
+            paper = "" if steps is None and secs is None else \
+                f"{steps or '(empty)'}, {secs or '(empty)'}"
             if algo == "erpo":
                 paper = ""  # the paper's ERPO row stands beside its literal reading
             row += [_frames_text(runs), _seconds_text(runs),
