@@ -9,7 +9,7 @@ import pytest
 from erpo_torchrl.benchmark import cells as cells_module
 from erpo_torchrl.benchmark.cells import make_cells, read_results, run_cells
 from erpo_torchrl.benchmark.paper import paper_cell
-from erpo_torchrl.benchmark.report import write_report
+from erpo_torchrl.benchmark.report import summary_lines, write_report
 from erpo_torchrl.cli import main as erpo_main
 
 
@@ -155,6 +155,16 @@ def test_the_summary_table_sets_erpo_beside_the_best_of_each_kind_and_fills_the_
     assert erpo_main(["bench", "report", str(tmp_path), "--readme", str(readme)]) == 2
     assert "has no <!-- benchmark summary: start -->" in capsys.readouterr().err
 
+
+def test_the_summary_names_no_best_where_no_run_of_a_kind_converged():
+    groups = {("FrozenLake", 1, "erpo"): [_record("erpo", 0, 1_000)],
+              ("FrozenLake", 1, "ppo"): [_record("ppo", 0, None)],
+              ("FrozenLake", 1, "dqn"): [_record("dqn", 0, None), _record("dqn", 1, None)],
+              ("FrozenLake", 1, "qlearning"): [_record("qlearning", 0, 4_000)]}
+    (row,) = [line for line in summary_lines(groups, ["FrozenLake"], [1])
+              if line.startswith("| FrozenLake")]
+    # not the first name of the kind: every deep run counts, and none converged
+    assert "| none converged | > 20,000 (0/3) | > 20.0 | qlearning | 4,000 (1/1) |" in row
 
 def test_the_whole_report_goes_into_a_results_page_with_its_figures_linked_from_there(
         tmp_path, capsys):

@@ -173,6 +173,9 @@ def summary_lines(groups: dict, families: list[str], levels: list[int]) -> list[
                     row += ["", "", ""]
                     continue
                 runs = groups[family, level, best]
+                if not any(r["converged"] for r in runs):  # no best: all of the kind failed
+                    runs = [r for a in algos for r in groups.get((family, level, a), [])]
+                    best = "none converged"
                 row += [best, _frames_text(runs), _over_erpo(runs, erpo)]
             lines.append("| " + " | ".join(row) + " |")
     return lines + [""]
