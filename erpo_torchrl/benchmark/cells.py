@@ -39,8 +39,8 @@ from typing import Protocol
 import yaml
 
 __all__ = ["ALGOS", "EXECUTORS", "FAMILIES", "Cell", "CellExecutor", "LocalExecutor",
-           "RayExecutor", "load_profiles", "make_cells", "make_executor", "read_results",
-           "run_cell", "run_cells"]
+           "RayExecutor", "algo_kind", "load_profiles", "make_cells", "make_executor",
+           "read_results", "run_cell", "run_cells"]
 
 # the paper's five families, and the algorithms of the comparison: ERPO's default and the
 # paper's literal rule, the paper's seven deep baselines, and three references
@@ -48,6 +48,12 @@ FAMILIES = ("WallsLava", "CliffWalking", "Taxi", "DistributionShift", "FrozenLak
 ALGOS = ("erpo", "erpo-paper", "ppo", "dqn", "a2c", "ppo-b", "dqn-b", "a2c-b", "ppo-dr",
          "ppo-bc", "qlearning", "qlearning-b")
 _KIND = {"erpo": "erpo", "erpo-paper": "erpo", "qlearning": "tabular", "qlearning-b": "tabular"}
+
+
+def algo_kind(algo: str) -> str:
+    """The kind of one of :data:`ALGOS`, which its budget and seeds go by: ``"erpo"``,
+    ``"tabular"`` (the Q-learning references) or ``"deep"``."""
+    return _KIND.get(algo, "deep")
 
 
 @dataclass(frozen=True)
@@ -104,7 +110,7 @@ def make_cells(profile: str, *, families=None, levels=(1, 2, 3), algos=None,
         budgets = {**spec["budgets"].get("default", {}), **spec["budgets"].get(family, {})}
         for level in levels:
             for algo in algos:
-                kind = _KIND.get(algo, "deep")
+                kind = algo_kind(algo)
                 budget = int(budgets[kind])
                 for seed in (seeds if seeds is not None else range(spec["seeds"][kind])):
                     cells.append(Cell(family, level, algo, int(seed), profile, budget,
@@ -127,7 +133,7 @@ def run_cell(cell: Cell) -> dict:
 
 
 def _train(cell: Cell) -> dict:
-    if _KIND.get(cell.algo) == "erpo":
+    if algo_kind(cell.algo) == "erpo":
         from erpo_torchrl.options import default_config, preset
         from erpo_torchrl.run import adapt
 
@@ -185,6 +191,8 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
     Raises:
         ValueError: a bad ``jobs``, executor or address (see :func:`make_executor`).
     """
+    if progress not in (True, False, "lines"):
+        raise ValueError(f"progress must be True, False or 'lines', got {progress!r}.")
     if not hasattr(executor, "records"):
         executor = make_executor(executor, jobs=jobs, ray_address=ray_address)
     elif jobs is not None or ray_address is not None:
@@ -196,8 +204,6 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
     done = {r["key"] for r in read_results(results) if r.get("status") == "ok"}
     todo = [cell for cell in cells if cell.key not in done]
     counts = {"run": len(todo), "skipped": len(cells) - len(todo), "ok": 0, "errors": 0}
-    if progress not in (True, False, "lines"):
-        raise ValueError(f"progress must be True, False or 'lines', got {progress!r}.")
     bar, started = None, time.monotonic()
     if progress is True:
         from tqdm import tqdm

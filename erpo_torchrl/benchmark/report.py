@@ -16,7 +16,7 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
-from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, read_results
+from erpo_torchrl.benchmark.cells import ALGOS, FAMILIES, algo_kind, read_results
 from erpo_torchrl.benchmark.paper import paper_cell
 
 __all__ = ["cell_records", "summary_lines", "update_doc", "update_readme", "write_report"]
@@ -120,8 +120,8 @@ def _ratio_lines(groups: dict, families: list[str], levels: list[int]) -> list[s
     return lines + [""]
 
 
-_DEEP = [a for a in ALGOS if a not in ("erpo", "erpo-paper", "qlearning", "qlearning-b")]
-_TABULAR = ["qlearning", "qlearning-b"]
+_DEEP = [a for a in ALGOS if algo_kind(a) == "deep"]
+_TABULAR = [a for a in ALGOS if algo_kind(a) == "tabular"]
 
 
 def _best(groups: dict, family: str, level: int, algos: list[str]) -> str | None:
@@ -200,7 +200,7 @@ def _style(algo: str) -> dict:
         return {"color": "black", "lw": 1.8}
     if algo == "erpo-paper":
         return {"color": "grey", "lw": 1.4, "ls": ":"}
-    others = [a for a in ALGOS if not a.startswith("erpo")]
+    others = [a for a in ALGOS if algo_kind(a) != "erpo"]
     colours = ["C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9", "navy"]
     return {"color": colours[others.index(algo)], "lw": 1.2}
 
