@@ -8,12 +8,18 @@ for. The names are checked when this module is imported or, for those that only 
 instance, on first use: a TorchRL or tensordict release without one fails at once, with a
 message naming the name and the installed version, instead of deep inside a run.
 
+Importing this module changes nothing in TorchRL or tensordict. The two changes the project
+makes to them (:func:`apply_patches`) are made only by an explicit call, which the entry points
+(``erpo``, the Hydra trainers, the sweep and benchmark workers) make; a Python user's own script
+runs the libraries' own code unless it calls it too.
+
 This module imports torch, tensordict and torchrl only: every other module may use it.
 """
 
 from __future__ import annotations
 
 import importlib
+import logging
 from datetime import timedelta
 from typing import Any, Callable
 
@@ -27,6 +33,8 @@ from torchrl.envs import EnvBase
 __all__ = [
     "CompatError",
     "acting_policy",
+    "apply_patches",
+    "setup_worker_process",
     "batch_buffer",
     "carrier",
     "mark_last_step_truncated",
@@ -75,25 +83,6 @@ def _instance_attr(obj: Any, owner: str, name: str) -> Any:
 # ---- tensordict ----------------------------------------------------------------------------
 
 _require(TensorDict, "_new_unsafe")
-
-# Every TensorDictModule passes each of its outputs through TensorDict.from_any, which, for an
-# object of none of the kinds it converts (a plain tensor among them), asks
-# importlib.util.find_spec("pandas"): a search of sys.path on every output while pandas is not
-# imported (25 us here, a PPO minibatch step writes a dozen outputs). A tensor comes back as it
-# is either way, so it is returned first. Waits for: a from_any that checks for tensors before
-# pandas (tensordict 0.14 does so last).
-_from_any = TensorDictBase.__dict__["from_any"].__func__
-
-
-def _from_any_tensors_first(cls, obj, **kwargs):
-    if isinstance(obj, torch.Tensor):
-        return obj
-    return _from_any(cls, obj, **kwargs)
-
-
-_from_any_tensors_first.__doc__ = _from_any.__doc__
-TensorDictBase.from_any = classmethod(_from_any_tensors_first)
-
 
 def unchecked_tensordict(
     source: dict[str, torch.Tensor], batch_size: torch.Size, device: torch.device | None = None
@@ -228,19 +217,6 @@ def weight_sync_schemes(collector: BaseCollector) -> dict | None:
     return getattr(collector, "_weight_sync_schemes", None)
 
 
-# TorchRL's Ray weight sync gives every Ray worker 60 s (the module constant _DIST_TIMEOUT) to
-# join its torch.distributed store, and the workers import torch and TorchRL first: on a loaded
-# machine or a busy cluster they miss it, and the run fails with DistStoreError. It is widened
-# here, in the run's process and in every worker (each imports this module to unpickle its
-# collector). Waits for: a timeout option of RayWeightSyncScheme (torchrl 0.14 has none).
-RAY_WEIGHT_SYNC_TIMEOUT = timedelta(minutes=3)
-_RAY_SYNC_MODULE = "torchrl.weight_update._ray"
-_ray_sync = importlib.import_module(_RAY_SYNC_MODULE)  # imports no Ray itself
-if not isinstance(getattr(_ray_sync, "_DIST_TIMEOUT", None), timedelta):
-    raise _missing(_RAY_SYNC_MODULE, "_DIST_TIMEOUT")
-_ray_sync._DIST_TIMEOUT = RAY_WEIGHT_SYNC_TIMEOUT
-
-
 def ray_runtime_lease(ray_init_config: dict[str, Any]) -> Any:
     """A hold on the Ray runtime of this process, the one TorchRL's ``RayCollector`` takes:
     ``ray.init(**ray_init_config)`` unless Ray is initialised already; its ``release()`` by the
@@ -280,3 +256,94 @@ def set_writer_cursor(writer: Any, cursor: int) -> None:
     if _CURSOR not in state:
         raise _missing(type(writer).__qualname__, f"state_dict()[{_CURSOR!r}]")
     writer.load_state_dict({**state, _CURSOR: cursor})
+
+
+# ---- patches, applied only by apply_patches() ------------------------------------------------
+
+_log = logging.getLogger("erpo")
+_applied: dict[str, str] = {}
+
+
+def _from_any_tensors_first() -> str:
+    """Makes ``TensorDict.from_any`` return a tensor before it looks for pandas.
+
+    Every TensorDictModule passes each of its outputs through ``from_any``. tensordict 0.14's
+    asks ``importlib.util.find_spec("pandas")`` for an object of none of the kinds it converts
+    (a plain tensor among them): a search of ``sys.path`` on every output while pandas is not
+    imported (25 us here; a PPO minibatch step writes a dozen outputs). A tensor comes back as
+    it is either way. tensordict 0.15 moved ``from_any`` to a mixin and checks tensors first,
+    so there nothing is changed.
+    """
+    original = TensorDictBase.__dict__.get("from_any")
+    if not isinstance(original, classmethod):
+        return (f"not applied: tensordict {tensordict.__version__} defines from_any elsewhere "
+                "(0.15 returns tensors first itself); its own code runs")
+    function = original.__func__
+
+    def from_any(cls, obj, **kwargs):
+        if isinstance(obj, torch.Tensor):
+            return obj
+        return function(cls, obj, **kwargs)
+
+    from_any.__doc__ = function.__doc__
+    from_any.__wrapped__ = function
+    TensorDictBase.from_any = classmethod(from_any)
+    return "applied: from_any returns a tensor before its pandas lookup"
+
+
+# TorchRL's Ray weight sync gives every Ray worker 60 s (the module constant _DIST_TIMEOUT) to
+# join its torch.distributed store, and the workers import torch and TorchRL first: on a loaded
+# machine or a busy cluster they miss it, and the run fails with DistStoreError. Waits for: a
+# timeout option of RayWeightSyncScheme (torchrl 0.14 and 0.15 have none).
+RAY_WEIGHT_SYNC_TIMEOUT = timedelta(minutes=3)
+_RAY_SYNC_MODULE = "torchrl.weight_update._ray"
+
+
+def widen_ray_weight_sync_timeout() -> str:
+    """Gives Ray workers :data:`RAY_WEIGHT_SYNC_TIMEOUT` to join TorchRL's weight-sync store.
+
+    Called by :func:`apply_patches` in the run's process, and in every Ray worker by the
+    runtime's ``worker_process_setup_hook`` (:func:`erpo_torchrl.distributed.ray_init_config`).
+    """
+    try:
+        module = importlib.import_module(_RAY_SYNC_MODULE)  # imports no Ray itself
+    except ImportError:
+        return f"not applied: torchrl {torchrl.__version__} has no {_RAY_SYNC_MODULE}"
+    if not isinstance(getattr(module, "_DIST_TIMEOUT", None), timedelta):
+        return (f"not applied: {_RAY_SYNC_MODULE} of torchrl {torchrl.__version__} has no "
+                "_DIST_TIMEOUT; TorchRL's own timeout holds")
+    module._DIST_TIMEOUT = RAY_WEIGHT_SYNC_TIMEOUT
+    return f"applied: {RAY_WEIGHT_SYNC_TIMEOUT.total_seconds():.0f} s for Ray workers to join"
+
+
+_PATCHES = {"from_any": _from_any_tensors_first, "ray_weight_sync_timeout":
+            widen_ray_weight_sync_timeout}
+
+
+def apply_patches() -> dict[str, str]:
+    """Applies the project's two changes to the installed TorchRL and tensordict, once.
+
+    Each is checked against the installed release first; where the internals it relies on have
+    moved, it is skipped (the library's own code runs) and the note says so, logged at INFO on
+    the ``"erpo"`` logger. Calling it again changes nothing.
+
+    Returns:
+        A note per patch (``"from_any"``, ``"ray_weight_sync_timeout"``): applied, or why not.
+
+    Examples:
+        >>> from erpo_torchrl import compat
+        >>> sorted(compat.apply_patches())
+        ['from_any', 'ray_weight_sync_timeout']
+    """
+    for name, patch in _PATCHES.items():
+        if name not in _applied:
+            _applied[name] = patch()
+            _log.info("erpo_torchrl patch %s: %s", name, _applied[name])
+    return dict(_applied)
+
+
+def setup_worker_process() -> None:
+    """What every worker process of a sweep or a benchmark runs first: one torch thread (the
+    cells' tensors are small; two processes share the cores) and :func:`apply_patches`."""
+    torch.set_num_threads(1)
+    apply_patches()

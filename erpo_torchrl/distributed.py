@@ -28,6 +28,8 @@ __all__ = ["RAY_EXTRA", "check_ray_cpus", "ray_errors", "ray_failure", "ray_init
            "ray_lease", "ray_session", "require_ray"]
 
 RAY_EXTRA = 'pip install "erpo-torchrl[ray]"'
+# what each Ray worker of a run calls first (Ray imports it by this path)
+WORKER_SETUP_HOOK = "erpo_torchrl.compat.apply_patches"
 
 
 def require_ray(what: str = "this") -> Any:
@@ -48,7 +50,9 @@ def ray_init_config(address: str | None = None, *, num_cpus: int | None = None) 
     """The arguments of ``ray.init``: connect to the cluster at ``address`` (``"auto"``, or
     ``HOST:PORT`` of ``ray start --head``), or start a local one of ``num_cpus`` logical CPUs
     (default: this machine's cores). Both without the dashboard and with warnings only: the
-    workers' logs stay in Ray's session directory.
+    workers' logs stay in Ray's session directory. Every worker process of the job starts with
+    :func:`erpo_torchrl.compat.apply_patches` (Ray's ``worker_process_setup_hook``), as the
+    run's own process does.
 
     Raises:
         ValueError: an empty or non-string ``address``, a ``num_cpus`` that is not a positive
@@ -59,7 +63,8 @@ def ray_init_config(address: str | None = None, *, num_cpus: int | None = None) 
     if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int)
                                  or num_cpus < 1):
         raise ValueError(f"num_cpus must be a positive integer, got {num_cpus!r}.")
-    quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
+    quiet = {"logging_level": logging.WARNING, "log_to_driver": False,
+             "runtime_env": {"worker_process_setup_hook": WORKER_SETUP_HOOK}}
     if address is not None:
         if num_cpus is not None:
             raise ValueError(f"num_cpus={num_cpus} sets the CPUs of a local Ray cluster; the "

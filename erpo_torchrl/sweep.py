@@ -92,8 +92,10 @@ def sweep(
     if jobs == 1:
         outcomes = map(_run_cell, cells)
     else:
+        from erpo_torchrl.compat import setup_worker_process  # imports torch
+
         pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_one_thread)
+                                   initializer=setup_worker_process)
         outcomes = pool.map(_run_cell, cells)
     try:
         for result in outcomes:
@@ -104,12 +106,6 @@ def sweep(
         if jobs > 1:
             pool.shutdown(cancel_futures=True)
     return results
-
-
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def _run_cell(cell) -> dict:

@@ -104,12 +104,34 @@ def test_set_writer_cursor_moves_the_next_write():
         compat.set_writer_cursor(Writer(), 0)
 
 
+def test_importing_the_package_patches_nothing_and_apply_patches_does_once():
+    # a fresh interpreter: this test process has run the entry points' patches already
+    import subprocess
+    import sys
+
+    code = (
+        "import tensordict, torchrl.weight_update._ray as r\n"
+        "before = (tensordict.TensorDict.from_any, r._DIST_TIMEOUT)\n"
+        "import erpo_torchrl, erpo_torchrl.objectives, erpo_torchrl.run, erpo_torchrl.cli\n"
+        "assert (tensordict.TensorDict.from_any, r._DIST_TIMEOUT) == before, 'import patched'\n"
+        "from erpo_torchrl import compat\n"
+        "notes = compat.apply_patches()\n"
+        "assert compat.apply_patches() == notes\n"
+        "assert r._DIST_TIMEOUT == compat.RAY_WEIGHT_SYNC_TIMEOUT, notes\n"
+        "print(notes['from_any'])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith(("applied", "not applied"))
+
+
 def test_module_outputs_skip_the_pandas_lookup_and_from_any_still_converts(monkeypatch):
     import importlib.util
 
     from tensordict import TensorDict
     from tensordict.nn import TensorDictModule
 
+    compat.apply_patches()  # what the entry points do; on tensordict 0.15 a no-op
     lookups = []
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
@@ -126,5 +148,13 @@ def test_module_outputs_skip_the_pandas_lookup_and_from_any_still_converts(monke
 def test_the_ray_weight_sync_gives_workers_longer_to_join():
     import torchrl.weight_update._ray as ray_sync
 
+    from erpo_torchrl.distributed import WORKER_SETUP_HOOK, ray_init_config
+
+    compat.apply_patches()
     assert ray_sync._DIST_TIMEOUT == compat.RAY_WEIGHT_SYNC_TIMEOUT
     assert compat.RAY_WEIGHT_SYNC_TIMEOUT.total_seconds() > 60  # TorchRL's own
+    # every Ray worker runs the same patches first
+    assert ray_init_config(num_cpus=1)["runtime_env"]["worker_process_setup_hook"] == \
+        WORKER_SETUP_HOOK
+    module, name = WORKER_SETUP_HOOK.rsplit(".", 1)
+    assert getattr(__import__(module, fromlist=[name]), name) is compat.apply_patches

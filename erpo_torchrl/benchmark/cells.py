@@ -293,8 +293,10 @@ class LocalExecutor:
         if self.jobs == 1:
             yield from map(self.run, cells)
             return
+        from erpo_torchrl.compat import setup_worker_process  # imports torch
+
         pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_one_thread)
+                                   initializer=setup_worker_process)
         try:
             futures = {pool.submit(self.run, cell): cell for cell in cells}
             for future in as_completed(futures):
@@ -350,7 +352,9 @@ class RayExecutor:
 
 
 def _in_one_thread(run: Callable[[Cell], dict], cell: Cell) -> dict:
-    _one_thread()
+    from erpo_torchrl.compat import setup_worker_process  # imports torch
+
+    setup_worker_process()
     return run(cell)
 
 
@@ -367,11 +371,6 @@ def _failed(cell: Cell, err: BaseException) -> dict:
     return {**_identity(cell), "status": "error", "error": f"{type(err).__name__}: {err}",
             "traceback": "", "wall_s": None}
 
-
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def _write_log(out: Path, record: dict) -> None:

@@ -13,6 +13,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from erpo_torchrl.compat import apply_patches
 from erpo_torchrl.envs import run_name as registry_run_name
 from erpo_torchrl.run import save_policy
 from erpo_torchrl.tabular import save_table
@@ -88,6 +89,7 @@ def train_from_config(
     """
     # TorchRL logs every storage allocation at INFO; keep the log to the run's results
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    apply_patches()
     if cfg.get("num_threads") is not None:
         torch.set_num_threads(cfg.num_threads)
     trainer = instantiate(cfg.trainer)
