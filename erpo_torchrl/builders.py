@@ -181,7 +181,9 @@ class EnvMaker:
                 if self.env_id not in gym.registry:
                     register_gym_variant(gym_id, kwargs=dict(kwargs), max_steps=max_steps)
             else:
-                register_gym_env(gym_id, kwargs=dict(kwargs), max_steps=max_steps, gamma=gamma)
+                # checked where it was first registered: a worker registers it as it was
+                register_gym_env(gym_id, kwargs=dict(kwargs), max_steps=max_steps, gamma=gamma,
+                                 check_model=False)
             return
         if self.layout is None:
             return

@@ -8,20 +8,22 @@ import logging
 import signal
 import sys
 from functools import partial
-from pathlib import Path
 
 # building the parser reads these two tables only: no torch, no TorchRL
 from erpo_torchrl.baselines import REGISTRY
 from erpo_torchrl.baselines.hparams import hparam_file
 from erpo_torchrl.collector_options import add_collector_options, collector_class
-from erpo_torchrl.options import FAMILY_DEFAULTS, Option, options
+from erpo_torchrl.options import FAMILY_DEFAULTS, PRESETS, Option, options
 from erpo_torchrl.policy_commands import (
+    add_model_check,
+    add_user_env_options,
     base_policy_source,
     eval_command,
     export_command,
     solve_command,
     resolve_env,
 )
+from erpo_torchrl.train_output import add_run_dir_options, drop_run_dir, print_result, run_dir_of
 
 __all__ = ["build_parser", "main"]
 
@@ -61,8 +63,9 @@ def _train(args: argparse.Namespace) -> int:
         print("erpo train: --resume continues the run of a checkpoint: give its directory "
               "(--checkpoint DIR).", file=sys.stderr)
         return 2
+    made = None
     try:
-        run_dir = _run_dir(args, run_name("erpo", env_id, args.seed))
+        run_dir, made = run_dir_of(args, run_name("erpo", env_id, args.seed))
         logger = make_logger(args.logger, run_dir.parent, run_dir.name)
         result = adapt(
             env_id,
@@ -82,12 +85,18 @@ def _train(args: argparse.Namespace) -> int:
             resume=args.resume,
         )
     except (ValueError, TypeError, ImportError) as err:
-        print(f"erpo train: {err}", file=sys.stderr)
+        print(f"erpo train: {err}{drop_run_dir(made)}", file=sys.stderr)
         return 2
     except WorkerError as err:
-        print(f"erpo train: {err}", file=sys.stderr)
+        print(f"erpo train: {err}{drop_run_dir(made)}", file=sys.stderr)
         return 1
+    except BaseException:
+        drop_run_dir(made)
+        raise
     result.pop("policy")
+    if env_id.startswith("erpo-user/"):  # a user's env: named as the user gave it
+        result["env"], result["registered_id"] = args.env_id, env_id
+    add_model_check(result, env_id)
     signum = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}.get(result["stopped_by"])
     if signum is not None:  # one line: where the run is, and how to go on
         where = (f"its checkpoint is in {args.checkpoint}: run the same command with --resume "
@@ -96,51 +105,8 @@ def _train(args: argparse.Namespace) -> int:
         print(f"erpo train: stopped by {result['stopped_by']} at {result['frames']} frames; "
               f"{where}; the table so far is in {result['policy_path']}.", file=sys.stderr)
         return 128 + signum
-    _print_result(result, as_json=args.json)
+    print_result(result, as_json=args.json)
     return 0
-
-
-def _run_dir(args: argparse.Namespace, name: str) -> Path:
-    """A run's directory: ``--checkpoint DIR`` where given (the run's checkpoint, logs and
-    table together, so that ``--resume`` continues all of them), else a new one under
-    ``--log-dir`` (:func:`~erpo_torchrl.builders.new_run_dir`)."""
-    from erpo_torchrl.builders import new_run_dir
-
-    return Path(args.checkpoint) if args.checkpoint is not None else new_run_dir(args.log_dir,
-                                                                                 name)
-
-
-def _print_result(result: dict, *, as_json: bool) -> None:
-    """The result of a run of `erpo train`, as one JSON line or as two lines for a reader (its
-    learning curve is drawn in curve.png, not printed)."""
-    result = {k: v for k, v in result.items() if k != "curve"}
-    if as_json:
-        print(json.dumps(result))
-        return
-    ftc = result["frames_to_converge"]
-    algo = f"  {result['algo']}" if result["algo"] != "erpo" else ""
-    pretrain = result.get("pretrain_frames")
-    stopped_by = result.get("stopped_by")
-    if result.get("evaluation") == "monte-carlo":
-        judged = (f"no model, returns estimated from {result['mc_episodes']} episodes each "
-                  f"(greedy return {result['greedy_return']:.4f} +- "
-                  f"{result['greedy_return_stderr']:.4f}, base policy {result['base_return']:.4f}, "
-                  f"training policy {result['final_return']:.4f})\n")
-    else:
-        judged = (f"{'converged' if result['converged'] else 'NOT converged'} (greedy return "
-                  f"{result['greedy_return']:.4f}, optimal V* {result['optimal_return']:.4f}, base "
-                  f"policy {result['base_return']:.4f}, training policy "
-                  f"{result['final_return']:.4f})\n")
-    print(
-        f"{result['env']}{algo}  seed {result['seed']}: " + judged
-        + f"  frames {result['frames']}, frames to converge {ftc if ftc is not None else 'never'}"
-        + (f", frames before the new level {pretrain}" if pretrain is not None else "")
-        + f", {result['updates']} updates"
-        + (f", stopped by the {stopped_by}" if stopped_by is not None else "")
-        + f", {result['wall_s']:.1f} s"
-        + (f"\n  adapted policy: {result['policy_path']}" if result.get("policy_path") else "")
-        + (f", learning curve: {result['curve_path']}" if result.get("curve_path") else "")
-    )
 
 
 # options of `erpo train` that only ERPO has
@@ -153,7 +119,8 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     from erpo_torchrl.baselines import train_baseline
     from erpo_torchrl.builders import make_logger
     from erpo_torchrl.envs import run_name
-    from erpo_torchrl.tabular import save_table
+    from erpo_torchrl.tabular import greedy_policy, save_table
+    from erpo_torchrl.tabular.tables import DEPLOY_NOTE
 
     if spec is None or spec.source is not None:
         print(f"erpo train: the baselines run on the families' levels (erpo envs), not on a "
@@ -173,8 +140,9 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
         return 2
     hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
                if v is not None}
+    made = None
     try:
-        run_dir = _run_dir(args, run_name(args.algo, env_id, args.seed))
+        run_dir, made = run_dir_of(args, run_name(args.algo, env_id, args.seed))
         logger = make_logger(args.logger, run_dir.parent, run_dir.name)
         result = train_baseline(
             env_id,
@@ -186,11 +154,16 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
             progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
         )
     except (ValueError, TypeError) as err:
-        print(f"erpo train: {err}", file=sys.stderr)
+        print(f"erpo train: {err}{drop_run_dir(made)}", file=sys.stderr)
         return 2
-    result["policy_path"] = str(save_table(run_dir / "policy.pt", result.pop("policy")))
+    except BaseException:
+        drop_run_dir(made)
+        raise
+    table = result.pop("policy")
+    result["policy_path"] = str(save_table(run_dir / "policy.pt", table, deploy=DEPLOY_NOTE,
+                                           greedy=greedy_policy(table)))
     result.pop("initial_policy")
-    _print_result(result, as_json=args.json)
+    print_result(result, as_json=args.json)
     return 0
 
 
@@ -203,7 +176,16 @@ def _sweep(args: argparse.Namespace) -> int:
         seeds = parse_seeds(args.seeds)
         variants = [parse_variant(v) for v in (args.variant or [""])]
         base = parse_variant(args.set or "")
-        for env_id in args.env_ids:
+        env_ids = list(args.env_ids)
+        if args.generated:  # N instances of a generator (erpo_torchrl/envs/generated/)
+            from erpo_torchrl.envs.generated import generated_ids
+
+            instances = parse_seeds(args.instances)
+            env_ids += [i for spec in args.generated for i in generated_ids(spec, instances)]
+        if not env_ids:
+            raise ValueError("give the levels to sweep (e.g. erpo/FrozenLake-L1-v0), or "
+                             "--generated SPEC (e.g. 'RandomLake:size=8,detour=10').")
+        for env_id in env_ids:
             get_level(env_id)
     except (KeyError, ValueError) as err:
         print(f"erpo sweep: {err.args[0]}", file=sys.stderr)
@@ -223,8 +205,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
     try:
         results = sweep(
-            args.env_ids, seeds, variants, run=partial(adapt, backend=args.backend), base=base,
+            env_ids, seeds, variants, run=partial(adapt, backend=args.backend), base=base,
             on_result=show, algos=args.algo or (), jobs=args.jobs,
+            stop_when_stable=args.stop_when_stable,
         )
     except ValueError as err:
         print(f"erpo sweep: {err}", file=sys.stderr)
@@ -328,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("env_id", help="a level (e.g. erpo/FrozenLake-L2-v0; erpo envs lists them), "
                        "or any gymnasium id with discrete spaces and a model (a toy-text P "
                        "table), e.g. FrozenLake8x8-v1 or my_module:MyEnv-v0")
-    _add_user_env_options(train)
+    add_user_env_options(train)
     train.add_argument(
         "--base-policy", default="base",
         help="the policy that was optimal before the change: base (value iteration on the "
@@ -365,10 +348,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="tabular: the batched env over the exact model (default); gym: GymEnv",
     )
     _add_schema_options(train)
-    train.add_argument("--preset", choices=("model", "episode", "paper"),
+    train.add_argument("--preset", choices=tuple(PRESETS),
                        help="named setting of the objective, applied over the family's "
                        "defaults: model (the default), episode (the paper's rule with "
-                       "whole-episode returns), paper (its literal reading)")
+                       "whole-episode returns), paper (its literal reading), planner (one "
+                       "copy, acting on the optimistic planner, updates when the model changed)")
     add_collector_options(train)
     _add_threads_option(train)
     train.add_argument(
@@ -377,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="csv",
         help="TorchRL logger of the training metrics (default csv, under --log-dir)",
     )
-    train.add_argument("--log-dir", default="runs", help="where the logger writes (default runs)")
+    add_run_dir_options(train)
     train.add_argument("--checkpoint", metavar="DIR",
                        help="the run's directory, with its checkpoint (saved every 10,000 "
                        "frames, at the end, and on SIGINT/SIGTERM; read with no pickle): the "
@@ -399,7 +383,15 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="run ERPO over levels, seeds and option variants; summarise against V*",
     )
-    sweep.add_argument("env_ids", nargs="+", help="levels, e.g. erpo/FrozenLake-L1-v0")
+    sweep.add_argument("env_ids", nargs="*", help="levels, e.g. erpo/FrozenLake-L1-v0 (or "
+                       "generated ids, e.g. erpo/RandomLake-n8-wall-d10-h0.1-p0-s3-v0)")
+    sweep.add_argument("--generated", action="append", metavar="SPEC",
+                       help="also sweep instances of a generator of changed envs: "
+                       "'RandomLake:size=8,detour=10' (keys size, kind, detour, holes, slip) or "
+                       "'Garnet:states=100,gap=1-5' (keys states, actions, branching, changes, "
+                       "kind, gap); see docs/environments.md; repeatable")
+    sweep.add_argument("--instances", default="0-9",
+                       help="with --generated: the instance seeds, e.g. 0-99 (default 0-9)")
     sweep.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3,7 (default 0-4)")
     sweep.add_argument(
         "--variant",
@@ -413,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "budget, e.g. qlearning, qlearning-b; repeatable")
     sweep.add_argument("--jobs", type=int, default=1,
                        help="worker processes, one torch thread each (default 1)")
+    sweep.add_argument("--stop-when-stable", type=int, metavar="FRAMES",
+                       help="end each run once its greedy policy has stayed within 1%% of V* "
+                       "for FRAMES frames (default: run the whole budget)")
     sweep.add_argument("--backend", choices=("tabular", "gym"), default="tabular",
                        help="as erpo train --backend (default tabular)")
     sweep.add_argument("--json", action="store_true",
@@ -488,6 +483,9 @@ def main(argv: list[str] | None = None) -> int:
     import torchrl  # noqa: F401
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    from erpo_torchrl.compat import apply_patches
+
+    apply_patches()
     if getattr(args, "num_threads", None) is not None:
         import torch
 
@@ -561,22 +559,10 @@ def _policy_command(sub, name: str, func, *, env: str = "a level or any gymnasiu
     ``--json``; the caller adds the rest."""
     parser = sub.add_parser(name, **texts)
     parser.add_argument("env_id", help=f"{env}, as erpo train's")
-    _add_user_env_options(parser)
+    add_user_env_options(parser)
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
     parser.set_defaults(func=func)
     return parser
-
-
-def _add_user_env_options(parser: argparse.ArgumentParser) -> None:
-    """The options of a user's gymnasium env: its make kwargs, cap and discount."""
-    parser.add_argument("--env-kwarg", action="append", metavar="KEY=VALUE",
-                        help="a keyword argument of gymnasium.make for a gymnasium id, the value "
-                        "read as JSON where it is (false, 8, [\"SFF\", \"FHG\"]); repeatable")
-    parser.add_argument("--max-steps", type=int,
-                        help="episode cap of a gymnasium id (default: the id's own TimeLimit)")
-    parser.add_argument("--gamma", type=float,
-                        help="discount of a gymnasium id's returns (default 0.99; a level has "
-                        "its family's)")
 
 
 def _add_threads_option(parser: argparse.ArgumentParser) -> None:

@@ -203,6 +203,17 @@ class ERPOConfig:
     optimism: float = _option(
         0.5, "credit='model': share of the sampling given to an optimistic (R-max) planner that "
         "heads for untried pairs", low=0.0, high=1.0)
+    replan: str = _option(
+        "every", "credit='model': update after every batch ('every'), or only when the model "
+        "changed enough to matter ('changes': a transition never seen, a pair whose tries "
+        "doubled, or a table not yet settled on the model)", choices=("every", "changes"))
+    behaviour: str = _option(
+        "mixture", "credit='model': how the collector explores around the improved table: "
+        "'mixture' samples the table mixed with the optimistic planner's action (share "
+        "optimism, never above the table's best action); 'planner' acts on the planner, its "
+        "ties broken towards the table's best action (R-max's acting, ordered by the base "
+        "policy), and the run reports the improved table's greedy policy",
+        choices=("mixture", "planner"))
     exploration: float = _option(
         0.3, "credit='model': c of the sampling floor c / sqrt(1 + visits of the state)", low=0.0)
     prior: float = _option(0.9, "credit='model': weight of the base policy in the table the "
@@ -277,12 +288,16 @@ FAMILY_DEFAULTS: dict[str, dict] = {
 # Named settings of the objective (``erpo train --preset``, ``preset=`` in a sweep variant),
 # applied over a family's defaults. "model" is the default; "episode" is the paper's rule with
 # this project's answers to its open points (the default before credit="model"); "paper" is its
-# literal reading.
+# literal reading; "planner" the model credit's protocol for sample efficiency.
 PRESETS: dict[str, dict] = {
     "model": {},
     "episode": dict(credit="episode"),
     "paper": dict(credit="episode", counting="occurrence", alpha_scope="visited", min_prob=0.0,
                   stopping="paper"),
+    # the model credit at frame resolution: one env copy, an update whenever a step changed the
+    # model, acting on the optimistic planner (docs/algorithm.md, "Acting on the planner")
+    "planner": dict(behaviour="planner", replan="changes", num_envs=1, frames_per_batch=1,
+                    eval_interval=50, w=0.0, exploration=0.0),
 }
 
 

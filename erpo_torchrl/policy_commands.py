@@ -8,8 +8,38 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["base_policy_source", "eval_command", "export_command", "resolve_env",
-           "solve_command"]
+__all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "eval_command",
+           "export_command", "resolve_env", "solve_command"]
+
+
+def add_user_env_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a user's gymnasium env: its make kwargs, cap and discount."""
+    parser.add_argument("--env-kwarg", action="append", metavar="KEY=VALUE",
+                        help="a keyword argument of gymnasium.make for a gymnasium id; "
+                        "repeatable. VALUE is JSON or a Python literal (false, False, null, "
+                        "None, 8, 0.5, [\"SFF\", \"FHG\"], '8x8'); a bare word is a string "
+                        "only where the env's constructor parameter takes a string (map_name=8x8, "
+                        "render_mode=ansi), else it is refused (is_slippery=flase)")
+    parser.add_argument("--max-steps", type=int,
+                        help="episode cap of a gymnasium id (default: the id's own TimeLimit)")
+    parser.add_argument("--model-check", action=argparse.BooleanOptionalAction, default=True,
+                        help="for a gymnasium id with a model (a toy-text P table), compare the "
+                        "model with 10,000 seeded steps of its step() first (about 0.15 s): a "
+                        "model that is not exact is not used, and the env is evaluated by Monte "
+                        "Carlo (default: on; --no-model-check trusts P as it is)")
+    parser.add_argument("--gamma", type=float,
+                        help="discount of a gymnasium id's returns (default 0.99; a level has "
+                        "its family's)")
+
+
+def add_model_check(result: dict, env_id: str) -> None:
+    """The result's ``model_check``: what the check of a user's env's model found
+    (:func:`~erpo_torchrl.envs.model_check`), for an env that had one."""
+    from erpo_torchrl.envs import model_check
+
+    check = model_check(env_id)
+    if check is not None:
+        result["model_check"] = check
 
 
 def base_policy_source(source: str, env_id: str):
@@ -64,30 +94,52 @@ def resolve_env(args: argparse.Namespace) -> str:
     """The id of ``erpo train``/``erpo eval``'s env: a registered level (or a layout file of its
     family), else any gymnasium id with a model, registered as a level with its make kwargs,
     else a gymnasium id with no model (with make kwargs or ``--max-steps``: registered under a
-    new id that makes it with them)."""
+    new id that makes it with them).
+
+    A model is checked against sampled ``step()`` transitions first (unless
+    ``--no-model-check``): one that is not exact is not used, a note on stderr says why, and the
+    env is evaluated by Monte Carlo as an env with no model (:func:`~erpo_torchrl.envs.model_check`
+    gives the outcome, the result's ``model_check``)."""
     from erpo_torchrl import envs
     from erpo_torchrl.envs import get_level, level_ids
+    from erpo_torchrl.envs.user_kwargs import parse_env_kwargs
 
-    kwargs = dict(_env_kwarg(text) for text in args.env_kwarg or [])
     if getattr(args, "base_layout", None) is not None and getattr(args, "layout", None) is None:
         raise ValueError("--base-layout (the old map) needs --layout (the new one).")
     if getattr(args, "layout", None) is not None:
+        if args.env_kwarg:
+            raise ValueError(f"--env-kwarg {args.env_kwarg[0]}: make kwargs are for a gymnasium "
+                             "id; a --layout level is its family's env on your map (give the "
+                             "map in the layout file).")
         # a family's name (erpo/FrozenLake) stands for its level 0
         family = {f"erpo/{get_level(i).family}": i for i in reversed(level_ids())
                   if get_level(i).level == 0}
         return envs.register_layout(family.get(args.env_id, args.env_id), args.layout,
                                     base_layout=getattr(args, "base_layout", None))
+    if args.env_id.startswith("erpo/") and args.env_id not in level_ids():
+        get_level(args.env_id)  # an unknown level: its message names the closest ids
+    kwargs = parse_env_kwargs(args.env_id, args.env_kwarg or [])
     if args.env_id in level_ids() and not kwargs and args.max_steps is None and args.gamma is None:
         return args.env_id
-    if args.env_id.startswith("erpo/"):
-        get_level(args.env_id)  # an unknown level: its message names the closest ids
+    failed = None
     try:
         return envs.register_gym_env(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
-                                     gamma=0.99 if args.gamma is None else args.gamma)
+                                     gamma=0.99 if args.gamma is None else args.gamma,
+                                     check_model=getattr(args, "model_check", True))
+    except envs.InexactModelError as err:
+        failed = err.reason
+        command = getattr(args, "command", "train")
+        if command != "solve":  # solve refuses it, saying why
+            given = f" with {kwargs}" if kwargs else ""
+            print(f"erpo {command}: note: the model (P) of {args.env_id}{given} is not what its "
+                  f"step() does, so it is not used: {failed}. Its returns are Monte-Carlo "
+                  "estimates (evaluation \"monte-carlo\", no V*); --no-model-check trusts the "
+                  "model.", file=sys.stderr)
     except envs.NoModelError:
         pass
-    # no model: trained on GymEnv, evaluated by Monte Carlo
-    env_id = envs.register_gym_variant(args.env_id, kwargs=kwargs, max_steps=args.max_steps)
+    # no model, or not an exact one: trained on GymEnv, evaluated by Monte Carlo
+    env_id = envs.register_gym_variant(args.env_id, kwargs=kwargs, max_steps=args.max_steps,
+                                       model_failed=failed)
     from erpo_torchrl.trainers.evaluation import episode_cap
 
     if episode_cap(env_id) is None:
@@ -96,18 +148,6 @@ def resolve_env(args: argparse.Namespace) -> str:
             "--max-steps N, or an episode that never ends never counts."
         )
     return env_id
-
-
-def _env_kwarg(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` of ``--env-kwarg``, the value read as JSON where it is JSON (``false``,
-    ``8``, ``["SFF", "FHF"]``), else as a string."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise ValueError(f"--env-kwarg must be KEY=VALUE, got {text!r}.")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
 
 
 def eval_command(args: argparse.Namespace) -> int:
@@ -131,13 +171,16 @@ def eval_command(args: argparse.Namespace) -> int:
 
 
 def solve_command(args: argparse.Namespace) -> int:
-    from erpo_torchrl.envs import get_level, level_ids, tabular_model
+    from erpo_torchrl.envs import get_level, level_ids, model_check, tabular_model
     from erpo_torchrl.tabular import save_table, table_sha256, value_iteration
 
     try:
         env_id = resolve_env(args)
         if env_id not in level_ids():
-            raise ValueError(f"{args.env_id!r} exposes no model, so it has no value iteration: "
+            failed = model_check(env_id)
+            why = ("exposes no model" if failed is None else
+                   f"has a model that is not exact ({failed}; --no-model-check solves it anyway)")
+            raise ValueError(f"{args.env_id!r} {why}, so it has no value iteration: "
                              "its base policy must come from elsewhere (a table, a TorchRL "
                              "policy file or a stable-baselines3 model).")
     except (KeyError, FileNotFoundError, ValueError) as err:
@@ -158,6 +201,8 @@ def solve_command(args: argparse.Namespace) -> int:
               "policy_path": str(out), "optimal_return": solution.optimal_return,
               "table_sha256": table_sha256(table), "gamma": spec.gamma,
               "max_steps": spec.max_steps}
+    if model_check(env_id) is not None:
+        result["model_check"] = model_check(env_id)
     return _emit(result, as_json=args.json, text=(
         f"{out}: the optimal policy of {result['env']} (value iteration on its model), V* "
         f"{solution.optimal_return:.4f} (gamma {spec.gamma}, cap {spec.max_steps})"))
@@ -168,11 +213,12 @@ def _returns(env_id: str, tables: dict, *, gamma: float | None) -> dict:
     for the name ``""``), ``optimal_return``, ``converged`` (of ``"greedy"``), ``gamma``,
     ``max_steps`` and ``evaluation``: exact on the level's model, else estimated by Monte Carlo
     (``null`` V* and ``converged``, a standard error beside each return)."""
-    from erpo_torchrl.envs import get_level, tabular_model
+    from erpo_torchrl.envs import get_level, model_check, tabular_model
     from erpo_torchrl.tabular import evaluate_policy, value_iteration
     from erpo_torchrl.trainers import is_converged
 
     names = {name: f"{name}_return" if name else "return" for name in tables}
+    check = {"model_check": model_check(env_id)} if model_check(env_id) is not None else {}
     if env_id in _level_ids():
         model, spec = tabular_model(env_id), get_level(env_id)
         optimal = value_iteration(model).optimal_return
@@ -181,7 +227,7 @@ def _returns(env_id: str, tables: dict, *, gamma: float | None) -> dict:
                       max_steps=spec.max_steps)
         if "greedy" in tables:
             result["converged"] = is_converged(result["greedy_return"], optimal)
-        return result
+        return {**result, **check}
     from erpo_torchrl.trainers.evaluation import (
         MONTE_CARLO_EPISODES,
         episode_cap,
@@ -196,7 +242,7 @@ def _returns(env_id: str, tables: dict, *, gamma: float | None) -> dict:
                   gamma=gamma, max_steps=episode_cap(env_id))
     if "greedy" in tables:
         result["converged"] = None
-    return result
+    return {**result, **check}
 
 
 def _how(result: dict) -> str:

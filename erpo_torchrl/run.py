@@ -37,7 +37,14 @@ from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.tabular import TabularModel, evaluate_policy, save_table, table_sha256
+from erpo_torchrl.tabular import (
+    TabularModel,
+    evaluate_policy,
+    greedy_policy,
+    save_table,
+    table_sha256,
+)
+from erpo_torchrl.tabular.tables import DEPLOY_NOTE
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
 from erpo_torchrl.trainers.checkpoint import (
     CHECKPOINT_FILE,
@@ -236,10 +243,18 @@ def save_policy(run: ERPORun, path: str | Path) -> Path:
     """Writes the adapted policy of ``run`` to ``path`` as plain tensors
     (:func:`~erpo_torchrl.tabular.save_table`): ``"policy"``, the table the run reports
     (``w * pi_star + (1 - w) * pi_new``, whose digest is the result's ``table_sha256``), and
-    ``"pi_new"``, ``"pi_star"`` and ``"w"``. ``erpo eval --policy`` and ``--base-policy`` read it."""
+    ``"greedy"``, the one-hot table of its greedy policy (the policy to deploy, whose return is
+    the result's ``greedy_return``), ``"pi_new"``, ``"pi_star"`` and ``"w"``, and ``"deploy"``,
+    a note that says which to deploy (:data:`~erpo_torchrl.tabular.tables.DEPLOY_NOTE`).
+    ``erpo eval --policy`` and ``--base-policy`` read ``"policy"``."""
     policy = run.policy
-    return save_table(path, policy.training_policy(), pi_new=policy.pi_new,
-                      pi_star=policy.pi_star, w=policy.w)
+    table = policy.training_policy()
+    # the greedy policy the run judged: of the loss's reported table where it has one
+    reported = getattr(run.loss, "reported_policy", None)
+    source = reported() if callable(reported) else table
+    return save_table(path, table, greedy=greedy_policy(source.detach().to(table.dtype)),
+                      pi_new=policy.pi_new, pi_star=policy.pi_star, w=policy.w,
+                      deploy=DEPLOY_NOTE)
 
 
 def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
@@ -401,6 +416,7 @@ def build_run(
             ExactEvaluation(
                 model,
                 policy.training_policy,
+                loss.reported_policy,
                 interval=config.eval_interval,
                 stop_at_optimum=config.stop_at_optimum,
                 stop_when_stable=stop_when_stable,
@@ -420,9 +436,14 @@ def build_run(
             **(trainer_kwargs or {}),
         )
         # an error if the episodes never end: mid-run with no cap, at the end for a cap too long
-        cap = spec.max_steps if spec is not None else episode_cap(env.env_id)
-        episode_watch = EpisodeEndWatch(limit=UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
-        episode_watch.register(trainer)
+        # (the paper's credit learns from whole episodes, a Monte-Carlo evaluation needs them to
+        # end; the model's credit with an exact evaluation needs neither)
+        episode_watch = None
+        if config.credit == "episode" or model is None:
+            cap = spec.max_steps if spec is not None else episode_cap(env.env_id)
+            episode_watch = EpisodeEndWatch(limit=UNCAPPED_LIMIT if cap is None else cap + 1,
+                                            cap=cap)
+            episode_watch.register(trainer)
         trainer.checkpoint_run = {
             "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,
             "num_envs": env.num_envs, "num_workers": num_workers, "seed": seed,

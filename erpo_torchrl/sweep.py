@@ -66,6 +66,7 @@ def sweep(
     on_result: Callable[[dict], None] | None = None,
     algos: Iterable[str] = (),
     jobs: int = 1,
+    stop_when_stable: int | None = None,
 ) -> list[dict]:
     """Runs ``run(env_id, seed=..., config=...)`` for every variant, level and seed, and each
     baseline of ``algos`` (:func:`erpo_torchrl.baselines.train_baseline`) on the same levels and
@@ -74,7 +75,9 @@ def sweep(
     Each variant's overrides apply over the family's default configuration and ``base``. With
     ``jobs > 1`` the runs go to that many worker processes (one torch thread each); results
     come back in the order of the runs. Returns the results, each with its ``variant`` added
-    (``{"algo": name}`` for a baseline) and without the policy objects.
+    (``{"algo": name}`` for a baseline) and without the policy objects. ``stop_when_stable``
+    ends every run, ERPO's and the baselines', once its greedy policy has stayed within 1% of
+    ``V*`` for that many frames (``frames_to_converge`` is known by then).
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive integer, got {jobs!r}.")
@@ -87,7 +90,7 @@ def sweep(
             if "algo" not in variant:
                 config = config.replace(**variant)
             for seed in seeds:
-                cells.append((run, env_id, seed, config, dict(variant)))
+                cells.append((run, env_id, seed, config, dict(variant), stop_when_stable))
     results = []
     if jobs == 1:
         outcomes = map(_run_cell, cells)
@@ -108,16 +111,28 @@ def sweep(
     return results
 
 
+# the env of the last cell run in this process (see _run_cell)
+_LAST_ENV: list = [None]
+
+
 def _run_cell(cell) -> dict:
-    run, env_id, seed, config, variant = cell
+    run, env_id, seed, config, variant, stop_when_stable = cell
+    from erpo_torchrl.envs.generated import is_generated, release_models
+
+    if _LAST_ENV[0] != env_id and _LAST_ENV[0] is not None and is_generated(_LAST_ENV[0]):
+        # done with a generated instance: drop the cached models (sweeps run through many)
+        release_models()
+    _LAST_ENV[0] = env_id
     if "algo" in variant:
         from erpo_torchrl.baselines import train_baseline
 
         result = train_baseline(env_id, variant["algo"], seed=seed,
-                                hparams={"total_frames": config.total_frames})
+                                hparams={"total_frames": config.total_frames},
+                                stop_when_stable=stop_when_stable)
         result.pop("initial_policy", None)
     else:
-        result = run(env_id, seed=seed, config=config)
+        stable = {} if stop_when_stable is None else {"stop_when_stable": stop_when_stable}
+        result = run(env_id, seed=seed, config=config, **stable)
     result.pop("policy", None)
     result.pop("curve", None)
     result["variant"] = variant

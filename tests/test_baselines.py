@@ -30,10 +30,12 @@ def small(algo: str, total_frames: int) -> dict:
         "a2c": {"n_steps": 16},
         "dqn": {"learning_starts": 256},
         "qlearning": {"frames_per_batch": 256},
+        "rmax": {},
+        "mbie": {},
     }[base])
     if algo == "ppo-bc":
         hparams["bc_steps"] = 100
-    if algo.endswith("-b") and base != "qlearning":
+    if algo.endswith("-b") and base not in ("qlearning", "rmax", "mbie"):
         hparams["pretrain_frames"] = 1024
     return hparams
 

@@ -296,3 +296,65 @@ def test_stored_steps_update_the_table_as_a_collector_batch_does():
     from_batch(transitions_batch(STEPS))
     torch.testing.assert_close(from_buffer.preference, from_batch.preference)
     assert from_buffer.transitions.count.tolist() == [2.0, 1.0]
+
+
+def categorical_policy(n_states, n_actions, pi_star=None):
+    policy = TabularPolicy(n_states, n_actions, observation_encoding="categorical",
+                           action_encoding="categorical")
+    if pi_star is not None:
+        policy.pi_star.copy_(pi_star)
+    return policy
+
+
+def test_planner_actions_break_ties_towards_the_table():
+    from erpo_torchrl.objectives.selection import planner_actions
+
+    q = torch.tensor([[9.0, 9.0, 9.0], [1.0, 9.0, 9.0], [1.0, 2.0, 3.0]], dtype=F64)
+    table = torch.tensor([[0.1, 0.1, 0.8], [0.8, 0.1, 0.1], [0.8, 0.1, 0.1]])
+    # row 0: all tied, the table's best (2); row 1: the table's best is not among the best, the
+    # first of them (1); row 2: no tie, the best (2)
+    assert planner_actions(q, table).tolist() == [2, 1, 2]
+
+
+def test_replan_on_changes_updates_only_when_the_model_changed():
+    # state 0: action 0 loops (reward 0), action 1 ends with reward 1 (deterministic)
+    loss = ERPOLoss(categorical_policy(2, 2), replan="changes", confidence=0.0)
+    first = loss(transitions_batch([(0, 1, 1.0, 1, True)]))
+    assert bool(first["updated"]) and loss.planned_tries.tolist() == [0.0, 1.0, 0.0, 0.0]
+    # the same transition again: nothing new, but the table has not settled (it moved)
+    loops = 0
+    while bool(loss(transitions_batch([(0, 1, 1.0, 1, True)]))["updated"]):
+        loops += 1
+        assert loops < 50
+    assert bool(loss.settled) and loss.transitions.pair_tries()[1] < 2 * loss.planned_tries[1]
+    # settled: the same step teaches nothing until the pair's tries double since the update
+    planned = int(loss.planned_tries[1])
+    while not bool(loss(transitions_batch([(0, 1, 1.0, 1, True)]))["updated"]):
+        assert int(loss.transitions.pair_tries()[1]) < 2 * planned
+    assert int(loss.transitions.pair_tries()[1]) == 2 * planned == int(loss.planned_tries[1])
+    # a transition never seen before is an update at once
+    assert bool(loss(transitions_batch([(0, 0, 0.0, 0, False)]))["updated"])
+    # replan="every" updates after every batch
+    every = ERPOLoss(categorical_policy(2, 2), replan="every", confidence=0.0)
+    assert all(bool(every(transitions_batch([(0, 1, 1.0, 1, True)]))["updated"])
+               for _ in range(5))
+
+
+def test_acting_on_the_planner_follows_it_and_reports_the_improved_table():
+    base = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    policy = categorical_policy(2, 3, pi_star=base)
+    loss = ERPOLoss(policy, behaviour="planner", exploration=0.0, confidence=0.0)
+    # the base action of state 0 is tried and pays 0, looping: the planner now heads for an
+    # untried action of state 0 (both tied at R-max's value: the first, 1), and the collector
+    # samples it with all but the floor's mass
+    loss(transitions_batch([(0, 0, 0.0, 0, False)]))
+    assert policy.pi_new[0].argmax().item() == 1 and policy.pi_new[0, 1] > 0.99
+    # state 1 was never acted from: every action ties, and the base action (0) goes first
+    assert policy.pi_new[1].argmax().item() == 0
+    # the run reports the improved table, still the base policy's choice where nothing showed
+    # a better action (the untried ones take their state's value)
+    assert loss.reported_policy() is loss.preference
+    assert loss.reported_policy().argmax(-1).tolist() == [0, 0]
+    # the mixture keeps reporting the training policy
+    mixed = ERPOLoss(categorical_policy(2, 3, pi_star=base))
+    assert torch.equal(mixed.reported_policy(), mixed.actor_network.training_policy())

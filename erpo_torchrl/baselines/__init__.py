@@ -10,6 +10,8 @@ during training, on the level's tabular model).
 ``ppo-bc``                 PPO whose actor starts as a behaviour-cloned base policy
 ``qlearning``              tabular Q-learning from zeros
 ``qlearning-b``            tabular Q-learning from the base level's Q*
+``rmax``, ``rmax-b``       R-max on the empirical model (-b: ties to the base policy)
+``mbie-eb``, ``mbie-eb-b``  MBIE-EB, the empirical model plus a count bonus
 ``sb3-ppo`` ... ``sb3-dqn``  stable-baselines3's PPO, A2C, DQN (references)
 ========================  ===============================================================
 
@@ -80,6 +82,14 @@ REGISTRY: dict[str, Baseline] = {
                  "qlearning", keywords={"warm_start": False}),
         Baseline("qlearning-b", "tabular Q-learning from the base level's Q*", "qlearning",
                  "train_qlearning", "qlearning", keywords={"warm_start": True}),
+        Baseline("rmax", "R-max: greedy on the empirical model, unknown pairs at v_max", "rmax",
+                 "train_rmax", "rmax", keywords={"algo": "rmax"}),
+        Baseline("rmax-b", "R-max, ties broken towards the base policy", "rmax", "train_rmax",
+                 "rmax", keywords={"algo": "rmax-b"}),
+        Baseline("mbie-eb", "MBIE-EB: the empirical model plus a bonus beta/sqrt(n)", "rmax",
+                 "train_rmax", "rmax", keywords={"algo": "mbie-eb"}),
+        Baseline("mbie-eb-b", "MBIE-EB, ties broken towards the base policy", "rmax",
+                 "train_rmax", "rmax", keywords={"algo": "mbie-eb-b"}),
         Baseline("sb3-ppo", "stable-baselines3's PPO", "sb3", "train_sb3", "ppo", backend=False,
                  keywords={"algo": "sb3-ppo"}),
         Baseline("sb3-a2c", "stable-baselines3's A2C", "sb3", "train_sb3", "a2c", backend=False,

@@ -7,6 +7,7 @@ imported when first used.
 from erpo_torchrl.envs import cliffwalking  # noqa: F401  (registers the CliffWalking family)
 from erpo_torchrl.envs import distributionshift  # noqa: F401  (registers DistributionShift)
 from erpo_torchrl.envs import frozenlake  # noqa: F401  (registers the FrozenLake family)
+from erpo_torchrl.envs import generated  # noqa: F401  (resolves erpo/RandomLake-*, erpo/Garnet-*)
 from erpo_torchrl.envs import taxi  # noqa: F401  (registers the Taxi family)
 from erpo_torchrl.envs import wallslava  # noqa: F401  (registers the WallsLava family)
 from erpo_torchrl.envs import registry

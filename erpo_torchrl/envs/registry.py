@@ -21,16 +21,19 @@ if TYPE_CHECKING:  # the registry imports no torch: `erpo --help` reads the fami
     from erpo_torchrl.tabular import TabularModel
 
 __all__ = [
+    "InexactModelError",
     "LevelSpec",
     "NoModelError",
     "base_policy",
     "get_level",
     "level_ids",
+    "model_check",
     "register_family",
     "register_gym_env",
     "register_gym_variant",
     "register_layout",
     "register_level",
+    "register_resolver",
     "run_name",
     "tabular_model",
     "variant_source",
@@ -45,7 +48,8 @@ class LevelSpec:
         env_id: the gymnasium id, e.g. ``"erpo/FrozenLake-L1-v0"``.
         family: the family name, e.g. ``"FrozenLake"`` or ``"FrozenLakeSlippery"``.
         level: 0 for the base environment, 1..3 for the changed ones, -1 for a user's layout,
-            -2 for a user's gymnasium env (:func:`register_gym_env`).
+            -2 for a user's gymnasium env (:func:`register_gym_env`), -3 for a generated instance
+            (:mod:`erpo_torchrl.envs.generated`).
         gamma: the family's discount factor (returns, fitness, value iteration).
         max_steps: the episode cap.
         base_id: id of level 0 of the same family, where the base policy is optimal; ``None``
@@ -159,9 +163,42 @@ def _register_layout_level(spec: LevelSpec, layout: str | Path, *, base_id: str 
     return new_id
 
 
+# functions that register the ids they make when first asked for one (ids that carry their
+# parameters: erpo_torchrl.envs.generated); each returns whether the id was one of theirs
+_RESOLVERS: list[Callable[[str], bool]] = []
+
+
+def register_resolver(resolver: Callable[[str], bool]) -> None:
+    """Adds ``resolver``, called with an id that is not registered: it registers the id and
+    returns ``True`` if the id is one it makes, else returns ``False``; it may raise
+    ``KeyError`` naming what is wrong with an id of its own. :func:`get_level` and ``env_id in
+    level_ids()`` call it, so such ids work in any process, a spawned worker's too."""
+    if resolver not in _RESOLVERS:
+        _RESOLVERS.append(resolver)
+
+
+def _resolved(env_id: object) -> bool:
+    """Whether a resolver registered ``env_id`` (raises its ``KeyError``)."""
+    return isinstance(env_id, str) and any(resolve(env_id) for resolve in _RESOLVERS) and (
+        env_id in _LEVELS)
+
+
+class _LevelIds(list):
+    """The registered ids; ``env_id in`` it registers an id a resolver makes."""
+
+    def __contains__(self, env_id: object) -> bool:
+        if list.__contains__(self, env_id):
+            return True
+        try:
+            return _resolved(env_id)
+        except KeyError:
+            return False
+
+
 def level_ids() -> list[str]:
-    """Every registered level id, in registration order."""
-    return list(_LEVELS)
+    """Every registered level id, in registration order (``in`` also finds an id that a
+    resolver makes, see :func:`register_resolver`)."""
+    return _LevelIds(_LEVELS)
 
 
 def get_level(env_id: str) -> LevelSpec:
@@ -170,6 +207,8 @@ def get_level(env_id: str) -> LevelSpec:
     Raises:
         KeyError: naming the unknown id, the closest known ones, and listing them all.
     """
+    if env_id not in _LEVELS and _resolved(env_id):
+        return _LEVELS[env_id]
     try:
         return _LEVELS[env_id]
     except KeyError:
@@ -221,29 +260,99 @@ def _base_policy(base_id: str) -> torch.Tensor:
 def run_name(algo: str, env_id: str, seed: object) -> str:
     """The experiment name of a run: ``<algo>_<family>_L<level>_seed<seed>`` for a level (the
     layout file's stem instead of ``L<level>`` for a user's layout), else
-    ``<algo>_<gymnasium id>_seed<seed>``; ``erpo train`` and the Hydra entry points use it.
+    ``<algo>_<gymnasium id>[-<key>-<value>...]_seed<seed>``: a user's env (of
+    :func:`register_gym_env` or :func:`register_gym_variant`) is named by its gymnasium id and
+    its make kwargs, each ``-key-value`` (a value that is long or not a plain word by a short
+    hash of it), then ``-max_steps-N`` and ``-gamma-G`` where they are not the id's own; all of
+    it past 80 characters by the id and one hash. ``erpo train`` and the Hydra entry points use
+    it.
 
     Examples:
-        >>> from erpo_torchrl.envs import run_name
+        >>> from erpo_torchrl.envs import register_gym_env, run_name
         >>> run_name("erpo", "erpo/Taxi-L2-v0", 0), run_name("dqn", "FrozenLake-v1", 1)
         ('erpo_Taxi_L2_seed0', 'dqn_FrozenLake-v1_seed1')
+        >>> run_name("erpo", register_gym_env("FrozenLake8x8-v1", kwargs={"is_slippery": False}), 0)
+        'erpo_FrozenLake8x8-v1-is_slippery-False_seed0'
     """
+    source = None
     if env_id in _LEVELS:
         spec = _LEVELS[env_id]
         if spec.source is None:
-            level = f"L{spec.level}" if spec.level >= 0 else Path(spec.kwargs["layout"]).stem
+            if spec.level >= 0:
+                level = f"L{spec.level}"
+            elif "layout" in spec.kwargs:
+                level = Path(spec.kwargs["layout"]).stem
+            else:  # a generated instance: its parameters
+                level = spec.env_id.removeprefix(f"erpo/{spec.family}-").removesuffix("-v0")
             return f"{algo}_{spec.family}_{level}_seed{seed}"
-    # a user's gymnasium env registered here: its id and a hash of its kwargs
-    env_id = env_id.removeprefix("erpo-user/")
-    return f"{algo}_{env_id.replace('/', '_').replace(':', '_')}_seed{seed}"
+        source = (*spec.source, spec.max_steps, spec.gamma)
+    elif env_id in _VARIANTS:
+        source = (*_VARIANTS[env_id], None)
+    if source is None:  # a gymnasium id as it is
+        return f"{algo}_{_plain(env_id)}_seed{seed}"
+    return f"{algo}_{_readable_name(*source)}_seed{seed}"
+
+
+def _plain(text: str) -> str:
+    return text.replace("/", "_").replace(":", "_")
+
+
+def _readable_name(gym_id: str, items: tuple, max_steps: int | None, gamma: float | None) -> str:
+    """A user's env in words for a run name (see :func:`run_name`)."""
+    parts = [f"{key}-{_word(value)}" for key, value in items]
+    try:
+        own = gym.spec(gym_id.rpartition(":")[2]).max_episode_steps
+    except gym.error.Error:
+        own = None
+    if max_steps is not None and max_steps != own and "max_episode_steps" not in dict(items):
+        parts.append(f"max_steps-{max_steps}")
+    if gamma is not None and float(gamma) != 0.99:
+        parts.append(f"gamma-{float(gamma)!r}")
+    name = "-".join([_plain(gym_id), *parts])
+    if len(name) > 80:
+        key = repr((gym_id, items, max_steps, gamma)).encode()
+        name = f"{_plain(gym_id)}-{hashlib.sha1(key).hexdigest()[:8]}"
+    return name
+
+
+def _word(value) -> str:
+    """A make kwarg's value in a run name: itself where it is a short plain word, else a short
+    hash of it."""
+    text = repr(value) if not isinstance(value, str) else value
+    if len(text) <= 16 and text and all(c.isalnum() or c in "._+" for c in text.replace("-", "")):
+        return text
+    return hashlib.sha1(repr(value).encode()).hexdigest()[:6]
 
 
 class NoModelError(ValueError):
     """A gymnasium env that exposes no model (:func:`register_gym_env` cannot make it a level)."""
 
 
+class InexactModelError(NoModelError):
+    """A gymnasium env whose model (``P``) is not what its ``step()`` does: a sampled
+    transition the model gives probability 0, or another reward or end flag
+    (:mod:`~erpo_torchrl.envs.sampled_check`). ``reason`` names the first such step."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+# what was found of each user env's model: "passed ...", "skipped ..." or "failed: ..."
+_MODEL_CHECKS: dict[str, str] = {}
+
+
+def model_check(env_id: str) -> str | None:
+    """What the model check of a user's env registered here found (:func:`register_gym_env`):
+    ``"passed: ..."``, ``"skipped: ..."``, or for an env registered by
+    :func:`register_gym_variant` after its model failed, ``"failed: <the step>"``; ``None`` for
+    any other id."""
+    return _MODEL_CHECKS.get(env_id)
+
+
 def register_gym_env(
-    gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None, gamma: float = 0.99
+    gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None, gamma: float = 0.99,
+    check_model: bool = True,
 ) -> str:
     """Registers a user's gymnasium env that exposes its model (a toy-text ``P`` table) as a
     level, and returns its id: the exact model, value iteration, exact evaluation and the
@@ -254,12 +363,17 @@ def register_gym_env(
         kwargs: keyword arguments of ``gym.make`` (e.g. ``{"is_slippery": False}``).
         max_steps: the episode cap; by default the id's own. An env with neither is refused.
         gamma: the discount of the returns (gymnasium envs state none). Default: 0.99.
+        check_model: compare the model with transitions sampled from ``step()`` first
+            (:func:`~erpo_torchrl.envs.sampled_check.model_mismatch`: 10,000 seeded steps, about
+            0.15 s on Taxi; once per env and kwargs in a process); ``False`` trusts ``P`` as it
+            is. Default: True.
 
     Raises:
         ValueError: an id gymnasium cannot make, spaces that are not ``Discrete``, or no episode
-            cap; :class:`NoModelError` (a ``ValueError``) for an env with no model
-            (:func:`register_gym_variant` registers such an env with its kwargs and cap); the
-            message names the env and what is needed.
+            cap; :class:`NoModelError` (a ``ValueError``) for an env with no model, and
+            :class:`InexactModelError` (a ``NoModelError``) for one whose model is not what its
+            ``step()`` does (:func:`register_gym_variant` registers either with its kwargs and
+            cap, for Monte-Carlo evaluation); the message names the env and what is needed.
 
     Examples:
         >>> from erpo_torchrl.envs import get_level, register_gym_env
@@ -274,6 +388,18 @@ def register_gym_env(
             "initial_state_distrib), so it has no exact evaluation: it trains on GymEnv and is "
             "evaluated by Monte Carlo (register_gym_variant gives it make kwargs and a cap)."
         )
+    if check_model:
+        reason = _model_mismatch(gym_id, found)
+        if reason is not None:
+            raise InexactModelError(
+                f"the model (P) of the gymnasium env {gym_id!r} with {found.given} is not what "
+                f"its step() does: {reason}. It has no exact evaluation: it trains on GymEnv "
+                "and is evaluated by Monte Carlo (register_gym_variant registers it so; "
+                "check_model=False trusts P as it is).", reason)
+        _MODEL_CHECKS[found.env_id] = (f"passed: {_CHECKED_STEPS[found.env_id]:,} steps of "
+                                       "step() sampled, each one P gives")
+    elif found.env_id not in _MODEL_CHECKS:
+        _MODEL_CHECKS[found.env_id] = "skipped: P trusted as it is"
     register_level(
         LevelSpec(
             env_id=found.env_id, family=found.name, level=-2, gamma=float(gamma),
@@ -285,12 +411,14 @@ def register_gym_env(
 
 
 def register_gym_variant(
-    gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None
+    gym_id: str, *, kwargs: dict | None = None, max_steps: int | None = None,
+    model_failed: str | None = None,
 ) -> str:
     """Registers a gymnasium env with no model under a new gymnasium id that makes it with
     ``kwargs`` and the cap ``max_steps``, and returns that id (``gym_id``'s own when neither is
     given, without a ``module:`` prefix). Such an env trains on ``GymEnv`` and is evaluated by
-    Monte Carlo.
+    Monte Carlo. ``model_failed``: why the env's own model is not used (an
+    :class:`InexactModelError`'s ``reason``), kept for :func:`model_check`.
 
     Raises:
         ValueError: an id gymnasium cannot make, or spaces that are not ``Discrete``.
@@ -303,6 +431,9 @@ def register_gym_variant(
         (64, 50)
     """
     found = _user_env(gym_id, kwargs, max_steps, None, need_cap=False)
+    if model_failed is not None:
+        variant_id = found.spec.id if not kwargs and max_steps is None else found.env_id
+        _MODEL_CHECKS[variant_id] = f"failed: {model_failed}"
     if not kwargs and max_steps is None:
         # its own id: "module:Id" made once has registered Id
         if found.spec.id != gym_id:
@@ -322,6 +453,25 @@ def variant_source(env_id: str) -> tuple | None:
 
 
 _VARIANTS: dict[str, tuple] = {}
+
+
+_CHECKED: dict[str, str | None] = {}  # the model check of each user env id, once a process
+_CHECKED_STEPS: dict[str, int] = {}
+
+
+def _model_mismatch(gym_id: str, found: _UserEnv) -> str | None:
+    """The first sampled step of ``found``'s env that its model does not give, or ``None``
+    (:func:`~erpo_torchrl.envs.sampled_check.model_mismatch`; once per id in a process)."""
+    from erpo_torchrl.envs.sampled_check import MODEL_CHECK_STEPS, model_mismatch
+
+    if found.env_id not in _CHECKED:
+        env = gym.make(gym_id, disable_env_checker=True, **found.given)
+        try:
+            _CHECKED[found.env_id] = model_mismatch(env, max_steps=found.max_steps)
+        finally:
+            env.close()
+        _CHECKED_STEPS[found.env_id] = MODEL_CHECK_STEPS
+    return _CHECKED[found.env_id]
 
 
 @dataclass(frozen=True)

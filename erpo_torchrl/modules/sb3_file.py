@@ -51,9 +51,13 @@ def sb3_table(path: str | Path, *, n_states: int, n_actions: int) -> torch.Tenso
                          f"{err}).") from None
     module = (data.get("policy_class") or {}).get("__module__", "")
     for name, expected in (("observation_space", n_states), ("action_space", n_actions)):
-        found = (data.get(name) or {}).get("n")
-        if str(found) != str(expected):  # the JSON holds it as text
-            raise ValueError(f"{path}: the model's {name} is Discrete({found}), the env's "
+        space = data.get(name) or {}
+        if not _space_type(space).endswith(".Discrete"):
+            raise ValueError(f"{path}: the model's {name} is {_space_text(space)}; a table is "
+                             "read from a model over Discrete observation and action spaces "
+                             f"(the env's: Discrete({n_states}) and Discrete({n_actions})).")
+        if str(space.get("n")) != str(expected):  # the JSON holds it as text
+            raise ValueError(f"{path}: the model's {name} is {_space_text(space)}, the env's "
                              f"Discrete({expected}).")
     kwargs = _plain_policy_kwargs(data.get("policy_kwargs") or {}, path)
     spaces = (gym.spaces.Discrete(n_states), gym.spaces.Discrete(n_actions))
@@ -74,6 +78,25 @@ def sb3_table(path: str | Path, *, n_states: int, n_actions: int) -> torch.Tenso
             return policy.get_distribution(obs).distribution.probs.float()
     raise ValueError(f"{path}: a policy of module {module!r}; stable-baselines3's own MlpPolicy "
                      "of PPO, A2C or DQN is read (others: tabulate it in Python).")
+
+
+def _space_type(space: dict) -> str:
+    """The class of a space in a model's ``data`` (its ``:type:`` entry, a class's text), e.g.
+    ``"gymnasium.spaces.box.Box"``; ``""`` where there is none."""
+    text = str(space.get(":type:", ""))
+    return text[len("<class '"):-len("'>")] if text.startswith("<class '") else text
+
+
+def _space_text(space: dict) -> str:
+    """A space of a model's ``data`` as gymnasium writes it, from the plain JSON beside its
+    pickle: ``Discrete(16)``, ``Box(shape (4,), float32)``, or the class's name."""
+    kind = _space_type(space).rsplit(".", 1)[-1] or "an unnamed space"
+    if kind == "Discrete":
+        return f"Discrete({space.get('n')})"
+    shape = space.get("_shape")
+    details = [f"shape {tuple(shape)}"] if isinstance(shape, list) else []
+    details += [str(space["dtype"])] if space.get("dtype") else []
+    return f"{kind}({', '.join(details)})" if details else kind
 
 
 # activations stable-baselines3's networks take, by the name in the class's text

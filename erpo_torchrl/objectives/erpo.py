@@ -33,12 +33,16 @@ from erpo_torchrl.objectives.selection import (
     behaviour_policy,
     confident_values,
     exponential_update,
+    planner_actions,
     ratio_update,
 )
 from erpo_torchrl.objectives.transition_model import TransitionModel
 from erpo_torchrl.options import check_number, check_option, options
 
 __all__ = ["ERPOLoss"]
+
+# an update that moves no entry of the table by more than this has settled on the model
+SETTLE_TOLERANCE = 1e-4
 
 
 class ERPOLoss(LossModule):
@@ -164,6 +168,10 @@ class ERPOLoss(LossModule):
             self.register_buffer("preference", start.detach().clone())
             self.register_buffer("optimistic_state_values",
                                  torch.zeros(n_states, dtype=torch.float64))
+            # the replan schedule: the pairs' tries at the last update, and whether it settled
+            self.register_buffer("planned_tries",
+                                 torch.zeros(n_states * n_actions, dtype=torch.float64))
+            self.register_buffer("settled", torch.zeros((), dtype=torch.bool))
         # the paper's credit assembles whole episodes; the model's reads transitions
         self.assembler = (
             EpisodeAssembler(table_shape=(n_states, n_actions), gamma=self.gamma,
@@ -182,6 +190,16 @@ class ERPOLoss(LossModule):
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """ERPO has no value estimator: nothing to forward."""
+
+    def reported_policy(self) -> torch.Tensor:
+        """The ``[S, A]`` table whose greedy policy a run reports and deploys: with
+        ``behaviour="planner"`` the improved table (:attr:`preference`), not the planner's
+        actions that the collector follows; otherwise the training policy
+        ``w * pi_star + (1 - w) * pi_new``, whose greedy policy is the improved table's once
+        ``w`` is 0 (``behaviour="mixture"`` never changes its most probable actions)."""
+        if self.credit == "model" and self.behaviour == "planner":
+            return self.preference
+        return self.actor_network.training_policy()
 
     @property
     def should_stop(self) -> bool:
@@ -271,7 +289,7 @@ class ERPOLoss(LossModule):
                 "write it); credit='episode' needs only rewards and done flags."
             )
         with torch.inference_mode(False):  # the model's buffers stay ordinary tensors
-            model.add(
+            n_new = model.add(
                 states=policy.state_index(batch.get(keys.observation)).reshape(-1),
                 actions=policy.action_index(batch.get(keys.action)).reshape(-1),
                 rewards=per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(-1),
@@ -279,6 +297,9 @@ class ERPOLoss(LossModule):
                 terminated=per_step(batch.get(("next", keys.terminated)), lead, torch.any)
                 .reshape(-1),
             )
+        if not self._update_due(n_new):
+            return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0,
+                                 float(policy.w), updated=False)
         target = self.preference
         q, known, v = model.action_values(target, self.state_values, gamma=self.gamma,
                                           sweeps=self.sweeps)
@@ -293,22 +314,38 @@ class ERPOLoss(LossModule):
         else:
             new_target, n_pairs = ratio_update(target, selected, known, alpha=self.alpha,
                                                min_prob=self.min_prob)
+        settled = bool((new_target - target).abs().max() <= SETTLE_TOLERANCE)
         target.copy_(new_target)
         explore = None
-        if self.optimism > 0:
+        planner = self.behaviour == "planner"
+        if self.optimism > 0 or planner:
             q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
                                                    gamma=self.gamma, sweeps=self.sweeps)
             self.optimistic_state_values.copy_(v_opt)
-            explore = q_opt.argmax(-1)
+            explore = planner_actions(q_opt, target) if planner else q_opt.argmax(-1)
         floor = self.min_prob
         if self.exploration > 0:
             visits = model.state_visits().unsqueeze(-1)
             floor = (self.exploration / (1.0 + visits).sqrt()).clamp(self.min_prob,
                                                                       1.0 / target.shape[-1])
-        new_pi = behaviour_policy(target, explore=explore, optimism=self.optimism, floor=floor)
+        new_pi = behaviour_policy(target, explore=explore, floor=floor, cap=not planner,
+                                  optimism=1.0 if planner else self.optimism)
+        self.settled.fill_(settled)
+        self.planned_tries.copy_(model.pair_tries())
         n_done = int(per_step(batch.get(("next", keys.done)), lead, torch.any).sum())
         return self._commit(new_pi, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
                             n_episodes=n_done, n_pairs=n_pairs)
+
+    def _update_due(self, n_new: int) -> bool:
+        """Whether the batch warrants an update (``replan``): always, or under ``"changes"``
+        when the model changed enough to change the values (a transition never seen before,
+        or a pair whose tries doubled since the last update, as UCRL2 starts its episodes) or
+        the last update still moved the table (it has not settled on the model)."""
+        if self.replan == "every" or n_new > 0 or not bool(self.settled):
+            return True
+        tries = self.transitions.pair_tries()
+        planned = self.planned_tries
+        return bool((tries >= 2 * planned).logical_and_(planned > 0).any())
 
     def update_from_episodes(self, episodes: TensorDictBase) -> TensorDictBase:
         """Runs one ERPO update on stored, complete episodes (a logged dataset, a replay buffer's

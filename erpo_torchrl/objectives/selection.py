@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["behaviour_policy", "confident_values", "exponential_update", "ratio_update"]
+__all__ = ["behaviour_policy", "confident_values", "exponential_update", "planner_actions",
+           "ratio_update"]
 
 
 @torch.no_grad()
@@ -126,12 +127,14 @@ def behaviour_policy(
     explore: torch.Tensor | None = None,
     optimism: float = 0.0,
     floor: torch.Tensor | float = 0.0,
+    cap: bool = True,
 ) -> torch.Tensor:
     """The table the collector samples from: the improved ``target``, with a share ``optimism``
     moved to the action ``explore`` (``[S]``, the optimistic planner's choice) and every entry
-    raised to ``floor`` (``[S, 1]`` or a number), then renormalised. Exploration never changes a
-    row's most probable action: the entries below it in the target are capped just below it,
-    so the greedy policy is the target's.
+    raised to ``floor`` (``[S, 1]`` or a number), then renormalised. With ``cap``, exploration
+    never changes a row's most probable action: the entries below it in the target are capped
+    just below it, so the behaviour's greedy policy is the target's (and the planner's choice
+    is taken about half the time at most). Without it, ``optimism = 1`` follows the planner.
 
     Examples:
         >>> import torch
@@ -145,9 +148,28 @@ def behaviour_policy(
         chosen = torch.nn.functional.one_hot(explore, out.shape[-1]).to(out.dtype)
         out = (1 - optimism) * out + optimism * chosen
     out = out.clamp_min(torch.as_tensor(floor, dtype=out.dtype, device=out.device))
+    if not cap:
+        return (out / out.sum(-1, keepdim=True)).to(target.dtype)
     top = target.argmax(-1, keepdim=True)
     # the entries below the target's best stay below it (ties in the target may stay tied)
     below = target < target.gather(-1, top)
     cap = out.gather(-1, top) * (1 - 1e-6)
     out = torch.where(below, out.minimum(cap), out)
     return (out / out.sum(-1, keepdim=True)).to(target.dtype)
+
+
+def planner_actions(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``[S]`` the optimistic planner's action in each state: the best of ``q``, ties (every
+    untried pair is worth the same) broken towards the target's most probable action, so that
+    where the planner has no preference the base policy's action is tried first.
+
+    Examples:
+        >>> import torch
+        >>> q = torch.tensor([[5.0, 5.0, 1.0], [0.0, 2.0, 5.0]], dtype=torch.float64)
+        >>> planner_actions(q, torch.tensor([[0.1, 0.8, 0.1], [0.8, 0.1, 0.1]])).tolist()
+        [1, 2]
+    """
+    best = q.amax(-1, keepdim=True)
+    top = target.argmax(-1, keepdim=True)
+    tied = q.gather(-1, top) >= best - 1e-12 * best.abs().clamp_min(1.0)
+    return torch.where(tied, top, q.argmax(-1, keepdim=True)).squeeze(-1)

@@ -40,7 +40,8 @@ class TransitionModel(nn.Module):
         >>> model = TransitionModel(2, 2)
         >>> model.add(states=torch.tensor([0, 0]), actions=torch.tensor([0, 1]),
         ...           rewards=torch.tensor([0.0, 1.0]), next_states=torch.tensor([0, 1]),
-        ...           terminated=torch.tensor([False, True]))
+        ...           terminated=torch.tensor([False, True]))  # distinct transitions new to it
+        2
         >>> pi = torch.full((2, 2), 0.5)
         >>> q, known, v = model.action_values(pi, torch.zeros(2), gamma=0.5, sweeps=50)
         >>> [round(x, 4) for x in q[0].tolist()], known[0].tolist()
@@ -80,8 +81,9 @@ class TransitionModel(nn.Module):
         rewards: torch.Tensor,
         next_states: torch.Tensor,
         terminated: torch.Tensor,
-    ) -> None:
-        """Counts a batch of transitions (``[M]`` tensors each)."""
+    ) -> int:
+        """Counts a batch of transitions (``[M]`` tensors each); returns how many distinct
+        ``(s, a, s')`` it added that were never seen before."""
         S, A = self.n_states, self.n_actions
         device = self.keys.device
         new = ((states.long() * A + actions.long()) * S + next_states.long()).to(device)
@@ -97,7 +99,13 @@ class TransitionModel(nn.Module):
         self.count = merged(self.count, ones)
         self.reward_sum = merged(self.reward_sum, rewards.reshape(-1))
         self.terminal_count = merged(self.terminal_count, terminated.reshape(-1).double())
+        n_new = keys.numel() - n_old
         self.keys = keys
+        return n_new
+
+    def pair_tries(self) -> torch.Tensor:
+        """``[S * A]`` number of tries of each pair ``s * A + a``."""
+        return self._pairs()[2]
 
     def _pairs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Per distinct transition its pair ``s * A + a`` and its successor, and per pair its

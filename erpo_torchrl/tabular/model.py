@@ -115,12 +115,21 @@ class TabularModel:
         return cls(P, R, T, start / start.sum(), float(gamma), max_steps)
 
     def expected_rewards(self) -> torch.Tensor:
-        """``[S, A]`` expected immediate reward."""
-        return (self.transitions * self.rewards).sum(-1)
+        """``[S, A]`` expected immediate reward (computed once: the model is immutable; do
+        not write into the tensor returned)."""
+        return self._derived("expected_rewards", lambda: (self.transitions * self.rewards).sum(-1))
 
     def continuation(self) -> torch.Tensor:
-        """``[S, A, S]`` probability of moving to ``s'`` without the episode ending."""
-        return self.transitions * (~self.terminated)
+        """``[S, A, S]`` probability of moving to ``s'`` without the episode ending (computed
+        once, as :meth:`expected_rewards`)."""
+        return self._derived("continuation", lambda: self.transitions * (~self.terminated))
+
+    def _derived(self, name: str, compute) -> torch.Tensor:
+        # every exact evaluation reads both; a frozen dataclass keeps them in its __dict__
+        cache = self.__dict__.setdefault("_derived_cache", {})
+        if name not in cache:
+            cache[name] = compute()
+        return cache[name]
 
 
 @dataclass(frozen=True)

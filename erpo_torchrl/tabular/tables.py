@@ -15,7 +15,15 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["load_table", "save_atomically", "save_table", "table_sha256"]
+__all__ = ["DEPLOY_NOTE", "load_table", "save_atomically", "save_table", "table_sha256"]
+
+# the "deploy" entry of a run's policy.pt: which of its tables to deploy
+DEPLOY_NOTE = (
+    "deploy 'greedy': the one-hot [n_states, n_actions] table of the run's greedy policy (one "
+    "action per state), the policy whose return the run reports as greedy_return; 'policy' is "
+    "the run's stochastic table (for ERPO the training policy w * pi_star + (1 - w) * pi_new, "
+    "which explores), whose digest is table_sha256"
+)
 
 
 def table_sha256(table: torch.Tensor) -> str:
@@ -31,10 +39,10 @@ def table_sha256(table: torch.Tensor) -> str:
     return hashlib.sha256(values.numpy().tobytes()).hexdigest()
 
 
-def save_table(path: str | Path, table: torch.Tensor, **extra: torch.Tensor) -> Path:
-    """Writes ``{"policy": table, **extra}`` (plain tensors) to ``path`` with ``torch.save``,
-    atomically: a temporary file in the same folder, then a rename, so that a reader never
-    sees half a file.
+def save_table(path: str | Path, table: torch.Tensor, **extra: torch.Tensor | str) -> Path:
+    """Writes ``{"policy": table, **extra}`` (plain tensors, and strings such as a
+    ``"deploy"`` note) to ``path`` with ``torch.save``, atomically: a temporary file in the same
+    folder, then a rename, so that a reader never sees half a file.
 
     Examples:
         >>> import tempfile, torch
@@ -44,7 +52,8 @@ def save_table(path: str | Path, table: torch.Tensor, **extra: torch.Tensor) -> 
         tensor([0.5000, 0.5000])
     """
     tensors = {"policy": table, **extra}
-    return save_atomically({k: v.detach().cpu().clone() for k, v in tensors.items()}, path)
+    return save_atomically({k: v.detach().cpu().clone() if isinstance(v, torch.Tensor) else str(v)
+                            for k, v in tensors.items()}, path)
 
 
 def save_atomically(content: object, path: str | Path) -> Path:
@@ -76,8 +85,10 @@ def save_atomically(content: object, path: str | Path) -> Path:
     return path
 
 
-def load_table(path: str | Path, *, n_states: int, n_actions: int) -> torch.Tensor:
-    """The ``[n_states, n_actions]`` float32 table of a file (see the module's formats).
+def load_table(path: str | Path, *, n_states: int, n_actions: int, entry: str = "policy"
+               ) -> torch.Tensor:
+    """The ``[n_states, n_actions]`` float32 table of a file (see the module's formats): of a
+    dict, its ``entry`` (``"policy"``, or e.g. ``"greedy"`` of a run's ``policy.pt``).
 
     Raises:
         ValueError: a missing file, one that is not a table file (nothing of it is run), a
@@ -107,10 +118,12 @@ def load_table(path: str | Path, *, n_states: int, n_actions: int) -> torch.Tens
                 "{'state_dict': ..., 'kind': 'categorical' or 'q-value'} "
                 "(erpo_torchrl.modules.save_torchrl_policy) to give it as a base policy."
             )
-        if not isinstance(table.get("policy"), torch.Tensor):
-            raise ValueError(f"{path} holds a dict with no tensor 'policy' entry: "
+        if not isinstance(table.get(entry), torch.Tensor):
+            raise ValueError(f"{path} holds a dict with no tensor {entry!r} entry: "
                              f"keys {sorted(map(str, table))}.")
-        table = table["policy"]
+        table = table[entry]
+    elif entry != "policy":
+        raise ValueError(f"{path} holds one table, not a dict with a {entry!r} entry.")
     if not isinstance(table, torch.Tensor):
         raise ValueError(f"{path} must hold one tensor, got {type(table).__name__}.")
     if tuple(table.shape) != (n_states, n_actions):

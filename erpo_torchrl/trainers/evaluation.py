@@ -28,17 +28,24 @@ def is_converged(value: float, optimal: float, rel_tol: float = 0.01) -> bool:
 
 
 class ExactEvaluation(TrainerHookBase):
-    """Evaluates the policy exactly on the tabular model after every ``interval`` updates.
+    """Evaluates the policy exactly on the tabular model after every ``interval`` updates, and
+    its greedy policy also after every other update that changed it.
 
     It records, against the collected frames, the exact expected return of the training policy
-    (``return``) and of its greedy policy (``greedy_return``), and measures ``frames_to_converge``:
-    the frames collected at the first evaluation from which the greedy return stayed within
-    ``rel_tol`` of ``V*`` up to the latest evaluation (``None`` while it is not).
+    (``return``; at a record of a greedy change between two evaluations, the last one evaluated)
+    and of its greedy policy (``greedy_return``), and measures ``frames_to_converge``: the
+    frames collected at the first record from which the greedy return stayed within ``rel_tol``
+    of ``V*`` up to the latest record (``None`` while it is not). Since every change of the
+    greedy policy is recorded, that is the frame of the batch whose update made it optimal for
+    good, whatever ``interval`` is.
 
     Args:
         model (TabularModel): the exact model of the environment being trained on.
         policy_getter (callable): returns the ``[S, A]`` table to evaluate, e.g.
             ``policy.training_policy`` of a :class:`~erpo_torchrl.modules.TabularPolicy`.
+        greedy_getter (callable, optional): returns the table whose greedy policy is the one
+            reported (``ERPOLoss.reported_policy``: under ``credit="model"`` the improved table,
+            not the behaviour that explores around it). Default: ``policy_getter``.
 
     Keyword Args:
         interval (int): evaluate after every ``interval``-th call. Default: 1.
@@ -59,6 +66,7 @@ class ExactEvaluation(TrainerHookBase):
         self,
         model: TabularModel,
         policy_getter,
+        greedy_getter=None,
         *,
         interval: int = 1,
         rel_tol: float = 0.01,
@@ -78,6 +86,7 @@ class ExactEvaluation(TrainerHookBase):
         self.stop_at_optimum = stop_at_optimum
         self.model = model
         self.policy_getter = policy_getter
+        self.greedy_getter = greedy_getter or policy_getter
         self.interval = interval
         self.rel_tol = rel_tol
         self.optimal_return = value_iteration(model).optimal_return
@@ -87,20 +96,30 @@ class ExactEvaluation(TrainerHookBase):
         self._trainer = None
         self._last = None
 
-    def evaluate(self, frames: int) -> dict[str, float]:
-        """Evaluates the current policy now and records it at ``frames``."""
+    def evaluate(self, frames: int, *, training: bool = True) -> dict[str, float]:
+        """Evaluates the current policy now and records it at ``frames``; with ``training``
+        false only its greedy policy (the training policy's return is the last one evaluated,
+        which needs an evaluation before)."""
         table = self.policy_getter().detach().double()
+        reported = self.greedy_getter().detach().double()
         last = self._last
-        if last is not None and torch.equal(table, last[0]):
-            ret, greedy = last[2:]  # batches without an update leave the table as it was
+        if last is not None and (not training or torch.equal(table, last[0])):
+            ret = last[2]  # batches without an update leave the table as it was
+            table = last[0]
         else:
             ret = evaluate_policy(self.model, table)
-            actions = table.argmax(-1)
-            if last is not None and torch.equal(actions, last[1]):
-                greedy = last[3]  # most updates leave the greedy policy as it was
-            else:
-                greedy = evaluate_policy(self.model, greedy_policy(table))
-            self._last = (table.clone(), actions, ret, greedy)
+        actions = reported.argmax(-1)
+        if last is not None and torch.equal(actions, last[1]):
+            greedy = last[3]  # most updates leave the greedy policy as it was
+        else:
+            greedy = evaluate_policy(self.model, greedy_policy(reported))
+        self._last = (table.clone(), actions, ret, greedy)
+        return self.record_returns(frames, ret, greedy)
+
+    def record_returns(self, frames: int, ret: float, greedy: float) -> dict[str, float]:
+        """Records the returns of an evaluation at ``frames`` (the training policy's ``ret``, its
+        greedy policy's ``greedy``): updates ``frames_to_converge`` and the history, and returns
+        the record."""
         if is_converged(greedy, self.optimal_return, self.rel_tol):
             if self.frames_to_converge is None:
                 self.frames_to_converge = frames
@@ -125,8 +144,14 @@ class ExactEvaluation(TrainerHookBase):
     def __call__(self, batch: Any = None) -> dict[str, float] | None:
         self._calls += 1
         if self._calls % self.interval:
-            return None
-        record = self.evaluate(self._trainer.collected_frames)
+            # between two evaluations: the greedy policy alone, if it changed (frames to
+            # converge at the resolution of the policy's own changes, whatever the interval)
+            last = self._last
+            if last is not None and torch.equal(self.greedy_getter().argmax(-1), last[1]):
+                return None
+            record = self.evaluate(self._trainer.collected_frames, training=last is None)
+        else:
+            record = self.evaluate(self._trainer.collected_frames)
         if self.frames_to_converge is not None:
             if self.stop_at_optimum:
                 self.stopped_by = self.STOP_REASON

@@ -12,7 +12,8 @@ __all__ = ["HPARAM_FILES", "load_hparams"]
 
 # The hyperparameter file of each algorithm (the -B, -DR and -BC variants and the SB3
 # references read the file of the algorithm they vary).
-HPARAM_FILES = {"ppo": "ppo.yaml", "a2c": "a2c.yaml", "dqn": "dqn.yaml", "qlearning": "qlearning.yaml"}
+HPARAM_FILES = {"ppo": "ppo.yaml", "a2c": "a2c.yaml", "dqn": "dqn.yaml", "qlearning": "qlearning.yaml",
+                "rmax": "rmax.yaml"}
 
 
 def load_hparams(
@@ -23,7 +24,7 @@ def load_hparams(
 
     Args:
         algo: one of the keys of :data:`HPARAM_FILES` (``"ppo"``, ``"a2c"``, ``"dqn"``,
-            ``"qlearning"``).
+            ``"qlearning"``, ``"rmax"``).
         family: an environment family, e.g. ``"FrozenLake"``; a family the file does not name
             (or ``None``) gets the defaults.
         variant: a section of the file's ``variants`` (e.g. ``"ppo-bc"``), if any.
