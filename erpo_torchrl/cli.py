@@ -426,28 +426,44 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = _policy_command(
         sub, "eval", eval_command,
-        help="evaluate a policy table: exactly on an env's model, else by Monte Carlo",
-        description="Evaluates a policy table (a run's policy.pt, or any table file) exactly on "
-        "ENV_ID's tabular model: its return, its greedy policy's return, and V*. An env with no "
-        "model is evaluated by Monte Carlo (1,000 episodes, with standard errors; no V*).",
+        help="evaluate a policy (a table, a TorchRL file, an SB3 model): exactly on an env's "
+        "model, else by Monte Carlo",
+        description="Evaluates a policy exactly on ENV_ID's tabular model: its return, its "
+        "greedy policy's return, and V*, and for both stable-baselines3's figures: the mean and "
+        "standard deviation of the episode reward, the success rate (episodes that end in a "
+        "terminal state on a positive reward) and the mean episode length, exact too. An env "
+        "with no model is evaluated by Monte Carlo (1,000 seeded episodes, with standard "
+        "errors; no V*).",
     )
     evaluate.add_argument("--policy", required=True,
-                          help="the table file (.npy, or a torch.save'd tensor or dict with a "
-                          "'policy' entry, such as a run's policy.pt)")
+                          help="the policy file, any that erpo train --base-policy takes: a "
+                          "table (.npy, or a torch.save'd tensor or dict with a 'policy' entry, "
+                          "such as a run's policy.pt), an actor file of erpo export, a TorchRL "
+                          "policy file, or a stable-baselines3 model .zip (PPO, A2C, DQN with "
+                          "their MlpPolicy, on Discrete spaces); no pickle is read")
 
     export = _policy_command(
         sub, "export", export_command,
-        help="turn a policy table into a deep policy: a TorchRL actor or an SB3 model",
-        description="Fits an MLP actor (a ProbabilisticActor over the one-hot observation, the "
-        "actor of this project's PPO) to the greedy policy of a table, writes it as plain tensors "
-        "(no pickle), and evaluates it exactly; the file is also a --base-policy of erpo train.",
+        help="write a policy table exactly as a deep policy: a TorchRL actor or an SB3 model",
+        description="Writes a table exactly as a deep policy over the one-hot observation: one "
+        "linear layer whose logits are the table's log-probabilities, as a TorchRL "
+        "ProbabilisticActor (the actor of this project's PPO; plain tensors, no pickle) or a "
+        "stable-baselines3 PPO model (MlpPolicy, net_arch []). The file is read back and checked "
+        "state by state (the greedy action, and every probability to 1e-6) before it replaces "
+        "--out; it is also a --base-policy of erpo train and a --policy of erpo eval.",
     )
     export.add_argument("--policy", required=True, help="the table file, e.g. a run's policy.pt")
+    export.add_argument("--table", choices=("greedy", "policy"),
+                        help="which table of the file: greedy, its 'greedy' entry (a run's "
+                        "policy.pt has one: the policy to deploy; the default where the file "
+                        "has one), or policy, its 'policy' entry or only table (the default "
+                        "otherwise); greedy of a file with no 'greedy' entry is its table's "
+                        "greedy policy")
     export.add_argument("--to", choices=("torchrl", "sb3"), default="torchrl",
-                        help="torchrl: an MLP ProbabilisticActor (plain tensors); sb3: a "
+                        help="torchrl: a TorchRL actor file (plain tensors); sb3: a "
                         "stable-baselines3 PPO model (.zip) (default torchrl)")
     export.add_argument("--out", help="the file written (default actor.pt, or model.zip with "
-                        "--to sb3)")
+                        "--to sb3, which must end in .zip)")
 
     envs = sub.add_parser(
         "envs", help="list every family and level with its exact V*, base and random returns"

@@ -214,6 +214,10 @@ class ERPOConfig:
         "ties broken towards the table's best action (R-max's acting, ordered by the base "
         "policy), and the run reports the improved table's greedy policy",
         choices=("mixture", "planner"))
+    bonus: float = _option(
+        0.0, "credit='model': the optimistic planner's bonus of a tried pair, bonus * (range of "
+        "the rewards seen) / sqrt(tries) (MBIE-EB); 0: optimism on untried pairs only (R-max)",
+        low=0.0)
     exploration: float = _option(
         0.3, "credit='model': c of the sampling floor c / sqrt(1 + visits of the state)", low=0.0)
     prior: float = _option(0.9, "credit='model': weight of the base policy in the table the "

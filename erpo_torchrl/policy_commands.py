@@ -8,8 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "eval_command",
-           "export_command", "resolve_env", "solve_command"]
+__all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "deep_policy_table",
+           "eval_command", "export_command", "resolve_env", "solve_command"]
 
 
 def add_user_env_options(parser: argparse.ArgumentParser) -> None:
@@ -48,46 +48,134 @@ def base_policy_source(source: str, env_id: str):
     model file (deep policies: tabulated over ``env_id``'s states)."""
     if source in ("base", "uniform") or not Path(source).is_file():
         return source  # make_base_policy names what is wrong
+    deep = deep_policy_table(source, env_id)
+    return source if deep is None else deep[0]
+
+
+def deep_policy_table(path: str, env_id: str) -> tuple | None:
+    """``(table, what the file is)`` of a deep policy file tabulated over ``env_id``'s states:
+    an actor file of ``erpo export``, a TorchRL policy file or a stable-baselines3 model;
+    ``None`` for any other file (a table file, or not a policy), nothing of it run.
+
+    Raises:
+        ValueError: a deep policy file that does not fit the env, naming both."""
     from erpo_torchrl.export import table_of_actor
     from erpo_torchrl.modules.sb3_file import is_sb3_file, sb3_table
     from erpo_torchrl.modules.torchrl_file import is_torchrl_policy_file, torchrl_policy_table
 
-    actor = table_of_actor(source)
+    actor = table_of_actor(path)
     if actor is not None:
-        return actor
-    if is_torchrl_policy_file(source):
-        return torchrl_policy_table(source, **_sizes(env_id))
-    if is_sb3_file(source):
-        return sb3_table(source, **_sizes(env_id))
-    return source
+        sizes = _sizes(env_id)
+        if tuple(actor.shape) != (sizes["n_states"], sizes["n_actions"]):
+            raise ValueError(f"{path} is an actor file of {actor.shape[0]} states and "
+                             f"{actor.shape[1]} actions; the env has {sizes['n_states']} states "
+                             f"and {sizes['n_actions']} actions.")
+        return actor, "actor file of erpo export"
+    if is_torchrl_policy_file(path):
+        return torchrl_policy_table(path, **_sizes(env_id)), "TorchRL policy file"
+    if is_sb3_file(path):
+        return sb3_table(path, **_sizes(env_id)), "stable-baselines3 model"
+    return None
 
 
 def export_command(args: argparse.Namespace) -> int:
-    from erpo_torchrl.export import export_actor, export_sb3
-    from erpo_torchrl.modules import policy_table
-    from erpo_torchrl.modules.sb3_file import sb3_table
-    from erpo_torchrl.tabular import greedy_policy
+    import time
 
-    found = _env_and_table(args, "export")
-    if found is None:
-        return 2
-    env_id, sizes, table = found
+    from erpo_torchrl.export import (
+        ExportCheckError,
+        check_export,
+        export_actor,
+        export_sb3,
+        table_of_actor,
+        written_atomically,
+    )
+    from erpo_torchrl.modules.sb3_file import sb3_table
+
+    started = time.perf_counter()
     out = args.out or ("actor.pt" if args.to == "torchrl" else "model.zip")
+    try:
+        if args.to == "sb3" and Path(out).suffix != ".zip":
+            raise ValueError(f"--out {out}: a stable-baselines3 model file ends in .zip "
+                             "(stable-baselines3 would add it), e.g. --out model.zip.")
+        env_id = resolve_env(args)
+        sizes = _sizes(env_id)
+        table, which, source = _export_table(args.policy, args.table, sizes)
+    except (KeyError, FileNotFoundError, ValueError) as err:
+        print(f"erpo export: {err.args[0]}", file=sys.stderr)
+        return 2
     if args.to == "torchrl":
-        actor, loss = export_actor(table, out, env_id=env_id)
-        distilled = policy_table(actor, **sizes)
-    else:  # read back as --base-policy reads it: no pickle
-        _, loss = export_sb3(table, out, env_id=env_id)
-        distilled = sb3_table(out, **sizes)
-    returns = _returns(env_id, {"actor": distilled, "table_greedy": greedy_policy(table.double())},
-                       gamma=args.gamma)
-    result = {"env": args.env_id, "to": args.to, "actor_path": str(out), "cross_entropy": loss,
-              **returns}
-    kind = "TorchRL MLP actor" if args.to == "torchrl" else "stable-baselines3 PPO model"
+        def write(tmp):
+            export_actor(table, tmp, env_id=env_id)
+        read = table_of_actor
+        kind = "TorchRL actor file (a ProbabilisticActor, one linear layer on the one-hot state)"
+    else:
+        def write(tmp):
+            export_sb3(table, tmp, env_id=env_id)
+
+        def read(tmp):  # as --base-policy and erpo eval read it: no pickle
+            return sb3_table(tmp, **sizes)
+        kind = "stable-baselines3 PPO model (MlpPolicy, net_arch [])"
+
+    def checked(tmp):  # the file as it reads back, state by state against the table
+        exported = read(tmp)
+        return exported, check_export(table, exported)
+
+    try:
+        exported, check = written_atomically(out, write, checked)
+    except ExportCheckError as err:
+        print(f"erpo export: {out} not written: {err}", file=sys.stderr)
+        return 1
+    except ValueError as err:
+        print(f"erpo export: {err.args[0]}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a folder, or a place that cannot be written
+        print(f"erpo export: --out {out} cannot be written: {err.strerror or err}.",
+              file=sys.stderr)
+        return 2
+    seconds = time.perf_counter() - started
+    returns = _returns(env_id, {"actor": exported, "table": table}, gamma=args.gamma)
+    result = {"env": args.env_id, "to": args.to, "actor_path": str(out),
+              "policy_path": str(args.policy), "table": which, "table_from": source,
+              "seconds": round(seconds, 3), "check": check, **returns}
     return _emit(result, as_json=args.json, text=(
-        f"{out}: a {kind} fitted to {args.policy}'s greedy policy: {_how(result)} return "
-        f"{result['actor_return']:.4f} (the table's greedy policy "
-        f"{result['table_greedy_return']:.4f}, V* {_number(result['optimal_return'])})"))
+        f"{out}: the {which} table of {args.policy} ({source}) as a {kind}, written exactly in "
+        f"{seconds:.2f} s: greedy action equal in {check['greedy_equal']}/{check['states']} "
+        f"states, probabilities within {check['max_prob_error']:.1e}; return "
+        f"{result['actor_return']:.4f} (the table's {result['table_return']:.4f}, V* "
+        f"{_number(result['optimal_return'])}; {_how(result)})"))
+
+
+def _export_table(path: str, which: str | None, sizes: dict) -> tuple:
+    """``(table, which, where it comes from)``: the table of ``erpo export --table``: a file's
+    ``"greedy"`` entry (the default where it has one) or its ``"policy"`` table (or only one);
+    ``greedy`` of a file with no such entry is its table's greedy policy."""
+    from erpo_torchrl.tabular import greedy_policy, load_table
+
+    has_greedy = _has_tensor_entry(path, "greedy")
+    which = which or ("greedy" if has_greedy else "policy")
+    if which == "greedy" and has_greedy:
+        return load_table(path, **sizes, entry="greedy"), which, "its 'greedy' entry"
+    table = load_table(path, **sizes)
+    single = not _has_tensor_entry(path, "policy")
+    if which == "greedy":
+        return greedy_policy(table), which, (
+            "the greedy policy of its " + ("table" if single else "'policy' entry")
+            + ", as it has no 'greedy' entry")
+    return table, which, "its table" if single else "its 'policy' entry"
+
+
+def _has_tensor_entry(path: str, name: str) -> bool:
+    """Whether ``path`` is a ``torch.save``'d dict with a tensor ``name`` entry (read with no
+    pickle; any other file: ``False``)."""
+    import torch
+
+    if Path(path).suffix == ".npy":
+        return False
+    try:
+        content = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception:  # noqa: BLE001  not a torch file: load_table names what it is
+        return False
+    return isinstance(content, dict) and isinstance(content.get(name), torch.Tensor)
 
 
 def resolve_env(args: argparse.Namespace) -> str:
@@ -156,18 +244,63 @@ def eval_command(args: argparse.Namespace) -> int:
     found = _env_and_table(args, "eval")
     if found is None:
         return 2
-    env_id, _, table = found
+    env_id, kind, table = found
+    tables = {"": table, "greedy": greedy_policy(table.double())}
     result = {
         "env": args.env_id if env_id.startswith("erpo-user/") else env_id,
         "policy_path": str(args.policy),
-        **_returns(env_id, {"": table, "greedy": greedy_policy(table.double())},
-                   gamma=args.gamma),
+        "policy_kind": kind,
+        **_returns(env_id, tables, gamma=args.gamma),
+        **_episode_figures(env_id, tables, gamma=args.gamma),
         "table_sha256": table_sha256(table),
     }
+    how = ("exact, on the model" if result["episode_figures"] == "exact"
+           else f"Monte Carlo, {result['mc_episodes']} seeded episodes")
     return _emit(result, as_json=args.json, text=(
-        f"{result['env']}: policy {result['policy_path']}: return {result['return']:.4f}, greedy "
-        f"{result['greedy_return']:.4f}, optimal V* {_number(result['optimal_return'])} "
-        f"({_how(result)}; gamma {result['gamma']}, cap {result['max_steps']})"))
+        f"{result['env']}: policy {result['policy_path']} ({kind}): return "
+        f"{result['return']:.4f}, greedy {result['greedy_return']:.4f}, optimal V* "
+        f"{_number(result['optimal_return'])} ({_how(result)}; gamma {result['gamma']}, cap "
+        f"{result['max_steps']})\n" + "\n".join(
+            f"  {name}: episode reward {result[f'{p}mean_reward']:.4f} +/- "
+            f"{result[f'{p}std_reward']:.4f}, return std {result[f'{p}return_std']:.4f}, "
+            f"success rate {result[f'{p}success_rate']:.4f}, episode length "
+            f"{result[f'{p}mean_ep_length']:.2f} ({how})"
+            for name, p in (("policy", ""), ("greedy", "greedy_")))))
+
+
+def _episode_figures(env_id: str, tables: dict, *, gamma: float | None) -> dict:
+    """The episode figures of ``tables`` (:mod:`~erpo_torchrl.trainers.episode_figures`;
+    ``{name: table}``, each written ``<name>_<figure>``, or ``<figure>`` for the name ``""``) and
+    ``episode_figures``: ``"exact"`` on the level's model, else ``"monte-carlo"``, from the
+    episodes of the Monte-Carlo returns (:data:`MONTE_CARLO_EPISODES`, seeded from
+    ``episode_seed``)."""
+    from erpo_torchrl.trainers.episode_figures import (
+        FIGURES,
+        exact_episode_figures,
+        monte_carlo_episode_figures,
+    )
+    from erpo_torchrl.trainers.evaluation import (
+        MONTE_CARLO_EPISODES,
+        UNCAPPED_LIMIT,
+        episode_cap,
+    )
+
+    if env_id in _level_ids():
+        from erpo_torchrl.envs import tabular_model
+
+        model = tabular_model(env_id)
+        cap = model.max_steps or UNCAPPED_LIMIT
+        figures = {n: exact_episode_figures(model, t, max_steps=cap) for n, t in tables.items()}
+        extra = {"episode_figures": "exact"}
+    else:
+        import gymnasium as gym
+
+        figures = {n: monte_carlo_episode_figures(
+            lambda: gym.make(env_id), t, episodes=MONTE_CARLO_EPISODES,
+            gamma=0.99 if gamma is None else gamma, seed=0,
+            max_steps=episode_cap(env_id) or UNCAPPED_LIMIT) for n, t in tables.items()}
+        extra = {"episode_figures": "monte-carlo", "episode_seed": 0}
+    return {**{f"{n}_{f}" if n else f: figures[n][f] for n in tables for f in FIGURES}, **extra}
 
 
 def solve_command(args: argparse.Namespace) -> int:
@@ -261,17 +394,23 @@ def _level_ids() -> list[str]:
 
 
 def _env_and_table(args: argparse.Namespace, command: str):
-    """``(env id, its sizes, the --policy table)``, or ``None`` once the reason is printed."""
+    """``(env id, what the --policy file is, its table)`` of ``erpo eval``: a table file or a
+    deep policy file (:func:`deep_policy_table`, tabulated), or ``None`` once the reason is
+    printed."""
     from erpo_torchrl.tabular import load_table
 
     try:
         env_id = resolve_env(args)
         sizes = _sizes(env_id)
-        table = load_table(args.policy, **sizes)
+        if not Path(args.policy).is_file():
+            raise ValueError(f"no policy file {str(args.policy)!r}.")
+        deep = deep_policy_table(args.policy, env_id)
+        kind, table = deep[::-1] if deep is not None else ("table",
+                                                            load_table(args.policy, **sizes))
     except (KeyError, FileNotFoundError, ValueError) as err:
         print(f"erpo {command}: {err.args[0]}", file=sys.stderr)
         return None
-    return env_id, sizes, table
+    return env_id, kind, table
 
 
 def _sizes(env_id: str) -> dict:

@@ -41,15 +41,29 @@ def test_own_problem_page_runs_as_written_and_its_numbers_hold(tmp_path):
     done = subprocess.run(["bash", "-c", _script(ROOT / "docs" / "own-problem.md")],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
-    solve, train, evaluated, export, maps, from_dqn = _json_lines(done.stdout)
+    solve, train, evaluated, export, export_sb3, evaluated_sb3, maps, from_dqn = (
+        _json_lines(done.stdout))
     # the command line: the stock optimum scores 0 on the changed lake; ERPO reaches V*
     assert solve["optimal_return"] == pytest.approx(0.8775, abs=1e-4)
     assert train["base_return"] == 0.0 and train["converged"] is True
     assert train["optimal_return"] == pytest.approx(0.8775, abs=1e-4)
     assert train["frames_to_converge"] == 3_600
     assert evaluated["converged"] is True and evaluated["table_sha256"] == train["table_sha256"]
-    assert export["actor_return"] == pytest.approx(export["table_greedy_return"], rel=0.01)
-    assert (tmp_path / "actor.pt").is_file()
+    assert evaluated["success_rate"] == pytest.approx(0.9801, abs=1e-4)
+    assert evaluated["mean_ep_length"] == pytest.approx(14.09, abs=0.005)
+    assert evaluated["greedy_success_rate"] == 1.0 and evaluated["greedy_mean_ep_length"] == 14.0
+    # the greedy table written exactly, as a TorchRL actor and as a stable-baselines3 model
+    for exported in (export, export_sb3):
+        assert exported["table"] == "greedy" and exported["check"]["greedy_equal"] == 64
+        assert exported["table_return"] == pytest.approx(train["greedy_return"], abs=1e-12)
+        assert exported["actor_return"] == pytest.approx(train["greedy_return"], abs=1e-9)
+        assert exported["seconds"] < 5
+    assert (tmp_path / "actor.pt").is_file() and (tmp_path / "model.zip").is_file()
+    # the model evaluated as a policy file: the greedy policy's figures, exact
+    assert evaluated_sb3["policy_kind"] == "stable-baselines3 model"
+    assert evaluated_sb3["episode_figures"] == "exact" and evaluated_sb3["converged"] is True
+    assert evaluated_sb3["success_rate"] == pytest.approx(1.0)
+    assert evaluated_sb3["return"] == pytest.approx(train["greedy_return"], abs=1e-9)
     # the old 12x12 map and the new one
     assert maps["base_return"] == 0.0 and maps["converged"] is True
     assert maps["optimal_return"] == pytest.approx(0.8097, abs=1e-4)

@@ -358,3 +358,18 @@ def test_acting_on_the_planner_follows_it_and_reports_the_improved_table():
     # the mixture keeps reporting the training policy
     mixed = ERPOLoss(categorical_policy(2, 3, pi_star=base))
     assert torch.equal(mixed.reported_policy(), mixed.actor_network.training_policy())
+
+
+def test_the_planners_bonus_is_mbie_ebs_and_zero_changes_nothing():
+    model = TransitionModel(2, 2)
+    # state 0: action 0 tried 4 times (reward 0, back to 0), action 1 once (reward 1, ends)
+    add(model, [(0, 0, 0.0, 0, False)] * 4 + [(0, 1, 1.0, 1, True)])
+    plain, _ = model.optimistic_values(torch.zeros(2), gamma=0.5, sweeps=60)
+    zero, _ = model.optimistic_values(torch.zeros(2), gamma=0.5, sweeps=60, bonus=0.0)
+    assert torch.equal(plain, zero)
+    q, _ = model.optimistic_values(torch.zeros(2), gamma=0.5, sweeps=60, bonus=0.5)
+    # rewards seen span 1: action 1 gains 0.5 / sqrt(1), action 0 0.5 / sqrt(4) per step;
+    # Q(0, 1) = 1 + 0.5; Q(0, 0) = 0.25 + 0.5 * max(Q(0, .)) = 0.25 + 0.75 = 1.0
+    assert q[0].tolist() == pytest.approx([1.0, 1.5])
+    # the untried pairs of state 1 stay above every tried one
+    assert bool((q[1] > q[0].max()).all())

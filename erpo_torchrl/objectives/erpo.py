@@ -320,7 +320,8 @@ class ERPOLoss(LossModule):
         planner = self.behaviour == "planner"
         if self.optimism > 0 or planner:
             q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
-                                                   gamma=self.gamma, sweeps=self.sweeps)
+                                                   gamma=self.gamma, sweeps=self.sweeps,
+                                                   bonus=self.bonus)
             self.optimistic_state_values.copy_(v_opt)
             explore = planner_actions(q_opt, target) if planner else q_opt.argmax(-1)
         floor = self.min_prob

@@ -190,11 +190,15 @@ class TransitionModel(nn.Module):
         return (variance / tries.clamp_min(1)).sqrt().view(S, A)
 
     def optimistic_values(
-        self, values: torch.Tensor, *, gamma: float, sweeps: int
+        self, values: torch.Tensor, *, gamma: float, sweeps: int, bonus: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Optimal action values of the empirical model in which every untried pair, and every
         state never acted from, is worth more than anything known (R-max): above the largest
         reward seen paid at once and the episode over, or paid forever, whichever is worth more.
+        With ``bonus`` > 0 a tried pair is also worth ``bonus * (r_max - r_min) / sqrt(tries)``
+        more (MBIE-EB's exploration bonus, in units of the range of the rewards seen), capped
+        below the untried pairs' value: on stochastic dynamics a pair whose few outcomes were
+        unlucky is tried again.
 
         Returns:
             ``Q`` (``[S, A]``) and ``V = max_a Q`` (``[S]``) after ``sweeps`` backups from
@@ -209,10 +213,18 @@ class TransitionModel(nn.Module):
         # (sparse rewards): the optimistic greedy policy heads for the nearest untried pair
         v_max = bound + bound.abs() + 1.0
         acted = known.any(-1)
+        cap = None
+        if bonus > 0 and self.count.numel():
+            means = self.reward_sum / self.count
+            spread = (means.max() - means.min()).clamp_min(0.0)
+            reward = reward + bonus * spread / self.pair_tries().clamp_min(1.0).sqrt()
+            cap = bound + bound.abs()  # a tried pair stays below the untried ones
         v = torch.where(acted, values.double(), v_max)
         q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward.device)
         for _ in range(sweeps):
             q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
+            if cap is not None:
+                q = q.clamp_max(cap)
             q = torch.where(known, q, v_max)
             v = torch.where(acted, q.amax(-1), v_max)
         return q, v

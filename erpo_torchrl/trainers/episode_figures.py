@@ -37,13 +37,14 @@ _ALIVE_TOL = 1e-15
 
 
 def exact_episode_figures(model, policy: torch.Tensor, *, max_steps: int) -> dict[str, float]:
-    """The figures (see the module) of ``policy`` on a :class:`~erpo_torchrl.tabular.TabularModel`,
-    exactly, with episodes capped at ``max_steps`` (the model's cap, or the cap of an uncapped
-    env's Monte-Carlo episodes); also ``return``, the mean discounted return.
+    """The figures (see the module) of ``policy`` on a
+    :class:`~erpo_torchrl.tabular.TabularModel`, exactly, with episodes capped at ``max_steps``
+    (the model's cap, or the cap of an uncapped env's Monte-Carlo episodes); also ``return``,
+    the mean discounted return.
 
     Examples:
         >>> import gymnasium as gym
-        >>> from erpo_torchrl.episode_figures import exact_episode_figures
+        >>> from erpo_torchrl.trainers.episode_figures import exact_episode_figures
         >>> from erpo_torchrl.tabular import TabularModel, value_iteration
         >>> model = TabularModel.from_toy_text(
         ...     gym.make("FrozenLake-v1", is_slippery=False), gamma=0.99)
@@ -104,7 +105,7 @@ def monte_carlo_episode_figures(make_env, table: torch.Tensor, *, episodes: int,
 
     Examples:
         >>> import gymnasium as gym, torch
-        >>> from erpo_torchrl.episode_figures import monte_carlo_episode_figures
+        >>> from erpo_torchrl.trainers.episode_figures import monte_carlo_episode_figures
         >>> make = lambda: gym.make("FrozenLake-v1", is_slippery=False)
         >>> down = torch.zeros(16, 4); down[:, 1] = 1  # always down: into the hole at step 3
         >>> monte_carlo_episode_figures(make, down, episodes=10, gamma=0.99)["mean_ep_length"]
