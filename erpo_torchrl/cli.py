@@ -32,10 +32,8 @@ _SHARED = ("total_frames", "num_envs")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from erpo_torchrl.builders import WorkerError, make_logger
     from erpo_torchrl.envs import get_level, level_ids, run_name
     from erpo_torchrl.options import default_config, preset
-    from erpo_torchrl.run import adapt
 
     try:
         env_id = resolve_env(args)
@@ -63,6 +61,10 @@ def _train(args: argparse.Namespace) -> int:
         print("erpo train: --resume continues the run of a checkpoint: give its directory "
               "(--checkpoint DIR).", file=sys.stderr)
         return 2
+    _load_torchrl(args)  # the arguments are checked: now the run's imports
+    from erpo_torchrl.builders import WorkerError, make_logger
+    from erpo_torchrl.run import adapt
+
     made = None
     try:
         run_dir, made = run_dir_of(args, run_name("erpo", env_id, args.seed))
@@ -116,11 +118,7 @@ _ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
 
 
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
-    from erpo_torchrl.baselines import train_baseline
-    from erpo_torchrl.builders import make_logger
     from erpo_torchrl.envs import run_name
-    from erpo_torchrl.tabular import greedy_policy, save_table
-    from erpo_torchrl.tabular.tables import DEPLOY_NOTE
 
     if spec is None or spec.source is not None:
         print(f"erpo train: the baselines run on the families' levels (erpo envs), not on a "
@@ -140,6 +138,12 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
         return 2
     hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
                if v is not None}
+    _load_torchrl(args)  # the arguments are checked: now the run's imports
+    from erpo_torchrl.baselines import train_baseline
+    from erpo_torchrl.builders import make_logger
+    from erpo_torchrl.tabular import greedy_policy, save_table
+    from erpo_torchrl.tabular.tables import DEPLOY_NOTE
+
     made = None
     try:
         run_dir, made = run_dir_of(args, run_name(args.algo, env_id, args.seed))
@@ -273,6 +277,12 @@ def _envs(args: argparse.Namespace) -> int:
             f"{row['random_return']:.4f}"
         )
     return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from erpo_torchrl.show import show_command
+
+    return show_command(args)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -465,6 +475,23 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", help="the file written (default actor.pt, or model.zip with "
                         "--to sb3, which must end in .zip)")
 
+    show = _policy_command(
+        sub, "show", _show,
+        help="draw a policy's greedy path on the map of a grid level (text; a PNG with --png)",
+        description="Traces a policy's greedy path from the start: every step takes its most "
+        "probable action and lands on the most likely next state (on the env's exact model), up "
+        "to the episode cap. On a grid (FrozenLake, CliffWalking, the minigrid families, a "
+        "generated lake) the path is marked on the map; any other env (Taxi, a Garnet, a user's "
+        "env) is shown as its sequence of state and action indices, and an env with no model "
+        "as one greedy episode sampled with seed 0.",
+    )
+    show.add_argument("--policy", required=True,
+                      help="the policy file, any that erpo eval --policy takes (a table, such "
+                      "as a run's policy.pt or erpo solve's, an actor file of erpo export, a "
+                      "TorchRL policy file, a stable-baselines3 model .zip)")
+    show.add_argument("--png", metavar="OUT.png",
+                      help="also draw the path on the level's picture, as a PNG (grids only)")
+
     envs = sub.add_parser(
         "envs", help="list every family and level with its exact V*, base and random returns"
     )
@@ -493,7 +520,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # parsed (and --help answered, a wrong argument refused) before torch, TorchRL and gymnasium
+    # are imported: the commands import them
     args = build_parser().parse_args(argv)
+    if getattr(args, "num_threads", None) is not None and args.num_threads < 1:
+        print(f"erpo: --num-threads must be at least 1, got {args.num_threads}.", file=sys.stderr)
+        return 2
+    try:
+        if args.func not in _LOAD_TORCHRL_LATER:  # these check their arguments first
+            _load_torchrl(args)
+        return args.func(args)
+    except KeyboardInterrupt:  # before a run's own handling of SIGINT, or after it
+        print(f"erpo {args.command}: interrupted (SIGINT); nothing was saved.", file=sys.stderr)
+        return 128 + signal.SIGINT
+
+
+def _load_torchrl(args: argparse.Namespace) -> None:
+    """Imports TorchRL quietly, applies the compatibility patches and sets the torch threads
+    (``--num-threads``): before anything of TorchRL runs."""
     # TorchRL logs every storage allocation at INFO, on stdout, with a logger it sets up when
     # imported: import it first, then keep the command's output to its results
     import torchrl  # noqa: F401
@@ -505,15 +549,11 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "num_threads", None) is not None:
         import torch
 
-        if args.num_threads < 1:
-            print(f"erpo: --num-threads must be at least 1, got {args.num_threads}.", file=sys.stderr)
-            return 2
         torch.set_num_threads(args.num_threads)
-    try:
-        return args.func(args)
-    except KeyboardInterrupt:  # before a run's own handling of SIGINT, or after it
-        print(f"erpo {args.command}: interrupted (SIGINT); nothing was saved.", file=sys.stderr)
-        return 128 + signal.SIGINT
+
+
+# the commands that call _load_torchrl themselves, once their arguments are checked
+_LOAD_TORCHRL_LATER = (_train,)
 
 
 def _seed(text: str) -> int:

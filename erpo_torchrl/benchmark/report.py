@@ -205,45 +205,89 @@ def _style(algo: str) -> dict:
     return {"color": colours[others.index(algo)], "lw": 1.2}
 
 
-def _figure(family: str, groups: dict, levels: list[int], path: Path) -> Path | None:
+def family_figure(family: str, groups: dict, levels: list[int]):
+    """The figure of ``family`` (not saved; the caller closes it) and the data it plots, or
+    ``None`` where no level of ``family`` has a run.
+
+    One column per level; on top, the exact return of the greedy policy (``curve``'s
+    ``greedy_return``: the policy every table counts), median over seeds with the seeds' range
+    shaded, against the frames on a log axis (the positive evaluation frames, carried to the
+    budget), with ``V*`` and the base policy's return as lines; below, the same medians' gap to
+    ``V*`` in percent of ``|V*|`` on a ``symlog`` axis with the 1 % convergence line (see
+    :mod:`erpo_torchrl.trainers.curves`). The data: ``{level: {"optimal_return": ...,
+    "base_return": ..., "algos": {algo: {"frames": [...], "greedy_return": [median...],
+    "gap": [100 * (V* - median) / |V*| ...]}}}}``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from erpo_torchrl.trainers.curves import gap_percent, set_gap_axis
+
     present = [lv for lv in levels if any(f == family and l_ == lv for f, l_, _ in groups)]
     if not present:
         return None
-    fig, axes = plt.subplots(1, len(present), figsize=(5 * len(present), 3.6), dpi=110,
-                             squeeze=False)
-    for ax, level in zip(axes[0], present):
-        optimal = None
+    fig, axes = plt.subplots(2, len(present), figsize=(5 * len(present), 6.4), dpi=110,
+                             squeeze=False, sharex="col",
+                             gridspec_kw={"height_ratios": [3, 2]})
+    data: dict = {}
+    for column, level in enumerate(present):
+        ax, gap_ax = axes[0][column], axes[1][column]
+        optimal = base = None
+        algos: dict = {}
+        gaps_drawn: list[float] = []
         for algo in ALGOS:
             runs = [r for r in groups.get((family, level, algo), []) if r["curve"]["frames"]]
             if not runs:
                 continue
-            optimal = runs[0]["optimal_return"]
+            optimal, base = runs[0]["optimal_return"], runs[0].get("base_return")
             # to the budget: a cell stopped early carries its last value forward
             grid = sorted({x for r in runs for x in r["curve"]["frames"] if x > 0}
                           | {runs[0]["budget"]})
-            values = np.array([_step_curve(r["curve"], grid, "return") for r in runs])
+            values = np.array([_step_curve(r["curve"], grid, "greedy_return") for r in runs])
+            median = [float(v) for v in np.nanmedian(values, 0)]
+            gap = gap_percent(median, optimal, base)
+            algos[algo] = {"frames": grid, "greedy_return": median, "gap": gap}
+            gaps_drawn += gap
             style = _style(algo)
-            ax.plot(grid, np.nanmedian(values, 0), label=algo, **style)
+            ax.plot(grid, median, label=algo, **style)
+            gap_ax.plot(grid, gap, label=algo, **style)
             if len(runs) > 1:
-                ax.fill_between(grid, np.nanmin(values, 0), np.nanmax(values, 0),
-                                color=style["color"], alpha=0.15, lw=0)
+                low, high = np.nanmin(values, 0), np.nanmax(values, 0)
+                ax.fill_between(grid, low, high, color=style["color"], alpha=0.15, lw=0)
+                gap_ax.fill_between(grid, gap_percent(high, optimal, base),
+                                    gap_percent(low, optimal, base), color=style["color"],
+                                    alpha=0.15, lw=0)
         if optimal is not None:
             ax.axhline(optimal, color="black", ls="--", lw=0.8, label="V*")
-        ax.set_xscale("log")
+        if base is not None:
+            ax.axhline(base, color="grey", ls=":", lw=0.8, label="base policy")
+        data[level] = {"optimal_return": optimal, "base_return": base, "algos": algos}
+        set_gap_axis(gap_ax, gaps_drawn)
+        for a in (ax, gap_ax):
+            a.set_xscale("log")
         ax.set_title(f"{family} L{level}")
-        ax.set_xlabel("frames")
-        ax.set_ylabel("exact return of the training policy")
+        ax.set_ylabel("exact return of the greedy policy", fontsize=8)
+        gap_ax.set_xlabel("frames")
     axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
+    return fig, data
+
+
+def _figure(family: str, groups: dict, levels: list[int], path: Path) -> Path | None:
+    import matplotlib.pyplot as plt
+
+    drawn = family_figure(family, groups, levels)
+    if drawn is None:
+        return None
+    fig, _ = drawn
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -310,7 +354,10 @@ def write_report(results: str | Path, out: str | Path) -> dict:
              "converged seeds; "
              "greedy return: the final greedy policy's exact return, median over seeds. The "
              "paper's column gives its Table 1 (timesteps, seconds) as printed; its ERPO row "
-             "stands beside `erpo-paper`, the paper's rule read literally.", ""]
+             "stands beside `erpo-paper`, the paper's rule read literally. Figures: the "
+             "greedy policy's exact return (the one the tables count), median over seeds with "
+             "their range shaded, against the frames (log axis); below it, its gap to V* in "
+             "percent of |V*| (symlog axis), the 1 % convergence line dashed.", ""]
     summary = summary_lines(groups, families, levels)
     lines += ["### Summary: ERPO against the best baseline of each kind", "",
               "Over ERPO: the median frames (and seconds) to converge of the best over ERPO's; "

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -158,9 +160,36 @@ def hydra_main(script: str):
     beside ``script`` (its ``config.yaml``), running :func:`train_from_config` on the composed
     config."""
     config_path = str(Path(script).resolve().parent / "config")
+    if {"--help", "-h"} & set(sys.argv[1:]):
+        _copy_config_repository_once()
 
     @hydra.main(config_path=config_path, config_name="config", version_base="1.3")
     def main(cfg: DictConfig) -> None:
         train_from_config(cfg)
 
     return main
+
+
+def _copy_config_repository_once() -> None:
+    """For ``--help``: Hydra lists each config group on a fresh deep copy of its whole config
+    repository (TorchRL's config store included), about 150 copies, most of a minute; the listing
+    reads the copies only, each set up with the same search path, so one copy serves them all
+    (the same help, in a few seconds)."""
+    try:  # private Hydra names (hydra-core 1.3): without them, Hydra's own listing runs
+        from hydra._internal import config_loader_impl
+        from hydra._internal.config_repository import CachingConfigRepository
+    except ImportError:
+        return
+    if getattr(config_loader_impl, "CachingConfigRepository", None) is not CachingConfigRepository:
+        return
+
+    copies: dict[int, Any] = {}
+
+    class _SharedCopy(CachingConfigRepository):
+        def __init__(self, delegate) -> None:  # noqa: D107  (Hydra's, with the copy kept)
+            if id(delegate) not in copies:
+                copies[id(delegate)] = (delegate, copy.deepcopy(delegate))
+            self.delegate = copies[id(delegate)][1]
+            self.cache = {}
+
+    config_loader_impl.CachingConfigRepository = _SharedCopy
