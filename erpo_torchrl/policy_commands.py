@@ -9,7 +9,8 @@ import sys
 from pathlib import Path
 
 __all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "deep_policy_table",
-           "eval_command", "export_command", "resolve_env", "solve_command"]
+           "check_export_path", "eval_command", "export_command", "resolve_env",
+           "save_train_exports", "solve_command", "write_export"]
 
 
 def add_user_env_options(parser: argparse.ArgumentParser) -> None:
@@ -78,11 +79,43 @@ def deep_policy_table(path: str, env_id: str) -> tuple | None:
     return None
 
 
-def export_command(args: argparse.Namespace) -> int:
-    import time
+# what `erpo export --to` and `erpo train --save-sb3/--save-torchrl` write, in words
+EXPORT_KINDS = {
+    "torchrl": "TorchRL actor file (a ProbabilisticActor, one linear layer on the one-hot state)",
+    "sb3": "stable-baselines3 PPO model (MlpPolicy, net_arch [])",
+}
 
+
+def check_export_path(to: str, out: str | Path, option: str) -> None:
+    """Refuses, before anything is written or run, a path that ``to`` (``"sb3"`` or
+    ``"torchrl"``) cannot be written to: a stable-baselines3 model not ending in ``.zip``, or
+    an existing directory. ``option`` names the option that gave it in the message.
+
+    Raises:
+        ValueError: the path, named, and why.
+    """
+    if to == "sb3" and Path(out).suffix != ".zip":
+        raise ValueError(f"{option} {out}: a stable-baselines3 model file ends in .zip "
+                         f"(stable-baselines3 would add it), e.g. {option} model.zip.")
+    if Path(out).is_dir():
+        raise ValueError(f"{option} {out} cannot be written: Is a directory (give the file "
+                         f"to write, e.g. {option} "
+                         f"{Path(out) / ('model.zip' if to == 'sb3' else 'actor.pt')}).")
+
+
+def write_export(table, out: str | Path, *, to: str, env_id: str, sizes: dict) -> tuple:
+    """Writes ``table`` as ``to`` (``"torchrl"``: an actor file; ``"sb3"``: a stable-baselines3
+    PPO model) for ``env_id`` to ``out``, atomically: the file is read back as ``--base-policy``
+    and ``erpo eval`` read it (no pickle) and checked state by state against ``table``
+    (:func:`~erpo_torchrl.export.check_export`) before it replaces ``out``. Returns ``(the
+    table as the file reads back, the check)``; the one writer of ``erpo export`` and of
+    ``erpo train --save-torchrl/--save-sb3``.
+
+    Raises:
+        ExportCheckError: a file that does not act as ``table`` (not written).
+        ValueError, OSError: a file that cannot be written there.
+    """
     from erpo_torchrl.export import (
-        ExportCheckError,
         check_export,
         export_actor,
         export_sb3,
@@ -91,37 +124,67 @@ def export_command(args: argparse.Namespace) -> int:
     )
     from erpo_torchrl.modules.sb3_file import sb3_table
 
-    started = time.perf_counter()
-    out = args.out or ("actor.pt" if args.to == "torchrl" else "model.zip")
-    try:
-        if args.to == "sb3" and Path(out).suffix != ".zip":
-            raise ValueError(f"--out {out}: a stable-baselines3 model file ends in .zip "
-                             "(stable-baselines3 would add it), e.g. --out model.zip.")
-        env_id = resolve_env(args)
-        sizes = _sizes(env_id)
-        table, which, source = _export_table(args.policy, args.table, sizes)
-    except (KeyError, FileNotFoundError, ValueError) as err:
-        print(f"erpo export: {err.args[0]}", file=sys.stderr)
-        return 2
-    if args.to == "torchrl":
+    if to == "torchrl":
         def write(tmp):
             export_actor(table, tmp, env_id=env_id)
         read = table_of_actor
-        kind = "TorchRL actor file (a ProbabilisticActor, one linear layer on the one-hot state)"
     else:
         def write(tmp):
             export_sb3(table, tmp, env_id=env_id)
 
         def read(tmp):  # as --base-policy and erpo eval read it: no pickle
             return sb3_table(tmp, **sizes)
-        kind = "stable-baselines3 PPO model (MlpPolicy, net_arch [])"
 
     def checked(tmp):  # the file as it reads back, state by state against the table
         exported = read(tmp)
         return exported, check_export(table, exported)
 
+    return written_atomically(out, write, checked)
+
+
+def save_train_exports(args: argparse.Namespace, env_id: str, policy_path: str | Path) -> dict:
+    """What ``erpo train --save-sb3 FILE.zip`` and ``--save-torchrl FILE.pt`` write after a
+    run: the run's deployable policy (entry ``"greedy"`` of its ``policy.pt``), as
+    ``erpo export --to sb3/--to torchrl`` writes it (:func:`write_export`). Returns the
+    result's entries: ``"sb3_path"`` and ``"torchrl_path"``, those written.
+
+    Raises:
+        ExportCheckError, ValueError, OSError: as :func:`write_export`.
+    """
+    from erpo_torchrl.tabular import load_table
+
+    wanted = [(to, out) for to, out in (("sb3", getattr(args, "save_sb3", None)),
+                                        ("torchrl", getattr(args, "save_torchrl", None)))
+              if out is not None]
+    if not wanted:
+        return {}
+    sizes = _sizes(env_id)
+    table = load_table(policy_path, **sizes, entry="greedy")
+    written = {}
+    for to, out in wanted:
+        write_export(table, out, to=to, env_id=env_id, sizes=sizes)
+        written[f"{to}_path"] = str(out)
+    return written
+
+
+def export_command(args: argparse.Namespace) -> int:
+    import time
+
+    from erpo_torchrl.export import ExportCheckError
+
+    started = time.perf_counter()
+    out = args.out or ("actor.pt" if args.to == "torchrl" else "model.zip")
     try:
-        exported, check = written_atomically(out, write, checked)
+        check_export_path(args.to, out, "--out")
+        env_id = resolve_env(args)
+        sizes = _sizes(env_id)
+        table, which, source = _export_table(args.policy, args.table, sizes)
+    except (KeyError, FileNotFoundError, ValueError) as err:
+        print(f"erpo export: {err.args[0]}", file=sys.stderr)
+        return 2
+    kind = EXPORT_KINDS[args.to]
+    try:
+        exported, check = write_export(table, out, to=args.to, env_id=env_id, sizes=sizes)
     except ExportCheckError as err:
         print(f"erpo export: {out} not written: {err}", file=sys.stderr)
         return 1

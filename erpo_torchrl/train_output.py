@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-__all__ = ["add_run_dir_options", "drop_run_dir", "print_result", "run_dir_of"]
+__all__ = ["add_run_dir_options", "add_save_options", "check_save_paths", "drop_run_dir",
+           "print_result", "run_dir_of", "save_and_print"]
 
 
 def add_run_dir_options(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +27,55 @@ def add_run_dir_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR",
                         help="the run's directory itself (new or empty), instead of --log-dir "
                         "and --run-name")
+
+
+def add_save_options(parser: argparse.ArgumentParser) -> None:
+    """``--save-sb3`` and ``--save-torchrl`` of ``erpo train``."""
+    parser.add_argument("--save-sb3", metavar="FILE.zip",
+                        help="after the run, write its deployable policy (entry \"greedy\" of "
+                        "its policy.pt) as a stable-baselines3 PPO model, as erpo export --to "
+                        "sb3 does (checked state by state as it reads back); its path is the "
+                        "result's sb3_path")
+    parser.add_argument("--save-torchrl", metavar="FILE.pt",
+                        help="after the run, write its deployable policy as a TorchRL actor "
+                        "file, as erpo export --to torchrl does; its path is the result's "
+                        "torchrl_path")
+
+
+def check_save_paths(args: argparse.Namespace) -> None:
+    """Refuses, before the run, a ``--save-sb3``/``--save-torchrl`` path that cannot be written
+    (:func:`~erpo_torchrl.policy_commands.check_export_path`; ValueError, the path named)."""
+    from erpo_torchrl.policy_commands import check_export_path
+
+    sb3, torchrl = getattr(args, "save_sb3", None), getattr(args, "save_torchrl", None)
+    if sb3 is not None:
+        check_export_path("sb3", sb3, "--save-sb3")
+    if torchrl is not None:
+        check_export_path("torchrl", torchrl, "--save-torchrl")
+    if sb3 is not None and torchrl is not None and Path(sb3).resolve() == Path(torchrl).resolve():
+        raise ValueError(f"--save-sb3 and --save-torchrl are the same file ({sb3}): give two.")
+
+
+def save_and_print(args: argparse.Namespace, env_id: str, result: dict) -> int:
+    """Writes ``--save-sb3``/``--save-torchrl`` (the run's greedy table, as ``erpo export``
+    does: :func:`~erpo_torchrl.policy_commands.save_train_exports`), adds their paths to the
+    result, and prints it; the exit status."""
+    from erpo_torchrl.export import ExportCheckError
+    from erpo_torchrl.policy_commands import save_train_exports
+
+    try:
+        result.update(save_train_exports(args, env_id, result["policy_path"]))
+    except ExportCheckError as err:
+        print(f"erpo train: the export was not written: {err}; the run's table is in "
+              f"{result['policy_path']}.", file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as err:
+        why = err.args[0] if isinstance(err, ValueError) else (err.strerror or err)
+        print(f"erpo train: the export cannot be written: {why}; the run's table is in "
+              f"{result['policy_path']}.", file=sys.stderr)
+        return 2
+    print_result(result, as_json=args.json)
+    return 0
 
 
 def run_dir_of(args: argparse.Namespace, name: str) -> tuple[Path, list[Path]]:
@@ -120,4 +171,9 @@ def print_result(result: dict, *, as_json: bool) -> None:
         + (f"\n  to deploy: the greedy policy, entry \"greedy\" of {result['policy_path']} "
            "(a one-hot [states, actions] table; \"policy\" is the stochastic training table)"
            if result.get("policy_path") else "")
+        + (f"\n  written (that greedy policy, checked state by state): "
+           + ", ".join(f"{what} {result[key]}" for key, what in (
+               ("sb3_path", "stable-baselines3 model"), ("torchrl_path", "TorchRL actor"))
+               if result.get(key))
+           if result.get("sb3_path") or result.get("torchrl_path") else "")
     )

@@ -371,5 +371,12 @@ def test_the_planners_bonus_is_mbie_ebs_and_zero_changes_nothing():
     # rewards seen span 1: action 1 gains 0.5 / sqrt(1), action 0 0.5 / sqrt(4) per step;
     # Q(0, 1) = 1 + 0.5; Q(0, 0) = 0.25 + 0.5 * max(Q(0, .)) = 0.25 + 0.75 = 1.0
     assert q[0].tolist() == pytest.approx([1.0, 1.5])
-    # the untried pairs of state 1 stay above every tried one
-    assert bool((q[1] > q[0].max()).all())
+    # the untried pairs of state 1 are worth the most, and no tried pair more
+    assert bool((q[1] >= q[0].max()).all())
+    # before any reward differs the bonus is 0, and a known route to untried pairs keeps its
+    # optimism (gamma * v_max), as without the bonus
+    fresh = TransitionModel(3, 2)
+    add(fresh, [(0, 0, 0.0, 1, False)])
+    with_bonus, _ = fresh.optimistic_values(torch.zeros(3), gamma=0.5, sweeps=60, bonus=0.5)
+    without, _ = fresh.optimistic_values(torch.zeros(3), gamma=0.5, sweeps=60)
+    assert torch.equal(with_bonus, without) and with_bonus[0, 0] == 0.5 * with_bonus[1, 0]

@@ -133,7 +133,7 @@ LAYERS = [
     {"run", "baselines"},
     {"sweep", "benchmark", "export"},
     {"hydra_configs"},
-    {"cli", "collector_options", "policy_commands", "train_output"},
+    {"cli", "collector_options", "policy_commands", "train_output", "show", "level_commands"},
 ]
 
 

@@ -196,8 +196,8 @@ class TransitionModel(nn.Module):
         state never acted from, is worth more than anything known (R-max): above the largest
         reward seen paid at once and the episode over, or paid forever, whichever is worth more.
         With ``bonus`` > 0 a tried pair is also worth ``bonus * (r_max - r_min) / sqrt(tries)``
-        more (MBIE-EB's exploration bonus, in units of the range of the rewards seen), capped
-        below the untried pairs' value: on stochastic dynamics a pair whose few outcomes were
+        more (MBIE-EB's exploration bonus, in units of the range of the rewards seen), its value
+        capped at the untried pairs': on stochastic dynamics a pair whose few outcomes were
         unlucky is tried again.
 
         Returns:
@@ -218,7 +218,7 @@ class TransitionModel(nn.Module):
             means = self.reward_sum / self.count
             spread = (means.max() - means.min()).clamp_min(0.0)
             reward = reward + bonus * spread / self.pair_tries().clamp_min(1.0).sqrt()
-            cap = bound + bound.abs()  # a tried pair stays below the untried ones
+            cap = v_max  # as MBIE-EB caps Q at the largest value possible
         v = torch.where(acted, values.double(), v_max)
         q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward.device)
         for _ in range(sweeps):
