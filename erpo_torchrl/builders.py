@@ -27,6 +27,7 @@ from torchrl.envs import EnvBase, GymEnv, SerialEnv
 from torchrl.record.loggers import Logger
 from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
 
+from erpo_torchrl import compat
 from erpo_torchrl.collectors import TabularCollector
 from erpo_torchrl.distributed import check_ray_cpus, ray_errors, ray_failure, ray_lease
 from erpo_torchrl.envs import (
@@ -470,6 +471,8 @@ def make_ray_collector(
                          "the same row of the next batch).")
     what = f"collecting on {num_workers} Ray workers"
     cpus = None if address else max(num_workers, os.cpu_count() or 1)
+    # the run's side of TorchRL's weight-sync store waits as long as its workers may take
+    compat.widen_ray_weight_sync_timeout()
     lease = ray_lease(address, num_cpus=cpus, what=what)
     try:
         check_ray_cpus(num_workers, what)

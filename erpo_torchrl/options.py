@@ -301,7 +301,7 @@ PRESETS: dict[str, dict] = {
     # the model credit at frame resolution: one env copy, an update whenever a step changed the
     # model, acting on the optimistic planner (docs/algorithm.md, "Acting on the planner")
     "planner": dict(behaviour="planner", replan="changes", num_envs=1, frames_per_batch=1,
-                    eval_interval=50, w=0.0, exploration=0.0, bonus=0.1),
+                    eval_interval=50, w=0.0, exploration=0.0),
 }
 
 
