@@ -16,27 +16,27 @@ log="$venv/setup.log"
   "$venv/bin/python" -m pip install --quiet --upgrade pip build
   # shellcheck disable=SC2086
   "$venv/bin/python" -m pip install --quiet ${TORCH_SPEC:-torch==2.13.0}
-  "$venv/bin/python" -m build --wheel --outdir dist .
-  "$venv/bin/python" -m pip install --quiet dist/erpo_torchrl-*.whl pytest hypothesis scipy
+  "$venv/bin/python" -m pip install --quiet . pytest hypothesis scipy
 } >"$log" 2>&1 || { cat "$log" >&2; echo "newest-versions set-up failed (log: $log)" >&2; exit 1; }
 "$venv/bin/python" -m pip list 2>/dev/null | grep -iE "^(torch|torchrl|tensordict|gymnasium|minigrid|stable.baselines3|hydra-core|numpy) " \
   | sed 's/^/newest: /'
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 root=$PWD
-# from outside the source tree: the installed wheel, with its layouts and hyperparameter files
+converges() {  # ERPO from the installed package, outside the source tree (its package data)
+  (cd "$work" && "$root/$venv/bin/erpo" train erpo/FrozenLake-L1-v0 --log-dir "runs-$1" --json \
+    | "$root/$venv/bin/python" -c "import json, sys; r = json.load(sys.stdin); assert r['converged'], r; print('newest, $1: erpo train erpo/FrozenLake-L1-v0 converged after', r['frames_to_converge'], 'frames')")
+}
+converges "pip install ."
+# the wheel (python -m build), installed over it
+{
+  "$venv/bin/python" -m build --wheel --outdir dist .
+  "$venv/bin/python" -m pip install --quiet --force-reinstall --no-deps dist/erpo_torchrl-*.whl
+} >>"$log" 2>&1 || { cat "$log" >&2; echo "building or installing the wheel failed (log: $log)" >&2; exit 1; }
+converges "the wheel"
 (
   cd "$work"
-  "$root/$venv/bin/erpo" train erpo/FrozenLake-L1-v0 --log-dir runs --json > train.json
-  "$root/$venv/bin/python" - <<'EOF'
-import json
-result = json.load(open("train.json"))
-assert result["converged"], result
-print(f"newest: erpo train erpo/FrozenLake-L1-v0 converged after {result['frames_to_converge']} frames "
-      f"(greedy {result['greedy_return']:.4f}, V* {result['optimal_return']:.4f})")
-import erpo_torchrl
-assert "site-packages" in erpo_torchrl.__file__, erpo_torchrl.__file__
-EOF
+  "$root/$venv/bin/python" -c "import erpo_torchrl; assert 'site-packages' in erpo_torchrl.__file__"
   "$root/$venv/bin/erpo" train erpo/Taxi-L1-v0 --algo qlearning-b --total-frames 4096 --log-dir runs \
     --json > baseline.json
 )
