@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "deep_policy_table",
-           "check_export_path", "eval_command", "export_command", "resolve_env",
+           "check_export_path", "eval_command", "export_command", "given_env_name", "resolve_env",
            "save_train_exports", "solve_command", "write_export"]
 
 
@@ -310,7 +310,7 @@ def eval_command(args: argparse.Namespace) -> int:
     env_id, kind, table = found
     tables = {"": table, "greedy": greedy_policy(table.double())}
     result = {
-        "env": args.env_id if env_id.startswith("erpo-user/") else env_id,
+        "env": given_env_name(args, env_id),
         "policy_path": str(args.policy),
         "policy_kind": kind,
         **_returns(env_id, tables, gamma=args.gamma),
@@ -393,7 +393,7 @@ def solve_command(args: argparse.Namespace) -> int:
     else:
         save_table(out, table)
     spec = get_level(env_id)
-    result = {"env": args.env_id if env_id.startswith("erpo-user/") else env_id,
+    result = {"env": given_env_name(args, env_id),
               "policy_path": str(out), "optimal_return": solution.optimal_return,
               "table_sha256": table_sha256(table), "gamma": spec.gamma,
               "max_steps": spec.max_steps}
@@ -474,6 +474,12 @@ def _env_and_table(args: argparse.Namespace, command: str):
         print(f"erpo {command}: {err.args[0]}", file=sys.stderr)
         return None
     return env_id, kind, table
+
+
+def given_env_name(args: argparse.Namespace, env_id: str) -> str:
+    """The env's name in a command's output: as the user gave it for a user's env (registered
+    under ``erpo-user/...``), the level's id otherwise."""
+    return args.env_id if env_id.startswith("erpo-user/") else env_id
 
 
 def _sizes(env_id: str) -> dict:

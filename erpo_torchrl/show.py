@@ -174,14 +174,14 @@ def show_command(args: argparse.Namespace) -> int:
     import json
 
     from erpo_torchrl.envs import get_level, level_ids, tabular_model
-    from erpo_torchrl.policy_commands import _env_and_table
+    from erpo_torchrl.policy_commands import _env_and_table, given_env_name
     from erpo_torchrl.trainers.evaluation import UNCAPPED_LIMIT, episode_cap
 
     found = _env_and_table(args, "show")
     if found is None:
         return 2
     env_id, kind, table = found
-    name = args.env_id if env_id.startswith("erpo-user/") else env_id
+    name = given_env_name(args, env_id)
     if env_id in level_ids():
         model = tabular_model(env_id)
         cap = get_level(env_id).max_steps or model.max_steps or UNCAPPED_LIMIT

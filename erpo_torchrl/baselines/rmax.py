@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
+from functools import partial
 
 import numpy as np
 import torch
@@ -363,6 +364,34 @@ def explore(
     return frames
 
 
+def _learner(env_id: str, model, algo: str, hp: dict) -> ModelBasedExplorer:
+    """The explorer of ``algo`` on ``env_id``'s model, with the hyperparameters ``hp``."""
+    rule, with_base = ALGOS[algo]
+    lower, upper = value_bounds(model, hp["v_max"])
+    possible = model.rewards[model.transitions > 0]
+    reward_range = float(possible.max() - possible.min())
+    beta = positive_float(hp, "beta", allow_zero=True)
+    return ModelBasedExplorer(
+        model.n_states, model.n_actions, gamma=model.gamma, lower=lower, upper=upper, rule=rule,
+        m=positive_int(hp, "m"), bonus_scale=beta * reward_range, tol=positive_float(hp, "tol"),
+        base_actions=base_policy(env_id).argmax(-1).tolist() if with_base else None,
+    )
+
+
+def _stop_frame(run: BaselineSetup, evaluation: ChangeEvaluation) -> int | None:
+    """The frame at which the run ends, once its reported policy has converged: at once with
+    ``stop_when_converged``, ``stop_when_stable`` frames later with that; ``None``: not yet."""
+    converged = evaluation.frames_to_converge
+    if converged is None:
+        return None
+    if run.stop_when_converged:
+        evaluation.stopped_by = evaluation.STOP_REASON
+        return converged
+    if run.stop_when_stable is not None:
+        return converged + run.stop_when_stable
+    return None
+
+
 def train_rmax(env_id: str, *, algo: str = "rmax", backend: str = "tabular",
                **options) -> dict:
     """R-max or MBIE-EB on ``env_id`` (``--algo rmax``, ``rmax-b``, ``mbie-eb``,
@@ -400,24 +429,13 @@ def train_rmax(env_id: str, *, algo: str = "rmax", backend: str = "tabular",
     if backend != "tabular":
         raise ValueError(f"{algo} steps the level's tabular model itself: backend must be "
                          f"'tabular', got {backend!r}.")
-    rule, with_base = ALGOS[algo]
     hp = run.load_hparams("rmax")
     num_envs = positive_int(hp, "num_envs")
     total_frames = positive_int(hp, "total_frames")
     eval_interval = positive_int(hp, "eval_interval_frames")
-    m = positive_int(hp, "m")
-    beta = positive_float(hp, "beta", allow_zero=True)
-    tol = positive_float(hp, "tol")
     model = tabular_model(env_id)
     check_level_size(env_id, model)
-    lower, upper = value_bounds(model, hp["v_max"])
-    possible = model.rewards[model.transitions > 0]
-    reward_range = float(possible.max() - possible.min())
-    base_actions = base_policy(env_id).argmax(-1).tolist() if with_base else None
-    learner = ModelBasedExplorer(
-        model.n_states, model.n_actions, gamma=model.gamma, lower=lower, upper=upper, rule=rule,
-        m=m, bonus_scale=beta * reward_range, base_actions=base_actions, tol=tol,
-    )
+    learner = _learner(env_id, model, algo, hp)
     table = [learner.reported_table()]
     evaluation = ChangeEvaluation(model, lambda: table[0])
     logger = run.logger
@@ -432,22 +450,11 @@ def train_rmax(env_id: str, *, algo: str = "rmax", backend: str = "tabular",
         table[0] = learner.reported_table()
         record(frames)
 
-    def stop_at() -> int | None:
-        converged = evaluation.frames_to_converge
-        if converged is None:
-            return None
-        if run.stop_when_converged:
-            evaluation.stopped_by = evaluation.STOP_REASON
-            return converged
-        if run.stop_when_stable is not None:
-            return converged + run.stop_when_stable
-        return None
-
     initial = start_evaluation(evaluation)
     clock = Stopwatch()
     frames = explore(model, learner, total_frames=total_frames, seed=run.seed,
                      num_envs=num_envs, on_change=on_change, every=eval_interval,
-                     on_every=record, stop_at=stop_at)
+                     on_every=record, stop_at=partial(_stop_frame, run, evaluation))
     wall_s = clock()
     if frames < total_frames and evaluation.stopped_by is None:
         evaluation.stopped_by = evaluation.STABLE_REASON
