@@ -1,0 +1,86 @@
+"""Digests of what ERPO and every baseline compute, to check that a refactoring changed nothing.
+
+    python scripts/behaviour_digest.py --out before.json            # on the old tree
+    python scripts/behaviour_digest.py --check before.json          # on the new one: exit 1 if any differs
+
+Each run is short and seeded: ERPO's presets ``model`` (the default), ``episode``, ``paper`` and
+``planner`` on every registered changed level (levels 1-3), and every baseline on level 1 of each
+family. A run's digest is the sha256 of its result without the wall time: the final table's
+digest, the frames, the exact returns of the training and greedy policies, the stopping reason
+and the whole exact-evaluation curve. ``--part K --parts N`` runs every N-th run from the K-th
+(N processes share the work; ``--check`` then compares only the runs it ran).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import sys
+import warnings
+
+import torch
+
+import erpo_torchrl  # noqa: F401  (registers the levels)
+from erpo_torchrl.baselines import BASELINES, train_baseline
+from erpo_torchrl.envs import get_level, level_ids
+from erpo_torchrl.options import default_config, preset
+from erpo_torchrl.run import adapt
+
+ERPO_FRAMES = {"model": 3_000, "episode": 3_000, "paper": 3_000, "planner": 300}
+BASELINE_FRAMES = 2_048
+UNTIMED = {"wall_s", "policy", "initial_policy", "policy_path", "curve_path"}
+
+
+def digest(result: dict) -> str:
+    kept = {k: v for k, v in result.items() if k not in UNTIMED}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def runs() -> list[tuple[str, str, str]]:
+    """(kind, name, env id) of every run, in a fixed order."""
+    changed = [e for e in level_ids() if not e.endswith("-L0-v0")]
+    found = [("erpo", name, env) for name in ERPO_FRAMES for env in changed]
+    firsts = [e for e in changed if e.endswith("-L1-v0")]
+    found += [("baseline", algo, env) for algo in BASELINES for env in firsts]
+    return found
+
+
+def run_one(kind: str, name: str, env_id: str) -> dict:
+    if kind == "erpo":
+        config = default_config(get_level(env_id).family)
+        config = config.replace(**preset(name), total_frames=ERPO_FRAMES[name])
+        return adapt(env_id, seed=0, config=config)
+    return train_baseline(env_id, name, seed=0, hparams={"total_frames": BASELINE_FRAMES})
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", help="write the digests to this JSON file")
+    parser.add_argument("--check", help="compare with the digests of this JSON file")
+    parser.add_argument("--part", type=int, default=0)
+    parser.add_argument("--parts", type=int, default=1)
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore")
+    logging.getLogger("torchrl").setLevel(logging.ERROR)
+    torch.set_num_threads(1)
+    expected = json.loads(open(args.check).read()) if args.check else {}
+    found, differ = {}, []
+    for kind, name, env_id in runs()[args.part :: args.parts]:
+        key = f"{kind} {name} {env_id}"
+        found[key] = digest(run_one(kind, name, env_id))
+        same = "" if not args.check else (" same" if expected.get(key) == found[key] else " DIFFERS")
+        if same == " DIFFERS":
+            differ.append(key)
+        print(f"{key}: {found[key][:16]}{same}", flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(found, f, indent=1, sort_keys=True)
+    if args.check:
+        print(f"{len(found) - len(differ)} of {len(found)} runs identical")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
