@@ -24,6 +24,7 @@ from typing import Any
 
 __all__ = [
     "FAMILY_DEFAULTS",
+    "LossOptions",
     "PAPER_VALUES",
     "PRESETS",
     "ERPOConfig",
@@ -316,3 +317,45 @@ def default_config(family: str | None) -> ERPOConfig:
     """The default configuration of a family (the paper's values where it gives them);
     ``ERPOConfig()`` for ``None`` or a family of a user's."""
     return ERPOConfig(**FAMILY_DEFAULTS.get(family, {}))
+
+
+@dataclass(frozen=True)
+class LossOptions:
+    """The options of :class:`~erpo_torchrl.objectives.ERPOLoss`, checked and frozen (its
+    ``options``): the fields of scope ``"loss"`` of :class:`ERPOConfig`, whose help says what each
+    does. Written out from the schema by ``scripts/write_option_code.py``; a test checks that the
+    two agree."""
+
+    # <generated LossOptions fields>
+    credit: str = "model"
+    selection: str = "exponential"
+    alpha: float = 3.0
+    nu: float = 0.01
+    epsilon: float = 0.01
+    delta: float = 0.001
+    min_prob: float = 0.001
+    stopping: str = "never"
+    window: int = 20
+    patience: int = 100
+    episodes_per_batch: int = 30
+    counting: str = "unique"
+    fitness_transform: str = "shift"
+    alpha_scope: str = "informative"
+    max_pending_steps: int = 10_000_000
+    eta: float = 1.0
+    sweeps: int = 20
+    confidence: float = 2.0
+    optimism: float = 0.5
+    replan: str = "every"
+    behaviour: str = "mixture"
+    bonus: float = 0.0
+    exploration: float = 0.3
+    prior: float = 0.9
+    # </generated LossOptions fields>
+
+    def __post_init__(self) -> None:
+        for option in options("loss"):
+            value = getattr(self, option.name)
+            option.check(value)
+            if option.type is float:  # an int given for a float option is kept as a float
+                object.__setattr__(self, option.name, float(value))

@@ -8,7 +8,8 @@ Each run is short and seeded: ERPO's presets ``model`` (the default), ``episode`
 family. A run's digest is the sha256 of its result without the wall time: the final table's
 digest, the frames, the exact returns of the training and greedy policies, the stopping reason
 and the whole exact-evaluation curve. ``--part K --parts N`` runs every N-th run from the K-th
-(N processes share the work; ``--check`` then compares only the runs it ran).
+(N processes share the work; ``--check`` then compares only the runs it ran); ``--kind erpo``
+or ``--kind baseline`` runs only those.
 """
 
 from __future__ import annotations
@@ -48,6 +49,14 @@ def runs() -> list[tuple[str, str, str]]:
 
 
 def run_one(kind: str, name: str, env_id: str) -> dict:
+    """The run's result, or its error (a refusal is behaviour too)."""
+    try:
+        return _run(kind, name, env_id)
+    except Exception as error:  # noqa: BLE001
+        return {"error": f"{type(error).__name__}: {error}"}
+
+
+def _run(kind: str, name: str, env_id: str) -> dict:
     if kind == "erpo":
         config = default_config(get_level(env_id).family)
         config = config.replace(**preset(name), total_frames=ERPO_FRAMES[name])
@@ -59,6 +68,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", help="write the digests to this JSON file")
     parser.add_argument("--check", help="compare with the digests of this JSON file")
+    parser.add_argument("--kind", choices=("erpo", "baseline"), help="only the runs of this kind")
     parser.add_argument("--part", type=int, default=0)
     parser.add_argument("--parts", type=int, default=1)
     args = parser.parse_args()
@@ -67,7 +77,8 @@ def main() -> int:
     torch.set_num_threads(1)
     expected = json.loads(open(args.check).read()) if args.check else {}
     found, differ = {}, []
-    for kind, name, env_id in runs()[args.part :: args.parts]:
+    chosen = [run for run in runs() if args.kind in (None, run[0])]
+    for kind, name, env_id in chosen[args.part :: args.parts]:
         key = f"{kind} {name} {env_id}"
         found[key] = digest(run_one(kind, name, env_id))
         same = "" if not args.check else (" same" if expected.get(key) == found[key] else " DIFFERS")

@@ -54,6 +54,21 @@ def test_cut_episode_is_carried_over_and_counted_once():
     assert int(second["pairs_updated"]) == 2
 
 
+def test_carried_over_steps_survive_a_checkpoint_of_either_layout():
+    first = EpisodeCreditLoss(make_policy())
+    first(batch([0, 1], [0, 1], [0.0, 0.0], [True, False], traj_ids=[7, 8]))
+    state = first.state_dict()
+    # the layout before the credits were modules kept the carried-over steps on the loss
+    older = {("_extra_state" if k == "credit._extra_state" else k): v for k, v in state.items()}
+    for saved in (state, older):
+        second = EpisodeCreditLoss(make_policy())
+        second.load_state_dict(saved)
+        assert second.pending_steps == 1
+        out = second(batch([2, 0], [1, 0], [1.0, 0.0], [True, False], traj_ids=[8, 9]))
+        # episode 8 whole: its reward 1 at its second step, discounted once
+        assert int(out["episodes"]) == 1 and float(out["fitness_max"]) == pytest.approx(0.99)
+
+
 def test_batch_in_n_by_t_layout_equals_its_flat_version():
     states = torch.tensor([[0, 1, 2], [0, 0, 1]])
     actions = torch.tensor([[1, 1, 0], [0, 1, 1]])

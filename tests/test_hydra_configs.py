@@ -115,7 +115,7 @@ def test_every_family_env_config_composes_and_instantiates(family):
     # the loss node is plain settings (nothing to instantiate), which the trainer reads
     assert instantiate(cfg.loss) == cfg.loss
     loss = C.make_erpo_loss(TabularPolicy.from_env(env), create_env_fn=make_env, **cfg.loss)
-    assert isinstance(loss, ERPOLoss) and loss.alpha == default_config(family).alpha
+    assert isinstance(loss, ERPOLoss) and loss.options.alpha == default_config(family).alpha
 
 
 def test_model_and_loss_nodes_build_what_build_run_builds():
@@ -125,8 +125,8 @@ def test_model_and_loss_nodes_build_what_build_run_builds():
     assert float(policy.w) == 0.5 and policy.n_states == 100
     assert torch.equal(policy.pi_star, base_policy(make_env.env_id))
     loss = C.make_erpo_loss(policy, create_env_fn=make_env, **cfg.loss)
-    assert (loss.alpha, loss.counting, loss.gamma) == (2.0, "occurrence", make_env.spec.gamma)
-    assert loss.nu == default_config("FrozenLake").nu
+    assert (loss.options.alpha, loss.options.counting, loss.gamma) == (2.0, "occurrence", make_env.spec.gamma)
+    assert loss.options.nu == default_config("FrozenLake").nu
 
 
 def _hydra_result(overrides):

@@ -184,19 +184,19 @@ def test_one_model_credit_update_on_a_fixed_batch():
     out = loss(transitions_batch(STEPS))
     # Q(0, .) = [1/3, 1], V = 2/3, regret 1/3: advantages -1 and +1 from a uniform row
     expected = [math.exp(-1) / (math.exp(-1) + math.e), math.e / (math.exp(-1) + math.e)]
-    assert loss.preference[0].tolist() == pytest.approx(expected)
-    assert loss.preference[1].tolist() == [0.5, 0.5]  # never acted from: unchanged
+    assert loss.improved[0].tolist() == pytest.approx(expected)
+    assert loss.improved[1].tolist() == [0.5, 0.5]  # never acted from: unchanged
     assert policy.pi_new[0].tolist() == pytest.approx(expected)
     assert float(policy.w) == pytest.approx(0.2)
     assert int(out["pairs_updated"]) == 2 and int(out["episodes"]) == 1
     assert out["fitness_max"].item() == pytest.approx(1.0)
-    assert loss.state_values[0].item() == pytest.approx(2 / 3)
+    assert loss.credit.state_values[0].item() == pytest.approx(2 / 3)
 
 
 def test_the_prior_starts_the_table_near_the_base_policy():
     pi_star = torch.tensor([[0.0, 1.0], [1.0, 0.0]])
     loss = ERPOLoss(make_policy(pi_star=pi_star, w=0.3), prior=0.9)
-    torch.testing.assert_close(loss.preference, torch.tensor([[0.05, 0.95], [0.95, 0.05]]))
+    torch.testing.assert_close(loss.improved, torch.tensor([[0.05, 0.95], [0.95, 0.05]]))
 
 
 def test_trajectory_ids_and_row_layout_give_the_same_table():
@@ -207,7 +207,7 @@ def test_trajectory_ids_and_row_layout_give_the_same_table():
     with_ids(transitions_batch(steps, traj_ids=[0, 0, 1, 1]))
     rows(transitions_batch(steps).reshape(2, 2))
     torch.testing.assert_close(with_ids.actor_network.pi_new, rows.actor_network.pi_new)
-    torch.testing.assert_close(with_ids.preference, rows.preference)
+    torch.testing.assert_close(with_ids.improved, rows.improved)
 
 
 def test_the_model_and_the_table_survive_a_state_dict_round_trip():
@@ -216,12 +216,26 @@ def test_the_model_and_the_table_survive_a_state_dict_round_trip():
     second = ERPOLoss(make_policy(w=0.5))
     second.load_state_dict(first.state_dict())
     for name in ("keys", "count", "reward_sum", "terminal_count"):
-        torch.testing.assert_close(getattr(second.transitions, name),
-                                   getattr(first.transitions, name))
-    torch.testing.assert_close(second.preference, first.preference)
-    torch.testing.assert_close(second.state_values, first.state_values)
+        torch.testing.assert_close(getattr(second.credit.transitions, name),
+                                   getattr(first.credit.transitions, name))
+    torch.testing.assert_close(second.improved, first.improved)
+    torch.testing.assert_close(second.credit.state_values, first.credit.state_values)
     second(transitions_batch(STEPS))  # and training goes on from there
-    assert second.transitions.count.tolist() == [4.0, 2.0]
+    assert second.credit.transitions.count.tolist() == [4.0, 2.0]
+
+
+def test_a_checkpoint_of_the_layout_before_the_credit_modules_still_loads():
+    # the credit's state used to sit on the loss itself: "preference", "transitions.*", ...
+    first = ERPOLoss(make_policy(w=0.5))
+    first(transitions_batch(STEPS))
+    renamed = {"credit.improved_table": "preference"}
+    old = {renamed.get(k, k.removeprefix("credit.")): v for k, v in first.state_dict().items()}
+    old["_extra_state"] = {}
+    assert "preference" in old and "transitions.count" in old and "credit.settled" not in old
+    second = ERPOLoss(make_policy(w=0.5))
+    second.load_state_dict(old)
+    for key, value in first.state_dict().items():
+        torch.testing.assert_close(second.state_dict()[key], value, msg=key)
 
 
 @pytest.mark.parametrize(
@@ -294,8 +308,8 @@ def test_stored_steps_update_the_table_as_a_collector_batch_does():
     from_buffer, from_batch = (plain_loss(make_policy(w=0.3)) for _ in range(2))
     from_buffer.update_from_episodes(transitions_batch(STEPS))
     from_batch(transitions_batch(STEPS))
-    torch.testing.assert_close(from_buffer.preference, from_batch.preference)
-    assert from_buffer.transitions.count.tolist() == [2.0, 1.0]
+    torch.testing.assert_close(from_buffer.improved, from_batch.improved)
+    assert from_buffer.credit.transitions.count.tolist() == [2.0, 1.0]
 
 
 def categorical_policy(n_states, n_actions, pi_star=None):
@@ -320,18 +334,19 @@ def test_replan_on_changes_updates_only_when_the_model_changed():
     # state 0: action 0 loops (reward 0), action 1 ends with reward 1 (deterministic)
     loss = ERPOLoss(categorical_policy(2, 2), replan="changes", confidence=0.0)
     first = loss(transitions_batch([(0, 1, 1.0, 1, True)]))
-    assert bool(first["updated"]) and loss.planned_tries.tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert bool(first["updated"]) and loss.credit.planned_tries.tolist() == [0.0, 1.0, 0.0, 0.0]
     # the same transition again: nothing new, but the table has not settled (it moved)
     loops = 0
     while bool(loss(transitions_batch([(0, 1, 1.0, 1, True)]))["updated"]):
         loops += 1
         assert loops < 50
-    assert bool(loss.settled) and loss.transitions.pair_tries()[1] < 2 * loss.planned_tries[1]
+    credit = loss.credit
+    assert bool(credit.settled) and credit.transitions.pair_tries()[1] < 2 * credit.planned_tries[1]
     # settled: the same step teaches nothing until the pair's tries double since the update
-    planned = int(loss.planned_tries[1])
+    planned = int(credit.planned_tries[1])
     while not bool(loss(transitions_batch([(0, 1, 1.0, 1, True)]))["updated"]):
-        assert int(loss.transitions.pair_tries()[1]) < 2 * planned
-    assert int(loss.transitions.pair_tries()[1]) == 2 * planned == int(loss.planned_tries[1])
+        assert int(credit.transitions.pair_tries()[1]) < 2 * planned
+    assert int(credit.transitions.pair_tries()[1]) == 2 * planned == int(credit.planned_tries[1])
     # a transition never seen before is an update at once
     assert bool(loss(transitions_batch([(0, 0, 0.0, 0, False)]))["updated"])
     # replan="every" updates after every batch
@@ -353,7 +368,7 @@ def test_acting_on_the_planner_follows_it_and_reports_the_improved_table():
     assert policy.pi_new[1].argmax().item() == 0
     # the run reports the improved table, still the base policy's choice where nothing showed
     # a better action (the untried ones take their state's value)
-    assert loss.reported_policy() is loss.preference
+    assert loss.reported_policy() is loss.improved
     assert loss.reported_policy().argmax(-1).tolist() == [0, 0]
     # the mixture keeps reporting the training policy
     mixed = ERPOLoss(categorical_policy(2, 3, pi_star=base))

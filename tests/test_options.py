@@ -16,7 +16,7 @@ from erpo_torchrl import hydra_configs
 from erpo_torchrl.cli import build_parser
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.options import ERPOConfig, check_option, default_config, options
+from erpo_torchrl.options import ERPOConfig, LossOptions, check_option, default_config, options
 
 PACKAGE = Path(__file__).resolve().parents[1] / "erpo_torchrl"
 
@@ -64,7 +64,7 @@ def test_erpo_loss_takes_the_loss_options_with_the_schemas_defaults():
     loss = ERPOLoss(_policy())
     for option in loss_options:
         assert parameters[option.name].default == option.default
-        assert getattr(loss, option.name) == option.default
+        assert getattr(loss.options, option.name) == option.default
         assert option.name in ERPOLoss.__doc__ and option.help[:30] in " ".join(
             ERPOLoss.__doc__.split())
     assert ERPOConfig().loss_kwargs() == {o.name: o.default for o in loss_options}
@@ -91,7 +91,7 @@ def test_every_option_is_a_field_of_the_hydra_node_the_schema_names():
 def test_the_loss_node_left_unset_builds_erpoloss_with_the_schemas_defaults():
     loss = hydra_configs.make_erpo_loss(_policy())
     for option in options("loss"):
-        assert getattr(loss, option.name) == option.default
+        assert getattr(loss.options, option.name) == option.default
 
 
 @pytest.mark.parametrize(
@@ -113,9 +113,29 @@ def test_bad_values_are_refused_naming_the_option_and_what_is_allowed(name, valu
             ERPOConfig(**{name: value})
 
 
-def test_erpo_loss_refuses_an_unknown_option_listing_its_options():
-    with pytest.raises(TypeError, match=r"unknown options \['colour'\]; its options: gamma, credit"):
+def test_erpo_loss_refuses_an_unknown_option_and_a_bad_value_naming_them():
+    with pytest.raises(TypeError, match="unexpected keyword argument 'colour'"):
         ERPOLoss(_policy(), colour=1)
+    with pytest.raises(ValueError, match=r"credit must be one of \('episode', 'model'\), got 'returns'"):
+        ERPOLoss(_policy(), credit="returns")
+
+
+def test_the_options_written_out_from_the_schema_are_in_sync_with_it():
+    # ERPOLoss's keywords and their docs, LossOptions and the Hydra nodes' fields are written
+    # into the source by scripts/write_option_code.py; --check fails on any that is stale
+    script = Path(__file__).resolve().parents[1] / "scripts" / "write_option_code.py"
+    done = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_erpo_loss_keeps_its_options_checked_and_frozen():
+    loss = ERPOLoss(_policy(), alpha=2, credit="episode")
+    assert isinstance(loss.options, LossOptions)
+    assert loss.options.alpha == 2.0 and isinstance(loss.options.alpha, float)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        loss.options.alpha = 3.0
+    assert dataclasses.asdict(loss.options) == {**ERPOConfig().loss_kwargs(), "alpha": 2.0,
+                                                "credit": "episode"}
 
 
 def test_family_defaults_pass_the_schemas_checks():

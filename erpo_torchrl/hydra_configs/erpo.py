@@ -92,29 +92,50 @@ def make_tabular_policy(
     return make_policy(env, pi_star=table, w=w)
 
 
-_LOSS_CONFIG_DOC = """The settings of the ERPO objective (``loss: erpo``),
+@dataclass
+class ERPOLossConfig(ConfigBase):
+    """The settings of the ERPO objective (``loss: erpo``),
     :class:`~erpo_torchrl.objectives.ERPOLoss`: plain settings, which the trainer reads
     (:func:`make_erpo_loss` builds the loss from them).
 
-    Its fields are derived from the schema (:class:`~erpo_torchrl.options.ERPOConfig`, the
-    options whose node is ``loss``); ``None`` is the family's default. ``gamma`` is the fitness
-    discount, ``None`` the level's (the exact evaluation always uses the level's).
+    A field per option of the schema whose node is ``loss`` (:class:`~erpo_torchrl.options.
+    ERPOConfig` says what each does), written out from it by ``scripts/write_option_code.py``;
+    ``None`` is the family's default. ``gamma`` is the fitness discount, ``None`` the level's
+    (the exact evaluation always uses the level's).
     """
 
+    # <generated loss node fields>
+    credit: Optional[str] = None
+    selection: Optional[str] = None
+    alpha: Optional[float] = None
+    nu: Optional[float] = None
+    epsilon: Optional[float] = None
+    delta: Optional[float] = None
+    min_prob: Optional[float] = None
+    stopping: Optional[str] = None
+    window: Optional[int] = None
+    patience: Optional[int] = None
+    episodes_per_batch: Optional[int] = None
+    counting: Optional[str] = None
+    fitness_transform: Optional[str] = None
+    alpha_scope: Optional[str] = None
+    max_pending_steps: Optional[int] = None
+    eta: Optional[float] = None
+    sweeps: Optional[int] = None
+    confidence: Optional[float] = None
+    optimism: Optional[float] = None
+    replan: Optional[str] = None
+    behaviour: Optional[str] = None
+    bonus: Optional[float] = None
+    exploration: Optional[float] = None
+    prior: Optional[float] = None
+    # </generated loss node fields>
+    gamma: Optional[float] = None
 
-def _loss_config() -> type:
-    """``ERPOLossConfig``: a field per option of the schema's ``loss`` node (``None``: the
-    family's default) and ``gamma``."""
-    fields = [(o.name, Optional[o.type], dataclasses.field(default=None))
-              for o in options() if o.node == "loss"]
-    fields.append(("gamma", Optional[float], dataclasses.field(default=None)))
-    return dataclasses.make_dataclass(
-        "ERPOLossConfig", fields, bases=(ConfigBase,),
-        namespace={"__module__": _MODULE, "__doc__": _LOSS_CONFIG_DOC},
-    )
+    def __post_init__(self) -> None:
+        super().__post_init__()
 
 
-ERPOLossConfig = _loss_config()
 _LOSS_OPTIONS = tuple(o.name for o in options() if o.node == "loss")
 
 
@@ -151,13 +172,18 @@ def make_erpo_loss(
 
 # the schema's options whose node is the trainer's (total_frames, eval_interval, ...), None: the
 # family's default
-_TrainerOptions = dataclasses.make_dataclass(
-    "_TrainerOptions",
-    [(o.name, Optional[o.type], dataclasses.field(default=None))
-     for o in options() if o.node == "trainer"],
-    bases=(TrainerConfig,),
-    namespace={"__module__": _MODULE},
-)
+@dataclass
+class _TrainerOptions(TrainerConfig):
+    """The schema's options whose node is the trainer (``None``: the family's default), written
+    out from it by ``scripts/write_option_code.py``."""
+
+    # <generated trainer node fields>
+    total_frames: Optional[int] = None
+    eval_interval: Optional[int] = None
+    stop_at_optimum: Optional[bool] = None
+    # </generated trainer node fields>
+
+
 _TRAINER_OPTIONS = tuple(o.name for o in options() if o.node == "trainer")
 
 

@@ -7,21 +7,25 @@ For every pair ``(s, a)`` visited by the batch::
 then every row is normalised; ``tau_{s,a}`` are the batch's episodes that contain the pair and
 ``tau_s`` those that contain the state, each episode counted once. The rule is written twice:
 
-- :func:`replicator_update_reference`, the line as it reads in the paper: the distinct
-  ``(episode, state, action)`` triples and ``(episode, state)`` pairs by ``torch.unique``, the two
-  means by ``index_put_`` and ``index_add_``, the factor applied and the rows normalised. It is the definition, to read beside the paper; it is not used in training.
+- :func:`replicator_update_reference`, the line as it reads in the paper: a plain loop over the
+  visited states and their actions, the two means taken over sets of episodes. It is the
+  definition, to read beside the paper; it is not used in training.
 - :func:`replicator_update`, the same numbers computed fast: each step's triple packed into one
   integer key (bit fields, so that splitting a key is a shift and a mask), one sort, then
   ``unique_consecutive`` passes where the sorted keys make the distinct triples and the distinct
   ``(episode, state)`` pairs adjacent. :class:`~erpo_torchrl.objectives.ERPOLoss` runs this one
   (on keys its episode assembly writes in place: :func:`replicator_update_on_keys`).
 
-``tests/test_replicator_update.py`` checks the two agree on thousands of random batches.
+``tests/test_replicator_update.py`` and ``tests/test_properties.py`` check that the two agree on
+thousands of random batches, fitness anywhere in float64's normal range (a sum that would
+overflow is scaled by a power of two first; subnormal fitness, below 2.2e-308, loses its ratios
+to the fast path's float rounding).
 """
 
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Literal
 
 import torch
@@ -164,55 +168,47 @@ def replicator_update_reference(
     alpha_scope: AlphaScope = "informative",
     min_prob: float = 0.0,
 ) -> tuple[torch.Tensor, int]:
-    """:func:`replicator_update`, written to be read beside the paper (same arguments, same
-    result up to the rounding of sums taken in another order)."""
-    fitness = _checked_inputs(pi, states, actions, episodes, fitness, alpha=alpha,
-                              counting=counting, alpha_scope=alpha_scope, min_prob=min_prob)
-    n_states, n_actions = pi.shape
-    f = fitness.double()
-    finished = episodes < fitness.numel()  # index E: a step of no finished episode
-    e, s, a = episodes[finished], states[finished], actions[finished]
+    """Line 11 as the paper writes it, a plain loop over the visited states and their actions:
+    slow, and the definition that :func:`replicator_update` is tested against (same arguments,
+    same result up to the rounding of sums taken in another order)."""
+    f = _checked_inputs(pi, states, actions, episodes, fitness, alpha=alpha, counting=counting,
+                        alpha_scope=alpha_scope, min_prob=min_prob).tolist()
+    steps = [(e, s, a) for e, s, a in zip(episodes.tolist(), states.tolist(), actions.tolist())
+             if e < len(f)]  # index E: a step of no finished episode
+    new, n_updated = pi.double().clone(), 0
+    for s in sorted({s for _, s, _ in steps}):
+        tau_s = {e for e, s_, _ in steps if s_ == s}  # each episode containing s, once
+        mean_s = _mean(f, tau_s)
+        log_row, updated = new[s].log(), 0  # the factor applied in logs: its power can overflow
+        for a in sorted({a for _, s_, a in steps if s_ == s}):
+            if mean_s == 0 and alpha_scope == "informative":
+                continue  # E[f(tau_s)] = 0: the ratio is 0/0, no information
+            tau_sa = {e for e, s_, a_ in steps if (s_, a_) == (s, a)}
+            ratio = float(_mean(f, tau_sa) / mean_s) if mean_s > 0 else 1.0
+            times = sum((s_, a_) == (s, a) for _, s_, a_ in steps) if counting == "occurrence" else 1
+            log_row[a] += times * (math.log(alpha) + (math.log(ratio) if ratio > 0 else -math.inf))
+            updated += 1
+        if updated == 0 or torch.isinf(log_row).all():
+            continue  # rows with no updated pair, or whose every entry would be 0, keep theirs
+        row = torch.softmax(log_row, dim=-1)  # pi * factor, normalised
+        if min_prob > 0:
+            row = row.clamp_min(min_prob)
+            row = row / row.sum()
+        new[s], n_updated = row, n_updated + updated
+    return new.to(pi.dtype), n_updated
 
-    # tau_{s,a}: each episode containing (s, a) once (its distinct triples, numbered
-    # (e * S + s) * A + a); E[f(tau_{s,a})] is their mean fitness
-    triples = torch.unique((e * n_states + s) * n_actions + a)
-    e_sa = triples // (n_states * n_actions)
-    s_sa, a_sa = triples // n_actions % n_states, triples % n_actions
-    sum_sa = torch.zeros(n_states, n_actions, dtype=torch.float64)
-    sum_sa.index_put_((s_sa, a_sa), f[e_sa], accumulate=True)
-    n_sa = torch.zeros(n_states, n_actions, dtype=torch.float64)
-    n_sa.index_put_((s_sa, a_sa), torch.ones_like(f[e_sa]), accumulate=True)
-    # tau_s: each episode containing s once; E[f(tau_s)] is their mean fitness
-    doubles = torch.unique(e * n_states + s)
-    e_s, s_s = doubles // n_states, doubles % n_states
-    sum_s = torch.zeros(n_states, dtype=torch.float64).index_add_(0, s_s, f[e_s])
-    n_s = torch.zeros(n_states, dtype=torch.float64).index_add_(0, s_s, torch.ones_like(f[e_s]))
 
-    visited = n_sa > 0
-    mean_s = (sum_s / n_s.clamp_min(1)).unsqueeze(-1)
-    informative = visited & (mean_s > 0)  # where E[f(tau_s)] = 0 the ratio is 0/0
-    ratio = (sum_sa / n_sa.clamp_min(1)) / mean_s.clamp_min(1e-300)
-    # the factor alpha * ratio, in logs (a power of it overflows with occurrence counting)
-    log_factor = torch.where(informative, math.log(alpha) + torch.log(ratio), 0.0)
-    updated = informative
-    if alpha_scope == "visited":  # the 0/0 ratio read as 1: alpha alone
-        log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)
-        updated = visited
-    if counting == "occurrence":  # once per step of the pair: the factor to that power
-        occurrences = torch.zeros(n_states, n_actions, dtype=torch.float64)
-        occurrences.index_put_((s, a), torch.ones_like(s, dtype=torch.float64), accumulate=True)
-        log_factor = log_factor * occurrences
+def _summable(fitness: torch.Tensor) -> torch.Tensor:
+    """``fitness``, scaled by a power of two where its sum would overflow (exact: the update
+    reads only ratios of means, and the sums of the fast path run over at most every episode)."""
+    if bool(torch.isfinite(fitness.sum())):
+        return fitness
+    return torch.ldexp(fitness, torch.tensor(-fitness.numel().bit_length()))
 
-    old = pi.double()
-    new = torch.softmax(torch.log(old) + log_factor, dim=-1)  # pi * factor, rows normalised
-    if min_prob > 0:
-        new = new.clamp_min(min_prob)
-        new = new / new.sum(-1, keepdim=True)
-    # rows with no updated pair, and rows whose every entry would be 0, keep their values
-    mass_left = torch.isfinite(torch.logsumexp(torch.log(old) + log_factor, dim=-1))
-    changed = updated.any(-1) & mass_left
-    out = torch.where(changed.unsqueeze(-1), new, old).to(pi.dtype)
-    return out, int(updated[changed].sum())
+
+def _mean(fitness: list[float], episodes: set[int]) -> Fraction:
+    """The mean fitness of a set of episodes, exactly (a float sum can overflow or round)."""
+    return sum((Fraction(fitness[e]) for e in episodes), Fraction(0)) / len(episodes)
 
 
 def _checked_inputs(pi, states, actions, episodes, fitness, *, alpha, counting, alpha_scope,
@@ -276,6 +272,7 @@ def replicator_update_on_keys(
     pi, keys, fitness, *, alpha, counting, alpha_scope, min_prob
 ) -> tuple[torch.Tensor, int]:
     """:func:`replicator_update` on the steps' keys from :func:`step_keys` (in any order)."""
+    fitness = _summable(fitness)
     n_states, n_actions = pi.shape
     n_episodes = fitness.numel()
     a_bits, s_bits = (n_actions - 1).bit_length(), (n_states - 1).bit_length()
@@ -302,9 +299,8 @@ def replicator_update_on_keys(
 
     # log of the factor alpha * E[f(tau_sa)] / E[f(tau_s)] where updated (-inf where the ratio
     # is 0), else 0
-    log_factor = torch.where(
-        informative, math.log(alpha) + torch.log(mean_sa / mean_s.clamp_min(1e-300)), 0.0
-    )
+    ratio = mean_sa / torch.where(mean_s > 0, mean_s, 1.0)  # exact even for subnormal means
+    log_factor = torch.where(informative, math.log(alpha) + torch.log(ratio), 0.0)
     updated = informative
     if alpha_scope == "visited":
         log_factor = torch.where(visited & ~informative, math.log(alpha), log_factor)

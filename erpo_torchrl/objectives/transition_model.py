@@ -166,6 +166,8 @@ class TransitionModel(nn.Module):
         of its number of tries (0 under deterministic dynamics, whatever the number of tries)."""
         S, A = self.n_states, self.n_actions
         pair, successor, tries = self._pairs()
+        # one entry per distinct transition (s, a, s'): its mean one-step target, and its
+        # squared deviation from Q(s, a) weighted by how often it was seen, summed per pair
         target = self.reward_sum / self.count
         target = target + gamma * (1.0 - self.terminal_count / self.count) * values.double()[successor]
         deviation = (target - q.reshape(-1)[pair]) ** 2 * self.count
@@ -177,11 +179,13 @@ class TransitionModel(nn.Module):
         # would dilute it). Noise grows with the values at stake, so the pooled variance is also
         # taken relative to the square of each pair's value.
         noisy = (tries > 1) & (squares > 0)
-        own = squares / (tries - 1).clamp_min(1)
+        own = squares / (tries - 1).clamp_min(1)  # the sample variance (n - 1 degrees of freedom)
         value2 = q.reshape(-1) ** 2
         if noisy.any():
             dof = (tries[noisy] - 1).sum()
             pooled = squares[noisy].sum() / dof
+            # 1e-300: a pair worth exactly 0 contributes its spread without dividing by zero; a
+            # sum that still overflows means no usable relative scale, so it counts as none
             relative = (squares[noisy] / value2[noisy].clamp_min(1e-300)).sum() / dof
             relative = torch.where(torch.isfinite(relative), relative, 0.0)
             variance = torch.maximum(own, torch.maximum(pooled, relative * value2))

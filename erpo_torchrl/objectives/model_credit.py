@@ -1,0 +1,155 @@
+"""The default credit (``credit="model"``): action values on an empirical model of the change.
+
+Every step ``(s, a, r, s')`` of a batch is counted into an empirical model of the environment
+(:class:`~erpo_torchrl.objectives.transition_model.TransitionModel`, all batches so far). The
+fitness of a tried pair is its action value ``Q(s, a)`` under the improved table ``pi`` on that
+model, and the replicator step moves ``pi`` towards the better pairs::
+
+    pi(s, a) <- pi(s, a) * exp(eta * A(s, a) / regret(s))        (selection="exponential")
+
+(:func:`~erpo_torchrl.objectives.selection.exponential_update`; ``A`` the advantage, optionally
+on confidence bounds). The collector then samples ``pi`` with exploration added: an optimistic
+(R-max) planner's action, and a floor on every entry (``optimism``, ``exploration``,
+``behaviour``). No episode needs to end; the batch must hold ``("next", observation)``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from erpo_torchrl.modules.tabular_policy import TabularPolicy
+from erpo_torchrl.objectives.credit import Credit, CreditStep
+from erpo_torchrl.objectives.episodes import per_step
+from erpo_torchrl.objectives.selection import (
+    behaviour_policy,
+    confident_values,
+    exponential_update,
+    planner_actions,
+    ratio_update,
+)
+from erpo_torchrl.objectives.transition_model import TransitionModel
+from erpo_torchrl.options import LossOptions
+
+__all__ = ["SETTLE_TOLERANCE", "ModelCredit"]
+
+# an update that moves no entry of the table by more than this has settled on the model
+SETTLE_TOLERANCE = 1e-4
+
+
+class ModelCredit(Credit):
+    """Fitness of a pair: its action value under the improved table on the empirical model.
+
+    Args:
+        policy: the policy being adapted; the improved table starts as ``prior * pi_star +
+            (1 - prior) * pi_new``.
+
+    Keyword Args:
+        options: the loss's options (the model credit's are read: ``eta``, ``sweeps``,
+            ``confidence``, ``optimism``, ``replan``, ``behaviour``, ``bonus``,
+            ``exploration``, ``prior``, and ``selection``, ``alpha``, ``min_prob``).
+        gamma: the discount of the values.
+    """
+
+    def __init__(self, policy: TabularPolicy, *, options: LossOptions, gamma: float):
+        super().__init__()
+        self.options = options
+        self.gamma = gamma
+        n_states, n_actions = policy.pi_new.shape
+        self.transitions = TransitionModel(n_states, n_actions)
+        # the values of the improved table, warm-starting the next update's backups
+        self.register_buffer("state_values", torch.zeros(n_states, dtype=torch.float64))
+        start = options.prior * policy.pi_star + (1 - options.prior) * policy.pi_new
+        self.register_buffer("improved_table", start.detach().clone())
+        self.register_buffer("optimistic_state_values", torch.zeros(n_states, dtype=torch.float64))
+        # the replan schedule: the pairs' tries at the last update, and whether it settled
+        self.register_buffer("planned_tries", torch.zeros(n_states * n_actions, dtype=torch.float64))
+        self.register_buffer("settled", torch.zeros((), dtype=torch.bool))
+
+    def improved(self, policy: TabularPolicy) -> torch.Tensor:
+        return self.improved_table
+
+    def step_on_episodes(self, episodes: TensorDictBase, *, policy: TabularPolicy,
+                         keys) -> CreditStep | None:
+        return self.step(episodes, policy=policy, keys=keys)  # transitions need no episodes
+
+    def step(self, batch: TensorDictBase, *, policy: TabularPolicy, keys) -> CreditStep | None:
+        """The batch's transitions join the model; if that calls for an update (``replan``),
+        the improved table takes a replicator step on its action values, and the table the
+        collector samples is it with exploration added."""
+        n_new = self._count(batch, policy, keys)
+        if not self._update_due(n_new):
+            return None
+        o, model, table = self.options, self.transitions, self.improved_table
+        q, known, v = model.action_values(table, self.state_values, gamma=self.gamma,
+                                          sweeps=o.sweeps)
+        self.state_values.copy_(v)
+        selected = q
+        if o.confidence > 0:
+            errors = model.standard_errors(q, v, gamma=self.gamma)
+            selected = confident_values(q, errors, table, confidence=o.confidence)
+        if o.selection == "exponential":
+            new_table, n_pairs = exponential_update(table, selected, known, eta=o.eta,
+                                                    min_prob=o.min_prob)
+        else:
+            new_table, n_pairs = ratio_update(table, selected, known, alpha=o.alpha,
+                                              min_prob=o.min_prob)
+        settled = bool((new_table - table).abs().max() <= SETTLE_TOLERANCE)
+        table.copy_(new_table)
+        sampled = self._exploring(table)
+        self.settled.fill_(settled)
+        self.planned_tries.copy_(model.pair_tries())
+        n_done = int(per_step(batch.get(("next", keys.done)), batch.batch_size, torch.any).sum())
+        return CreditStep(sampled, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
+                          n_episodes=n_done, n_pairs=n_pairs)
+
+    def _count(self, batch: TensorDictBase, policy: TabularPolicy, keys) -> int:
+        """Counts the batch's transitions into the model; returns how many were never seen."""
+        lead = batch.batch_size
+        if batch.get(("next", keys.observation), None) is None:
+            raise KeyError(
+                f"credit='model' needs the next observation of every step, "
+                f"{('next', keys.observation)!r}, which this batch lacks (TorchRL collectors "
+                "write it); credit='episode' needs only rewards and done flags."
+            )
+        with torch.inference_mode(False):  # the model's buffers stay ordinary tensors
+            return self.transitions.add(
+                states=policy.state_index(batch.get(keys.observation)).reshape(-1),
+                actions=policy.action_index(batch.get(keys.action)).reshape(-1),
+                rewards=per_step(batch.get(("next", keys.reward)), lead, torch.sum).reshape(-1),
+                next_states=policy.state_index(batch.get(("next", keys.observation))).reshape(-1),
+                terminated=per_step(batch.get(("next", keys.terminated)), lead, torch.any)
+                .reshape(-1),
+            )
+
+    def _exploring(self, table: torch.Tensor) -> torch.Tensor:
+        """The table the collector samples: ``table`` mixed with the optimistic planner's
+        action (share ``optimism``; ``behaviour="planner"``: the planner's action, its ties
+        broken towards the table's best), every entry at least the exploration floor."""
+        o, model = self.options, self.transitions
+        explore = None
+        planner = o.behaviour == "planner"
+        if o.optimism > 0 or planner:
+            q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
+                                                   gamma=self.gamma, sweeps=o.sweeps,
+                                                   bonus=o.bonus)
+            self.optimistic_state_values.copy_(v_opt)
+            explore = planner_actions(q_opt, table) if planner else q_opt.argmax(-1)
+        floor = o.min_prob
+        if o.exploration > 0:
+            visits = model.state_visits().unsqueeze(-1)
+            floor = (o.exploration / (1.0 + visits).sqrt()).clamp(o.min_prob,
+                                                                   1.0 / table.shape[-1])
+        return behaviour_policy(table, explore=explore, floor=floor, cap=not planner,
+                                optimism=1.0 if planner else o.optimism)
+
+    def _update_due(self, n_new: int) -> bool:
+        """Whether the batch warrants an update (``replan``): always, or under ``"changes"``
+        when the model changed enough to change the values (a transition never seen before,
+        or a pair whose tries doubled since the last update, as UCRL2 starts its episodes) or
+        the last update still moved the table (it has not settled on the model)."""
+        if self.options.replan == "every" or n_new > 0 or not bool(self.settled):
+            return True
+        tries = self.transitions.pair_tries()
+        planned = self.planned_tries
+        return bool((tries >= 2 * planned).logical_and_(planned > 0).any())
