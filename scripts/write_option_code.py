@@ -10,7 +10,10 @@ an editor and a static checker see every option where it is used:
 - ``ERPOLoss.__init__``'s keyword arguments and their docstring in
   ``erpo_torchrl/objectives/erpo.py``;
 - the fields of the Hydra nodes ``ERPOLossConfig`` and ``_TrainerOptions`` in
-  ``erpo_torchrl/hydra_configs/erpo.py``.
+  ``erpo_torchrl/hydra_configs/erpo.py``;
+- the fields of the baselines' trainer configs (``PPOBaselineConfig``, ...) in
+  ``erpo_torchrl/hydra_configs/baselines.py``, from their hyperparameter files
+  (``erpo_torchrl/baselines/hparams/<algo>.yaml``).
 
 Each code block sits between ``# <generated NAME>`` and ``# </generated NAME>``, the docstring's
 between the hand-written ``gamma`` and ``Examples:``; nothing else in the files is touched.
@@ -19,6 +22,8 @@ between the hand-written ``gamma`` and ``Examples:``; nothing else in the files 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
 import re
 import sys
@@ -63,6 +68,23 @@ def _node_fields(node: str) -> str:
                    for o in options() if o.node == node)
 
 
+def _hyperparameter_fields(algo: str) -> str:
+    """The fields of a baseline's Hydra trainer config: its file's hyperparameters, less those
+    every baseline config has and those that are not the trainer's, typed as the defaults."""
+    from erpo_torchrl.baselines.hparams import hparam_file
+    from erpo_torchrl.hydra_configs.baselines import _NOT_TRAINER_FIELDS, BaselineTrainerConfig
+
+    shared = {f.name for f in dataclasses.fields(BaselineTrainerConfig)}
+    lines = []
+    for name, value in hparam_file(algo)["defaults"].items():
+        if name in shared or name in _NOT_TRAINER_FIELDS:
+            continue
+        kind = f"list[{type(value[0]).__name__}]" if isinstance(value, list) and value else (
+            type(value).__name__)
+        lines.append(f"    {name}: Optional[{kind}] = None\n")
+    return "".join(lines)
+
+
 def _marked(name: str) -> tuple[str, str]:
     """The regular expressions of the marker lines of the code block ``name``."""
     return (rf"^[ \t]*# <generated {re.escape(name)}>\n", rf"^[ \t]*# </generated {re.escape(name)}>\n")
@@ -79,6 +101,10 @@ BLOCKS = [
      _marked("loss node fields")),
     ("erpo_torchrl/hydra_configs/erpo.py", lambda: _node_fields("trainer"),
      _marked("trainer node fields")),
+] + [
+    ("erpo_torchrl/hydra_configs/baselines.py", functools.partial(_hyperparameter_fields, algo),
+     _marked(f"{algo} hyperparameter fields"))
+    for algo in ("ppo", "a2c", "dqn")
 ]
 
 

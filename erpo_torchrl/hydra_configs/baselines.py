@@ -247,35 +247,77 @@ class BaselineTrainerConfig(TrainerConfig):
             self.create_env_fn._partial_ = True
 
 
-def _baseline_config(algo: str, summary: str) -> type:
-    """The trainer config of a baseline: a field per hyperparameter of its file
-    (``hparams/<algo>.yaml``), typed as the file's default, ``None`` meaning the file's value;
-    the fields every baseline has are :class:`BaselineTrainerConfig`'s."""
-    shared = {f.name for f in dataclasses.fields(BaselineTrainerConfig)}
-    fields = [
-        (name, Optional[_field_type(value)], dataclasses.field(default=None))
-        for name, value in hparam_file(algo)["defaults"].items()
-        if name not in shared and name not in _NOT_TRAINER_FIELDS
-    ]
-    fields.append(("_target_", str, dataclasses.field(default=f"{_MODULE}.make_{algo}_baseline")))
-    name = f"{algo.upper()}BaselineConfig"
-    doc = (f"{summary} (``trainer: baseline_{algo}``), as ``erpo train --algo {algo}``; a field "
-           f"per hyperparameter of ``hparams/{algo}.yaml`` (derived from it), see "
-           ":class:`BaselineTrainerConfig` for the others.")
-    return dataclasses.make_dataclass(name, fields, bases=(BaselineTrainerConfig,),
-                                      namespace={"__module__": _MODULE, "__doc__": doc})
+@dataclass
+class PPOBaselineConfig(BaselineTrainerConfig):
+    """PPO with TorchRL's ``ClipPPOLoss`` and ``PPOTrainer`` (``trainer: baseline_ppo``), as
+    ``erpo train --algo ppo``: a field per hyperparameter of ``hparams/ppo.yaml``, written out
+    from it by ``scripts/write_option_code.py``; :class:`BaselineTrainerConfig` has the others."""
+
+    # <generated ppo hyperparameter fields>
+    n_steps: Optional[int] = None
+    learning_rate: Optional[float] = None
+    batch_size: Optional[int] = None
+    n_epochs: Optional[int] = None
+    gamma: Optional[float] = None
+    gae_lambda: Optional[float] = None
+    clip_range: Optional[float] = None
+    normalize_advantage: Optional[bool] = None
+    ent_coef: Optional[float] = None
+    vf_coef: Optional[float] = None
+    max_grad_norm: Optional[float] = None
+    hidden: Optional[list[int]] = None
+    gae_per_epoch: Optional[bool] = None
+    compile: Optional[str] = None
+    # </generated ppo hyperparameter fields>
+    _target_: str = f"{_MODULE}.make_ppo_baseline"
 
 
-def _field_type(value: Any) -> type:
-    """The config type of a hyperparameter from its default in the file."""
-    if isinstance(value, list):
-        return list[type(value[0])] if value else list
-    return type(value)
+@dataclass
+class A2CBaselineConfig(BaselineTrainerConfig):
+    """A2C with TorchRL's ``A2CLoss`` and ``A2CTrainer`` (``trainer: baseline_a2c``), as
+    ``erpo train --algo a2c``: a field per hyperparameter of ``hparams/a2c.yaml``, written out
+    from it by ``scripts/write_option_code.py``; :class:`BaselineTrainerConfig` has the others."""
+
+    # <generated a2c hyperparameter fields>
+    n_steps: Optional[int] = None
+    learning_rate: Optional[float] = None
+    rms_prop_eps: Optional[float] = None
+    gamma: Optional[float] = None
+    gae_lambda: Optional[float] = None
+    ent_coef: Optional[float] = None
+    vf_coef: Optional[float] = None
+    max_grad_norm: Optional[float] = None
+    normalize_advantage: Optional[bool] = None
+    hidden: Optional[list[int]] = None
+    # </generated a2c hyperparameter fields>
+    _target_: str = f"{_MODULE}.make_a2c_baseline"
 
 
-PPOBaselineConfig = _baseline_config("ppo", "PPO with TorchRL's ``ClipPPOLoss`` and ``PPOTrainer``")
-A2CBaselineConfig = _baseline_config("a2c", "A2C with TorchRL's ``A2CLoss`` and ``A2CTrainer``")
-DQNBaselineConfig = _baseline_config("dqn", "DQN with TorchRL's ``DQNLoss`` and ``DQNTrainer``")
+@dataclass
+class DQNBaselineConfig(BaselineTrainerConfig):
+    """DQN with TorchRL's ``DQNLoss`` and ``DQNTrainer`` (``trainer: baseline_dqn``), as
+    ``erpo train --algo dqn``: a field per hyperparameter of ``hparams/dqn.yaml``, written out
+    from it by ``scripts/write_option_code.py``; :class:`BaselineTrainerConfig` has the others."""
+
+    # <generated dqn hyperparameter fields>
+    learning_rate: Optional[float] = None
+    buffer_size: Optional[int] = None
+    learning_starts: Optional[int] = None
+    batch_size: Optional[int] = None
+    tau: Optional[float] = None
+    gamma: Optional[float] = None
+    train_freq: Optional[int] = None
+    gradient_steps: Optional[int] = None
+    target_update_interval: Optional[int] = None
+    exploration_fraction: Optional[float] = None
+    exploration_initial_eps: Optional[float] = None
+    exploration_final_eps: Optional[float] = None
+    max_grad_norm: Optional[float] = None
+    hidden: Optional[list[int]] = None
+    frames_per_batch: Optional[int] = None
+    # </generated dqn hyperparameter fields>
+    _target_: str = f"{_MODULE}.make_dqn_baseline"
+
 
 BASELINE_CONFIGS = {
     "ppo": PPOBaselineConfig,
