@@ -1,4 +1,5 @@
-"""The builders every algorithm of the project shares: envs, base policies, collectors, loggers.
+"""The builders every algorithm of the project shares: envs, base policies and collectors (the
+run directory and the loggers are in :mod:`erpo_torchrl.run_logs`).
 
 ERPO's run (:mod:`erpo_torchrl.run`), the baselines (:mod:`erpo_torchrl.baselines`) and the Hydra
 nodes (:mod:`erpo_torchrl.hydra_configs`) all make their TorchRL objects here, so that every entry
@@ -24,8 +25,6 @@ from torchrl.collectors import (
 )
 from torchrl.collectors.distributed import RayCollector
 from torchrl.envs import EnvBase, GymEnv, SerialEnv
-from torchrl.record.loggers import Logger
-from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
 
 from erpo_torchrl import compat
 from erpo_torchrl.collectors import TabularCollector
@@ -52,14 +51,22 @@ __all__ = [
     "make_erpo_collector",
     "make_logger",
     "make_ray_collector",
+    "resolve_level",
 ]
 
 BACKENDS = ("tabular", "gym")
 
 
+def resolve_level(env_id: str) -> LevelSpec | None:
+    """The level ``env_id`` names (a family's, or a user's env with a model), ``None`` for a
+    gymnasium id that is not a level; resolved once, then passed to what needs it."""
+    return get_level(env_id) if env_id in level_ids() else None
+
+
 def _family_level_id(family: str) -> str:
     """A numbered level of ``family`` (to register a layout of the family against)."""
-    return next(i for i in level_ids() if get_level(i).family == family and get_level(i).level >= 0)
+    levels = (get_level(i) for i in level_ids())
+    return next(level.env_id for level in levels if level.family == family and level.level >= 0)
 
 
 def make_env_for(
@@ -138,12 +145,15 @@ class EnvMaker:
             )
 
     @classmethod
-    def for_env(cls, env_id: str, *, backend: str = "tabular", num_envs: int = 1) -> EnvMaker:
+    def for_env(cls, env_id: str, *, backend: str = "tabular", num_envs: int = 1,
+                level: LevelSpec | None = None) -> EnvMaker:
         """The maker of a registered level's env (:meth:`for_level`), else of a gymnasium id
         on ``GymEnv``, remembering how it was registered if it is one of
-        :func:`~erpo_torchrl.envs.register_gym_variant`."""
-        if env_id in level_ids():
-            return cls.for_level(env_id, backend=backend, num_envs=num_envs)
+        :func:`~erpo_torchrl.envs.register_gym_variant`; ``level`` is ``env_id``'s level where
+        the caller has resolved it already (:func:`resolve_level`)."""
+        level = level if level is not None else resolve_level(env_id)
+        if level is not None:
+            return cls.from_spec(level, backend=backend, num_envs=num_envs)
         source = variant_source(env_id)
         return cls(env_id, backend=backend, num_envs=num_envs,
                    gym_source=None if source is None else (*source, None))
@@ -155,7 +165,12 @@ class EnvMaker:
         Raises:
             KeyError: if ``env_id`` is not a registered level, listing the known ids.
         """
-        spec = get_level(env_id)
+        return cls.from_spec(get_level(env_id), backend=backend, num_envs=num_envs)
+
+    @classmethod
+    def from_spec(cls, spec: LevelSpec, *, backend: str = "tabular", num_envs: int = 1) -> EnvMaker:
+        """The maker of the env of the level ``spec`` (:meth:`for_level`)."""
+        env_id = spec.env_id
         layout = spec.kwargs.get("layout") if spec.level == -1 else None
         base = get_level(spec.base_id) if layout is not None else None
         # a user's old map as the base level: itself a layout level, registered again with it
@@ -202,7 +217,7 @@ class EnvMaker:
     def spec(self) -> LevelSpec | None:
         """The level's spec, ``None`` for a gymnasium id that is not a level of a family."""
         self._ensure_registered()
-        return get_level(self.env_id) if self.env_id in level_ids() else None
+        return resolve_level(self.env_id)
 
     @property
     def family(self) -> str | None:
@@ -255,13 +270,13 @@ def make_base_policy(
     elif source == "uniform":
         return torch.full((n_states, n_actions), 1.0 / n_actions)
     elif source == "base":
-        if env_id not in level_ids():
+        spec = resolve_level(env_id)
+        if spec is None:
             raise ValueError(
                 f"{env_id!r} is not a level of an ERPO family, so it has no base policy: give one "
                 "as a file (a [n_states, n_actions] table saved with torch.save, or .npy) or "
                 "'uniform'."
             )
-        spec = get_level(env_id)
         table = base_policy(env_id)
         if table.shape != (n_states, n_actions):
             raise ValueError(
@@ -367,6 +382,21 @@ def make_erpo_collector(
             )
         env = env if env is not None else create_env_fn()
         return make_collector(env, policy, frames_per_batch, cls=collector_cls, **kwargs)
+    return _make_multiprocess_collector(create_env_fn, policy, frames_per_batch,
+                                        num_workers=num_workers, collector_cls=collector_cls,
+                                        **kwargs)
+
+
+def _make_multiprocess_collector(create_env_fn, policy, frames_per_batch: int, *,
+                                 num_workers: int, collector_cls: type, **kwargs) -> BaseCollector:
+    """The multi-process collector of :func:`make_erpo_collector` (``MultiSyncCollector`` or
+    ``MultiAsyncCollector``), its workers stopped again if one dies while starting.
+
+    Raises:
+        ValueError: ``track_traj_ids=False``, or a class that is none of the collectors
+            allowed.
+        WorkerError: a worker died while starting.
+    """
     if kwargs.pop("track_traj_ids", True) is not True:
         raise ValueError(
             "track_traj_ids=False applies to Collector only: multi-process collectors always "
@@ -509,76 +539,3 @@ class WorkerTabularCollector(TabularCollector):
 # RayCollector yields until it has collected total_frames, with -1 read as nothing at all:
 # the trainer counts the frames, so the collector is given a count it never reaches
 _NO_END = 2**62
-
-
-def new_run_dir(log_dir: str | Path, name: str) -> Path:
-    """A new directory for a run under ``log_dir``: ``name``, or ``name-2``, ``name-3``, ...
-    where that is taken. Made here (``mkdir`` fails on one that exists), so that two runs
-    started together never share one.
-
-    Examples:
-        >>> import tempfile
-        >>> from erpo_torchrl.builders import new_run_dir
-        >>> root = tempfile.mkdtemp()
-        >>> [new_run_dir(root, "erpo_Taxi_L2_seed0").name for _ in range(2)]
-        ['erpo_Taxi_L2_seed0', 'erpo_Taxi_L2_seed0-2']
-    """
-    log_dir = Path(log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    for n in range(1, 100_000):
-        run_dir = log_dir / (name if n == 1 else f"{name}-{n}")
-        try:
-            run_dir.mkdir()
-        except FileExistsError:
-            continue
-        return run_dir
-    raise ValueError(f"{log_dir} holds 100,000 runs named {name}: give another --log-dir.")
-
-
-def make_logger(kind: str | None, log_dir: str | Path, exp_name: str) -> Logger | None:
-    """A TorchRL logger: ``"csv"`` (:class:`HeaderCSVLogger`), ``"tensorboard"`` or ``None``
-    (no logging)."""
-    if kind is None or kind == "none":
-        return None
-    if kind == "csv":
-        return HeaderCSVLogger(exp_name=exp_name, log_dir=str(log_dir))
-    if kind == "tensorboard":
-        from torchrl.record.loggers.tensorboard import TensorboardLogger
-
-        return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
-    raise ValueError(f"logger must be one of 'csv', 'tensorboard', 'none', got {kind!r}.")
-
-
-CSV_HEADER = "step,value"
-
-
-class _HeaderCSVExperiment(CSVExperiment):
-    """TorchRL's CSV experiment, each scalar's file starting with the line ``step,value``."""
-
-    def add_scalar(self, name: str, value: float, global_step: int | None = None) -> None:
-        path = os.path.join(self.log_dir, "scalars", f"{name}.csv")
-        if path not in self.files and not os.path.isfile(path):
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            with open(path, "w") as f:
-                f.write(CSV_HEADER + "\n")
-        super().add_scalar(name, value, global_step)
-
-
-class HeaderCSVLogger(CSVLogger):
-    """TorchRL's ``CSVLogger``, each scalar's CSV file with a header line (``step,value``)."""
-
-    def _create_experiment(self) -> CSVExperiment:
-        return _HeaderCSVExperiment(os.path.join(self.log_dir, self.exp_name),
-                                    video_format=self.video_format, video_fps=self.video_fps)
-
-
-def truncate_logs(logger: Logger, frames: int) -> None:
-    """Drops the rows a CSV logger wrote after step ``frames`` (a run resumed from its
-    checkpoint at ``frames`` logs them again); other loggers are left as they are."""
-    if not isinstance(logger, CSVLogger):
-        return
-    for path in Path(logger.experiment.log_dir, "scalars").rglob("*.csv"):
-        lines = path.read_text().splitlines()
-        kept = [line for line in lines if line == CSV_HEADER or int(line.split(",")[0]) <= frames]
-        if len(kept) < len(lines):
-            path.write_text("".join(f"{line}\n" for line in kept))

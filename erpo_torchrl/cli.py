@@ -69,7 +69,8 @@ def _train(args: argparse.Namespace) -> int:
               "(--checkpoint DIR).", file=sys.stderr)
         return 2
     _load_torchrl(args)  # the arguments are checked: now the run's imports
-    from erpo_torchrl.builders import WorkerError, make_logger
+    from erpo_torchrl.builders import WorkerError
+    from erpo_torchrl.run_logs import make_logger
     from erpo_torchrl.run import adapt
 
     made = None
@@ -146,7 +147,7 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
                if v is not None}
     _load_torchrl(args)  # the arguments are checked: now the run's imports
     from erpo_torchrl.baselines import train_baseline
-    from erpo_torchrl.builders import make_logger
+    from erpo_torchrl.run_logs import make_logger
     from erpo_torchrl.tabular import greedy_policy, save_table
     from erpo_torchrl.tabular.tables import DEPLOY_NOTE
 
@@ -217,10 +218,22 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of the ``erpo`` command, a subparser per command (train, sweep, solve, eval,
+    export, show, envs, bench); building it imports no torch."""
     parser = argparse.ArgumentParser(
         prog="erpo", description="Evolutionary Robust Policy Optimization on TorchRL."
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_train_command(sub)
+    _add_sweep_command(sub)
+    _add_policy_commands(sub)
+    _add_envs_command(sub)
+    _add_bench_command(sub)
+    return parser
+
+
+def _add_train_command(sub) -> None:
+    """``erpo train``: ERPO or a baseline on one env."""
     train = sub.add_parser(
         "train",
         help="adapt the family's base policy to ENV_ID with ERPO",
@@ -274,6 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
                        "copy, acting on the optimistic planner, updates when the model changed)")
     add_collector_options(train)
     _add_threads_option(train)
+    _add_train_output_options(train)
+    train.set_defaults(func=_train)
+
+
+def _add_train_output_options(train: argparse.ArgumentParser) -> None:
+    """What ``erpo train`` writes and shows: its logger, run directory, checkpoint, progress
+    bar and exports."""
     train.add_argument(
         "--logger",
         choices=("csv", "tensorboard", "none"),
@@ -297,8 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="show a progress bar (default: when stderr is a terminal)",
     )
     add_save_options(train)
-    train.set_defaults(func=_train)
 
+
+def _add_sweep_command(sub) -> None:
+    """``erpo sweep``: runs over levels, seeds and variants, summarised against ``V*``."""
     sweep = sub.add_parser(
         "sweep",
         help="run ERPO over levels, seeds and option variants; summarise against V*",
@@ -317,8 +339,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--variant",
         action="append",
         help="config overrides compared side by side, e.g. 'counting=occurrence'; repeatable; "
-        "'' is the defaults",
+        "'' is the defaults (the one variant when none is given, unless --no-erpo)",
     )
+    sweep.add_argument("--no-erpo", action="store_true",
+                       help="run no ERPO variant: only the --algo baselines")
     sweep.add_argument("--set", help="overrides applied to every variant, e.g. 'total_frames=1e5'")
     sweep.add_argument("--algo", action="append", choices=tuple(REGISTRY),
                        help="a baseline run on the same levels and seeds with the family's frame "
@@ -335,6 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threads_option(sweep)
     sweep.set_defaults(func=_sweep)
 
+
+def _add_policy_commands(sub) -> None:
+    """``erpo solve``, ``eval``, ``export`` and ``show``: the commands on one env and a policy."""
     solve = _policy_command(
         sub, "solve", solve_command, env="a level or a gymnasium id with a model",
         help="write the optimal policy of an env's model: a base policy for erpo train",
@@ -402,6 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--png", metavar="OUT.png",
                       help="also draw the path on the level's picture, as a PNG (grids only)")
 
+
+def _add_envs_command(sub) -> None:
+    """``erpo envs``: every family and level."""
     envs = sub.add_parser(
         "envs", help="list every family and level with its exact V*, base and random returns"
     )
@@ -414,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     envs.set_defaults(func=_envs)
 
+
+def _add_bench_command(sub) -> None:
+    """``erpo bench``: the benchmarks, each with its own arguments."""
     bench = sub.add_parser("bench", help="benchmarks: run, report, throughput, checkpoint, "
                            "baselines, ray")
     bench.add_argument("which", choices=("run", "report", "throughput", "checkpoint",
@@ -426,7 +459,6 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("rest", nargs=argparse.REMAINDER,
                        help="see erpo bench <which> --help")
     bench.set_defaults(func=_bench)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -446,16 +478,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _load_torchrl(args: argparse.Namespace) -> None:
-    """Imports TorchRL quietly, applies the compatibility patches and sets the torch threads
-    (``--num-threads``): before anything of TorchRL runs."""
+    """Imports TorchRL quietly, applies the compatibility patches, registers the levels in
+    gymnasium and sets the torch threads (``--num-threads``): before anything of TorchRL runs."""
     # TorchRL logs every storage allocation at INFO, on stdout, with a logger it sets up when
     # imported: import it first, then keep the command's output to its results
     import torchrl  # noqa: F401
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    from erpo_torchrl.envs import register_levels
     from erpo_torchrl.compat import apply_patches
 
     apply_patches()
+    register_levels()
     if getattr(args, "num_threads", None) is not None:
         import torch
 

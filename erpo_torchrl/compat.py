@@ -344,6 +344,11 @@ def apply_patches() -> dict[str, str]:
 
 def setup_worker_process() -> None:
     """What every worker process of a sweep or a benchmark runs first: one torch thread (the
-    cells' tensors are small; two processes share the cores) and :func:`apply_patches`."""
+    cells' tensors are small; two processes share the cores), :func:`apply_patches`, and the
+    levels' registration in gymnasium (a spawned process starts with none; its work may make
+    a level by its id)."""
+    from erpo_torchrl.envs import register_levels
+
     torch.set_num_threads(1)
     apply_patches()
+    register_levels()

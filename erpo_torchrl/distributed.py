@@ -25,11 +25,22 @@ from typing import Any
 from erpo_torchrl import compat
 
 __all__ = ["RAY_EXTRA", "check_ray_cpus", "ray_errors", "ray_failure", "ray_init_config",
-           "ray_lease", "ray_session", "require_ray"]
+           "ray_lease", "ray_session", "require_ray", "setup_ray_worker"]
 
 RAY_EXTRA = 'pip install "erpo-torchrl[ray]"'
 # what each Ray worker of a run calls first (Ray imports it by this path)
-WORKER_SETUP_HOOK = "erpo_torchrl.compat.apply_patches"
+WORKER_SETUP_HOOK = "erpo_torchrl.distributed.setup_ray_worker"
+
+
+def setup_ray_worker() -> None:
+    """What every Ray worker process of a run runs first (Ray's
+    ``worker_process_setup_hook``): :func:`erpo_torchrl.compat.apply_patches`, as the run's
+    own process does, and the levels' registration in gymnasium (a worker makes its envs by
+    their ids)."""
+    from erpo_torchrl.envs import register_levels
+
+    compat.apply_patches()
+    register_levels()
 
 
 def require_ray(what: str = "this") -> Any:
@@ -51,8 +62,8 @@ def ray_init_config(address: str | None = None, *, num_cpus: int | None = None) 
     ``HOST:PORT`` of ``ray start --head``), or start a local one of ``num_cpus`` logical CPUs
     (default: this machine's cores). Both without the dashboard and with warnings only: the
     workers' logs stay in Ray's session directory. Every worker process of the job starts with
-    :func:`erpo_torchrl.compat.apply_patches` (Ray's ``worker_process_setup_hook``), as the
-    run's own process does.
+    :func:`setup_ray_worker` (Ray's ``worker_process_setup_hook``): the patches the run's own
+    process applies, and the levels' registration.
 
     Raises:
         ValueError: an empty or non-string ``address``, a ``num_cpus`` that is not a positive

@@ -19,7 +19,10 @@ def sweep_command(args: argparse.Namespace) -> int:
 
     try:
         seeds = parse_seeds(args.seeds)
-        variants = [parse_variant(v) for v in (args.variant or [""])]
+        if args.no_erpo and (args.variant or not args.algo):
+            raise ValueError("--no-erpo runs only the --algo baselines: give at least one "
+                             "--algo, and no --variant.")
+        variants = [] if args.no_erpo else [parse_variant(v) for v in (args.variant or [""])]
         base = parse_variant(args.set or "")
         env_ids = list(args.env_ids)
         if args.generated:  # N instances of a generator (erpo_torchrl/envs/generated/)

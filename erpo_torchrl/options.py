@@ -201,6 +201,13 @@ class ERPOConfig:
     confidence: float = _option(
         2.0, "credit='model': select on confidence bounds, the incumbent at Q + c * standard "
         "error and the others at Q - c * standard error; 0 selects on Q", low=0.0)
+    safe_report: float = _option(
+        0.0, "credit='model' with behaviour='planner': c of the test the improved table's best "
+        "action must pass to replace a state's reported action (at first the base policy's): "
+        "Q - c * se above the reported action's Q + c * se, both valued under the reported "
+        "policy on the model (se: the standard errors of the confidence bounds), and the best "
+        "action tried at least twice; 0: report the improved table's greedy policy",
+        low=0.0)
     optimism: float = _option(
         0.5, "credit='model': share of the sampling given to an optimistic (R-max) planner that "
         "heads for untried pairs", low=0.0, high=1.0)
@@ -314,9 +321,16 @@ def preset(name: str) -> dict:
 
 
 def default_config(family: str | None) -> ERPOConfig:
-    """The default configuration of a family (the paper's values where it gives them);
-    ``ERPOConfig()`` for ``None`` or a family of a user's."""
-    return ERPOConfig(**FAMILY_DEFAULTS.get(family, {}))
+    """The default configuration of a family (the paper's values where it gives them): its
+    entry of :data:`FAMILY_DEFAULTS`, else the ``erpo_defaults`` its module declares
+    (:func:`~erpo_torchrl.families.declare_family`); ``ERPOConfig()`` for ``None`` or a family
+    of a user's."""
+    values = FAMILY_DEFAULTS.get(family)
+    if values is None and family is not None:
+        from erpo_torchrl.families import family_declaration  # torch-free
+
+        values = family_declaration(family).erpo_defaults
+    return ERPOConfig(**(values or {}))
 
 
 @dataclass(frozen=True)
@@ -345,6 +359,7 @@ class LossOptions:
     eta: float = 1.0
     sweeps: int = 20
     confidence: float = 2.0
+    safe_report: float = 0.0
     optimism: float = 0.5
     replan: str = "every"
     behaviour: str = "mixture"

@@ -28,24 +28,25 @@ from erpo_torchrl.builders import (
     WorkerError,
     make_base_policy,
     make_erpo_collector,
-    truncate_logs,
+    resolve_level,
 )
 from erpo_torchrl.distributed import ray_errors, ray_failure
 from erpo_torchrl.options import ERPOConfig, check_seed, default_config
-from erpo_torchrl.envs import get_level, level_ids, tabular_model
+from erpo_torchrl.envs import tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.objectives import ERPOLoss
+from erpo_torchrl.run_logs import truncate_logs
+from erpo_torchrl.run_result import RunResult, exact_returns
 from erpo_torchrl.tabular import (
     TabularModel,
-    evaluate_policy,
     greedy_policy,
     save_table,
     table_sha256,
 )
 from erpo_torchrl.tabular.tables import DEPLOY_NOTE
-from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation, is_converged
+from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation
 from erpo_torchrl.trainers.checkpoint import (
     CHECKPOINT_FILE,
     CheckpointError,
@@ -63,7 +64,8 @@ from erpo_torchrl.trainers.evaluation import (
 from erpo_torchrl.trainers.curves import draw_learning_curve
 
 __all__ = [
-    "ERPORun", "adapt", "build_run", "make_loss", "make_policy", "make_trainer", "save_policy",
+    "CollectionSettings", "ERPORun", "RunIO", "adapt", "build_run", "make_loss", "make_policy",
+    "make_trainer", "save_policy",
 ]
 
 _log = logging.getLogger(__name__)
@@ -134,11 +136,6 @@ class ERPORun:
     episode_watch: EpisodeEndWatch | None = None
     lock: DirectoryLock | None = None  # the claim on the checkpoint directory
 
-    def _monte_carlo(self) -> dict:
-        """The returns of the result on an env with no model: Monte-Carlo estimates."""
-        return _monte_carlo_fields(self.env_id, self.policy, self.pi_star, self.loss.gamma,
-                                   self.seed)
-
     def train(self) -> dict:
         """Trains until the stopping rule, the frame budget or SIGINT/SIGTERM (the run then
         stops at the end of its batch and saves its checkpoint; ``stopped_by`` names the
@@ -169,73 +166,64 @@ class ERPORun:
         return self.result(wall_s=time.perf_counter() - start)
 
     def result(self, *, wall_s: float) -> dict:
-        """The result of :func:`adapt` (see there) for the run's state now.
+        """The result of :func:`adapt` (see there) for the run's state now: the dict of
+        :meth:`run_result`.
 
         Raises:
             NoEpisodeEndedError: no episode ended in the run (a ``ValueError``).
         """
+        return self.run_result(wall_s=wall_s).to_dict()
+
+    def run_result(self, *, wall_s: float) -> RunResult:
+        """The :class:`~erpo_torchrl.run_result.RunResult` of the run's state now (see
+        :meth:`result`)."""
         if self.episode_watch is not None:
             self.episode_watch.check()
         trainer, loss, evaluation = self.trainer, self.loss, self.evaluation
         if evaluation is not None:
-            final = evaluation.evaluate(trainer.collected_frames)
-            exact = {
-                "frames_to_converge": evaluation.frames_to_converge,
-                "final_return": final["return"],
-                "greedy_return": final["greedy_return"],
-                "optimal_return": evaluation.optimal_return,
-                "base_return": evaluate_policy(self.model, self.pi_star),
-                "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
-                "min_greedy_return": evaluation.min_greedy_return,
-                "evaluation": "exact",
-            }
+            returns = {**exact_returns(evaluation, frames=trainer.collected_frames,
+                                       base_policy=self.pi_star), "evaluation": "exact"}
         else:
-            exact = self._monte_carlo()
-        return {
-            **{k: v for k, v in exact.items() if k.endswith("_stderr") or k.startswith("mc_")},
-            "evaluation": exact["evaluation"],
-            "env": self.env_id,
-            "algo": "erpo",
-            "seed": self.seed,
-            "frames": int(trainer.collected_frames),
-            "frames_to_converge": exact["frames_to_converge"],
-            "wall_s": round(wall_s, 3),
-            "final_return": exact["final_return"],
-            "greedy_return": exact["greedy_return"],
-            "optimal_return": exact["optimal_return"],
-            "base_return": exact["base_return"],
-            "converged": exact["converged"],
-            "min_greedy_return": exact["min_greedy_return"],
-            "table_sha256": table_sha256(self.policy.training_policy()),
-            "updates": int(loss.updates),
-            "stopped_by": _stopped_by(trainer, loss),
-            "gamma": self.spec.gamma if self.spec is not None else loss.gamma,
-            "max_steps": self.spec.max_steps if self.spec is not None else episode_cap(
-                self.env_id),
-            "backend": self.backend,
-            "config": vars(self.config),
-            # the learning curve (exact evaluation only): dropped from what erpo train prints
-            **({"curve": evaluation.curve()} if evaluation is not None else {}),
-            "policy": self.policy,
-        }
+            returns = _monte_carlo_returns(self.env_id, self.policy, self.pi_star, loss.gamma,
+                                           self.seed)
+        level = self.spec
+        return RunResult(
+            env=self.env_id,
+            algo="erpo",
+            seed=self.seed,
+            frames=int(trainer.collected_frames),
+            wall_s=round(wall_s, 3),
+            table_sha256=table_sha256(self.policy.training_policy()),
+            updates=int(loss.updates),
+            stopped_by=_stopped_by(trainer, loss),
+            gamma=level.gamma if level is not None else loss.gamma,
+            max_steps=level.max_steps if level is not None else episode_cap(self.env_id),
+            backend=self.backend,
+            config=vars(self.config),
+            policy=self.policy,
+            **returns,
+        )
 
 
-def _monte_carlo_fields(env_id: str, policy: TabularPolicy, pi_star: torch.Tensor,
-                        gamma: float, seed: int) -> dict:
-    """The result's returns of a run on an env with no model, estimated from
-    :data:`~erpo_torchrl.trainers.evaluation.MONTE_CARLO_EPISODES` episodes each (with their
-    standard errors)."""
+def _monte_carlo_returns(env_id: str, policy: TabularPolicy, pi_star: torch.Tensor,
+                         gamma: float, seed: int) -> dict:
+    """The :class:`~erpo_torchrl.run_result.RunResult` fields of a run on an env with no
+    model: its returns estimated from
+    :data:`~erpo_torchrl.trainers.evaluation.MONTE_CARLO_EPISODES` episodes each, with their
+    standard errors (``estimates``); no ``V*``, so no convergence."""
     estimates = monte_carlo_estimates(
         env_id, {"final": policy.training_policy(), "greedy": policy.training_policy(),
                  "base": pi_star}, gamma=gamma, seed=seed, greedy=("greedy",))
     (final, final_err), (greedy, greedy_err), (base, base_err) = estimates.values()
     return {
         "frames_to_converge": None, "optimal_return": None, "converged": None,
-        "final_return": final, "final_return_stderr": final_err,
-        "greedy_return": greedy, "greedy_return_stderr": greedy_err, "min_greedy_return": None,
-        "base_return": base, "base_return_stderr": base_err,
-        "evaluation": "monte-carlo", "mc_episodes": MONTE_CARLO_EPISODES,
-        "mc_max_steps": episode_cap(env_id) or UNCAPPED_LIMIT,
+        "final_return": final, "greedy_return": greedy, "min_greedy_return": None,
+        "base_return": base, "evaluation": "monte-carlo",
+        "estimates": {
+            "final_return_stderr": final_err, "greedy_return_stderr": greedy_err,
+            "base_return_stderr": base_err, "mc_episodes": MONTE_CARLO_EPISODES,
+            "mc_max_steps": episode_cap(env_id) or UNCAPPED_LIMIT,
+        },
     }
 
 
@@ -313,6 +301,41 @@ def _checked_checkpoint_dir(directory: str | Path | None, resume: bool) -> int |
     return frames
 
 
+@dataclass(frozen=True, kw_only=True)
+class RunIO:
+    """What a run writes and shows, as :func:`build_run` takes it.
+
+    Attributes:
+        logger: the TorchRL logger of the training metrics (``None``: none).
+        checkpoint_path: the checkpoint directory (``None``: no checkpoint).
+        resume: continue the run of the checkpoint in ``checkpoint_path``.
+        progress_bar: show a progress bar.
+    """
+
+    logger: Logger | None = None
+    checkpoint_path: str | Path | None = None
+    resume: bool = False
+    progress_bar: bool = False
+
+
+@dataclass(frozen=True, kw_only=True)
+class CollectionSettings:
+    """How a run collects its frames, as :func:`build_run` takes it
+    (:func:`~erpo_torchrl.builders.make_erpo_collector`).
+
+    Attributes:
+        num_workers: collector processes, or Ray workers with a ``RayCollector``.
+        collector_cls: the collector class (``None``: the default for ``num_workers``).
+        collector_kwargs: more keyword arguments of the collector.
+        ray_address: the Ray cluster of a ``RayCollector``.
+    """
+
+    num_workers: int = 1
+    collector_cls: type[BaseCollector] | None = None
+    collector_kwargs: dict[str, Any] | None = None
+    ray_address: str | None = None
+
+
 def build_run(
     env: EnvMaker,
     *,
@@ -364,10 +387,33 @@ def build_run(
         trainer_kwargs (dict, optional): more keyword arguments of the trainer.
 
     Without a tabular model (a gymnasium env outside the families) there is no exact
-    evaluation: a warning says so, and the run's returns are Monte-Carlo estimates.
+    evaluation: a warning says so, and the run's returns are Monte-Carlo estimates. The
+    keywords stay flat here, as :func:`adapt` and the Hydra nodes give them; the builders of
+    the run take them grouped, as a :class:`RunIO` and a :class:`CollectionSettings`.
     """
     check_seed(seed)
     spec = env.spec
+    config = _checked_config(config, spec)
+    io = RunIO(logger=logger, checkpoint_path=checkpoint_path, resume=resume,
+               progress_bar=progress_bar)
+    collection = CollectionSettings(num_workers=num_workers, collector_cls=collector_cls,
+                                    collector_kwargs=collector_kwargs, ray_address=ray_address)
+    lock = DirectoryLock(checkpoint_path) if checkpoint_path is not None else None
+    try:
+        saved_frames = _checked_checkpoint_dir(checkpoint_path, resume)
+        return _assemble_run(env, spec, seed=seed, config=config, io=io, collection=collection,
+                             pi_star=pi_star, gamma=gamma, trainer_kwargs=trainer_kwargs or {},
+                             stop_when_stable=stop_when_stable, saved_frames=saved_frames,
+                             lock=lock)
+    except BaseException:  # the directory is not left claimed by a run never built
+        if lock is not None:
+            lock.release()
+        raise
+
+
+def _checked_config(config: ERPOConfig | None, spec: LevelSpec | None) -> ERPOConfig:
+    """``config``, by default the family's (``ERPOConfig()`` outside the families), checked to
+    hold at least one batch."""
     if config is None:
         config = default_config(spec.family) if spec is not None else ERPOConfig()
     if config.total_frames < config.frames_per_batch:
@@ -375,104 +421,91 @@ def build_run(
             f"total_frames={config.total_frames} is less than one batch (frames_per_batch="
             f"{config.frames_per_batch}): give at least {config.frames_per_batch} frames."
         )
-    lock = DirectoryLock(checkpoint_path) if checkpoint_path is not None else None
-    try:
-        saved_frames = _checked_checkpoint_dir(checkpoint_path, resume)
-        model = tabular_model(env.env_id) if spec is not None else None
-        if gamma is None and spec is not None:
-            gamma = spec.gamma
-        if model is not None:
-            pi_star = make_base_policy(
-                pi_star, env_id=env.env_id, n_states=model.n_states, n_actions=model.n_actions
-            )
-        torch.manual_seed(seed)
-        torch_env = env()
-        if model is None:
-            _log.warning(
-                "%s has no tabular model: exact evaluation skipped (no V*; the result's returns "
-                "are Monte-Carlo estimates); only the training metrics are logged.",
-                env.env_id,
-            )
-            n_states, _ = discrete_encoding(
-                torch_env.observation_spec_unbatched["observation"], "observation"
-            )
-            n_actions, _ = discrete_encoding(torch_env.action_spec_unbatched, "action")
-            pi_star = make_base_policy(
-                pi_star, env_id=env.env_id, n_states=n_states, n_actions=n_actions
-            )
-        policy = make_policy(torch_env, pi_star=pi_star, w=config.w)
-        loss = make_loss(policy, config=config, gamma=gamma)
-        collector = make_erpo_collector(
-            env,
-            policy,
-            config.frames_per_batch,
-            num_workers=num_workers,
-            env=torch_env,
-            collector_cls=collector_cls,
-            ray_address=ray_address,
-            **(collector_kwargs or {}),
+    return config
+
+
+def _assemble_run(env: EnvMaker, spec: LevelSpec | None, *, seed: int, config: ERPOConfig,
+                  io: RunIO, collection: CollectionSettings, pi_star, gamma: float | None,
+                  trainer_kwargs: dict[str, Any], stop_when_stable: int | None,
+                  saved_frames: int | None, lock: DirectoryLock | None) -> ERPORun:
+    """The objects of :func:`build_run`, wired together, once its settings are checked."""
+    model = tabular_model(env.env_id) if spec is not None else None
+    if gamma is None and spec is not None:
+        gamma = spec.gamma
+    torch_env, pi_star = _env_and_base_policy(env, model, pi_star, seed=seed)
+    policy = make_policy(torch_env, pi_star=pi_star, w=config.w)
+    loss = make_loss(policy, config=config, gamma=gamma)
+    collector = make_erpo_collector(
+        env, policy, config.frames_per_batch, num_workers=collection.num_workers, env=torch_env,
+        collector_cls=collection.collector_cls, ray_address=collection.ray_address,
+        **(collection.collector_kwargs or {}),
+    )
+    evaluation = None if model is None else ExactEvaluation(
+        model, policy.training_policy, loss.reported_policy, interval=config.eval_interval,
+        stop_at_optimum=config.stop_at_optimum, stop_when_stable=stop_when_stable,
+    )
+    trainer = make_trainer(
+        collector=collector, loss=loss, config=config, evaluation=evaluation, seed=seed,
+        logger=io.logger, checkpoint_path=io.checkpoint_path, progress_bar=io.progress_bar,
+        **trainer_kwargs,
+    )
+    episode_watch = _episode_watch(trainer, env, spec, config, has_model=model is not None)
+    trainer.checkpoint_run = {
+        "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,
+        "num_envs": env.num_envs, "num_workers": collection.num_workers, "seed": seed,
+        "pi_star_sha256": table_sha256(pi_star), "gamma": loss.gamma, "config": vars(config),
+    }
+    if io.resume:
+        trainer.load_from_file(io.checkpoint_path)
+        if io.logger is not None:
+            truncate_logs(io.logger, saved_frames)  # the rows logged after the checkpoint go
+    return ERPORun(
+        env_id=env.env_id, backend=env.backend, seed=seed, config=config, spec=spec, model=model,
+        pi_star=pi_star, policy=policy, loss=loss, collector=collector, evaluation=evaluation,
+        trainer=trainer, episode_watch=episode_watch, lock=lock,
+    )
+
+
+def _env_and_base_policy(env: EnvMaker, model: TabularModel | None, source,
+                         *, seed: int) -> tuple[EnvBase, torch.Tensor]:
+    """The run's TorchRL env (made after seeding torch with ``seed``) and its base policy
+    from ``source`` (:func:`~erpo_torchrl.builders.make_base_policy`), sized by the model, or
+    by the env's specs for an env with no model (which a warning names)."""
+    pi_star = None
+    if model is not None:
+        pi_star = make_base_policy(
+            source, env_id=env.env_id, n_states=model.n_states, n_actions=model.n_actions
         )
-        evaluation = (
-            ExactEvaluation(
-                model,
-                policy.training_policy,
-                loss.reported_policy,
-                interval=config.eval_interval,
-                stop_at_optimum=config.stop_at_optimum,
-                stop_when_stable=stop_when_stable,
-            )
-            if model is not None
-            else None
+    torch.manual_seed(seed)
+    torch_env = env()
+    if model is None:
+        _log.warning(
+            "%s has no tabular model: exact evaluation skipped (no V*; the result's returns "
+            "are Monte-Carlo estimates); only the training metrics are logged.",
+            env.env_id,
         )
-        trainer = make_trainer(
-            collector=collector,
-            loss=loss,
-            config=config,
-            evaluation=evaluation,
-            seed=seed,
-            logger=logger,
-            checkpoint_path=checkpoint_path,
-            progress_bar=progress_bar,
-            **(trainer_kwargs or {}),
+        n_states, _ = discrete_encoding(
+            torch_env.observation_spec_unbatched["observation"], "observation"
         )
-        # an error if the episodes never end: mid-run with no cap, at the end for a cap too long
-        # (the paper's credit learns from whole episodes, a Monte-Carlo evaluation needs them to
-        # end; the model's credit with an exact evaluation needs neither)
-        episode_watch = None
-        if config.credit == "episode" or model is None:
-            cap = spec.max_steps if spec is not None else episode_cap(env.env_id)
-            episode_watch = EpisodeEndWatch(limit=UNCAPPED_LIMIT if cap is None else cap + 1,
-                                            cap=cap)
-            episode_watch.register(trainer)
-        trainer.checkpoint_run = {
-            "env": env.env_id, "algo": "erpo", "table": list(pi_star.shape), "backend": env.backend,
-            "num_envs": env.num_envs, "num_workers": num_workers, "seed": seed,
-            "pi_star_sha256": table_sha256(pi_star), "gamma": loss.gamma, "config": vars(config),
-        }
-        if resume:
-            trainer.load_from_file(checkpoint_path)
-            if logger is not None:
-                truncate_logs(logger, saved_frames)  # the rows logged after the checkpoint go
-        return ERPORun(
-            env_id=env.env_id,
-            backend=env.backend,
-            seed=seed,
-            config=config,
-            spec=spec,
-            model=model,
-            pi_star=pi_star,
-            policy=policy,
-            loss=loss,
-            collector=collector,
-            evaluation=evaluation,
-            trainer=trainer,
-            episode_watch=episode_watch,
-            lock=lock,
+        n_actions, _ = discrete_encoding(torch_env.action_spec_unbatched, "action")
+        pi_star = make_base_policy(
+            source, env_id=env.env_id, n_states=n_states, n_actions=n_actions
         )
-    except BaseException:  # the directory is not left claimed by a run never built
-        if lock is not None:
-            lock.release()
-        raise
+    return torch_env, pi_star
+
+
+def _episode_watch(trainer: ERPOTrainer, env: EnvMaker, spec: LevelSpec | None,
+                   config: ERPOConfig, *, has_model: bool) -> EpisodeEndWatch | None:
+    """The watch registered on ``trainer`` that raises if the episodes never end: mid-run
+    with no cap, at the end for a cap too long; ``None`` where none is needed."""
+    # the paper's credit learns from whole episodes, a Monte-Carlo evaluation needs them to
+    # end; the model's credit with an exact evaluation needs neither
+    if config.credit != "episode" and has_model:
+        return None
+    cap = spec.max_steps if spec is not None else episode_cap(env.env_id)
+    episode_watch = EpisodeEndWatch(limit=UNCAPPED_LIMIT if cap is None else cap + 1, cap=cap)
+    episode_watch.register(trainer)
+    return episode_watch
 
 
 def adapt(
@@ -512,7 +545,9 @@ def adapt(
     (see :func:`build_run`).
 
     Returns:
-        A dict with ``env``, ``algo``, ``seed``, ``frames``, ``frames_to_converge``, ``wall_s``,
+        The dict of the run's :class:`~erpo_torchrl.run_result.RunResult` (the fields of every
+        baseline's result too), with ``env``, ``algo``, ``seed``, ``frames``,
+        ``frames_to_converge``, ``wall_s``,
         ``final_return`` (the training policy), ``greedy_return`` (its greedy policy),
         ``optimal_return`` (V*), ``base_return`` (the base policy), ``converged``, ``updates``,
         ``table_sha256`` (the digest of the training policy's table), ``stopped_by``, ``config``,
@@ -530,35 +565,33 @@ def adapt(
         >>> result["frames"] >= 1_000, result["optimal_return"] > result["base_return"]
         (True, True)
     """
-    # a level (a family's, or a user's env with a model), else a gymnasium id with no model
-    spec = get_level(env_id) if env_id in level_ids() else None
-    config = config if config is not None else default_config(spec.family if spec else None)
+    level = resolve_level(env_id)  # None: a gymnasium id with no model
+    config = config if config is not None else default_config(level.family if level else None)
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive integer, got {num_workers!r}.")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}.")
-    env = EnvMaker.for_env(env_id, backend=backend, num_envs=config.num_envs)
+    env = EnvMaker.for_env(env_id, backend=backend, num_envs=config.num_envs, level=level)
     run = build_run(
-        env,
-        seed=seed,
-        config=config,
-        logger=logger,
-        num_workers=num_workers,
-        checkpoint_path=checkpoint_path,
-        progress_bar=progress_bar,
-        collector_cls=collector_cls,
-        pi_star=pi_star,
-        gamma=gamma,
-        resume=resume,
-        stop_when_stable=stop_when_stable,
+        env, seed=seed, config=config, logger=logger, num_workers=num_workers,
+        checkpoint_path=checkpoint_path, progress_bar=progress_bar, collector_cls=collector_cls,
+        pi_star=pi_star, gamma=gamma, resume=resume, stop_when_stable=stop_when_stable,
         ray_address=ray_address,
     )
     result = run.train()
+    _add_written_files(result, run, policy_path=policy_path, curve_path=curve_path)
+    return result
+
+
+def _add_written_files(result: dict, run: ERPORun, *, policy_path: str | Path | None,
+                       curve_path: str | Path | None) -> None:
+    """Writes the adapted table to ``policy_path`` and the learning curve to ``curve_path``
+    (where given) and adds their paths to ``result`` (``curve_path`` ``None``: no exact
+    evaluation to draw)."""
     if policy_path is not None:
         result["policy_path"] = str(save_policy(run, policy_path))
     if curve_path is not None:
         result["curve_path"] = None if run.evaluation is None else str(draw_learning_curve(
             run.evaluation.history, curve_path, optimal_return=result["optimal_return"],
-            base_return=result["base_return"], title=f"{env_id}, seed {seed}",
+            base_return=result["base_return"], title=f"{run.env_id}, seed {run.seed}",
         ))
-    return result

@@ -84,14 +84,14 @@ def run_dir_of(args: argparse.Namespace, name: str) -> tuple[Path, list[Path]]:
     run's checkpoint, logs and table together, so that ``--resume`` continues all of them),
     ``--out DIR`` where given (that directory itself, new or empty), else a new one under
     ``--log-dir`` named ``--run-name`` or :func:`~erpo_torchrl.envs.run_name`'s name
-    (:func:`~erpo_torchrl.builders.new_run_dir`: ``NAME-2`` where ``NAME`` is taken).
+    (:func:`~erpo_torchrl.run_logs.new_run_dir`: ``NAME-2`` where ``NAME`` is taken).
 
     Raises:
         ValueError: ``--out`` or ``--run-name`` with ``--checkpoint``, ``--out`` with
             ``--run-name`` or ``--log-dir``, a ``--run-name`` that is not a plain name, or an
             ``--out`` that holds files.
     """
-    from erpo_torchrl.builders import new_run_dir
+    from erpo_torchrl.run_logs import new_run_dir
 
     out, given_name = getattr(args, "out", None), getattr(args, "run_name", None)
     if args.checkpoint is not None and (out is not None or given_name is not None):

@@ -34,8 +34,11 @@ BASELINE_FRAMES = 2_048
 UNTIMED = {"wall_s", "policy", "initial_policy", "policy_path", "curve_path"}
 
 
-def digest(result: dict) -> str:
-    kept = {k: v for k, v in result.items() if k not in UNTIMED}
+def digest(result: dict, *, settings: bool = True) -> str:
+    """The sha256 of the result without its wall time (and, with ``settings=False``, without
+    its ``config``: a change that adds an option adds a key there and nothing else)."""
+    left_out = UNTIMED if settings else UNTIMED | {"config"}
+    kept = {k: v for k, v in result.items() if k not in left_out}
     return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -69,6 +72,9 @@ def main() -> int:
     parser.add_argument("--out", help="write the digests to this JSON file")
     parser.add_argument("--check", help="compare with the digests of this JSON file")
     parser.add_argument("--kind", choices=("erpo", "baseline"), help="only the runs of this kind")
+    parser.add_argument("--without-config", action="store_true",
+                        help="leave each run's settings out of its digest (for a change that "
+                        "adds an option: its new key is the only difference there)")
     parser.add_argument("--part", type=int, default=0)
     parser.add_argument("--parts", type=int, default=1)
     args = parser.parse_args()
@@ -80,7 +86,7 @@ def main() -> int:
     chosen = [run for run in runs() if args.kind in (None, run[0])]
     for kind, name, env_id in chosen[args.part :: args.parts]:
         key = f"{kind} {name} {env_id}"
-        found[key] = digest(run_one(kind, name, env_id))
+        found[key] = digest(run_one(kind, name, env_id), settings=not args.without_config)
         same = "" if not args.check else (" same" if expected.get(key) == found[key] else " DIFFERS")
         if same == " DIFFERS":
             differ.append(key)

@@ -69,3 +69,33 @@ def step_every_pair(env, states, *, put):
             assert not truncated
             out[s, a] = (s_next, reward, terminated)
     return out
+
+
+def assert_gymnasium_check_env_passes(env, **kwargs):
+    """gymnasium's ``check_env`` on ``env`` with nothing to report: it raises on an error of the
+    API and only warns (``WARN: ...``) on the rest (an observation outside its space, a reward
+    that is not a number, ...), so a pass is no exception and no warning."""
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, **kwargs)
+    assert [str(w.message) for w in caught] == []
+
+
+def assert_torchrl_check_env_specs_passes(env, steps=3, **kwargs):
+    """TorchRL's ``check_env_specs`` on ``env`` (it raises where a rollout's keys, shapes or dtypes
+    differ from the specs), then what it claims checked here too: a random rollout of ``steps``
+    steps has the env's batch size, and every step's observations, reward and done flags lie in
+    their specs."""
+    from torchrl.envs.utils import check_env_specs
+
+    check_env_specs(env, **kwargs)
+    rollout = env.rollout(steps, break_when_any_done=False)
+    assert rollout.batch_size == (*env.batch_size, steps)
+    for t in range(steps):
+        step = rollout[(slice(None),) * len(env.batch_size) + (t,)]["next"]
+        for spec in (env.full_observation_spec, env.full_reward_spec, env.full_done_spec):
+            assert spec.is_in(step.select(*spec.keys(True, True))), (t, step)

@@ -1,5 +1,5 @@
 """The command line answers --help and refuses a wrong argument before it imports torch, TorchRL
-or gymnasium (each takes seconds), and importing the package still registers the levels."""
+or gymnasium (each takes seconds), and the levels are registered by an explicit call."""
 
 import subprocess
 import sys
@@ -44,10 +44,17 @@ def test_a_refused_value_is_refused_before_torch_is_imported():
     assert not {"torch", "torchrl"} & set(_imported(code))
 
 
-def test_importing_the_package_still_registers_the_levels():
+def test_registering_the_levels_is_an_explicit_call():
+    """Importing the package registers nothing and imports no gymnasium; register_envs() (or
+    importing erpo_torchrl.envs) registers every level, and again after gymnasium's registry
+    lost them."""
     code = ("import erpo_torchrl, sys\nassert 'gymnasium' not in sys.modules\n"
-            "import gymnasium as gym\nassert 'erpo/FrozenLake-L1-v0' in gym.registry\n"
+            "import gymnasium as gym\nassert 'erpo/FrozenLake-L1-v0' not in gym.registry\n"
+            "ids = erpo_torchrl.register_envs()\nassert 'erpo/Taxi-L3-v0' in ids\n"
+            "assert erpo_torchrl.register_envs() == ids\n"
+            "gym.make('erpo/FrozenLake-L1-v0').close()\n"
+            "del gym.registry['erpo/FrozenLake-L1-v0']\nerpo_torchrl.register_envs()\n"
             "gym.make('erpo/FrozenLake-L1-v0').close()\n")
     assert "gymnasium" in _imported(code)
-    # gymnasium imported first: registered at once
-    _imported("import gymnasium as gym, erpo_torchrl\nassert 'erpo/Taxi-L1-v0' in gym.registry\n")
+    _imported("import erpo_torchrl.envs, gymnasium as gym\n"
+              "gym.make('erpo/WallsLava-L2-v0').close()\n")

@@ -2,7 +2,6 @@
 
 import gymnasium as gym
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import erpo_torchrl  # noqa: F401  (registers the environments)
 from erpo_torchrl.envs import LayoutError, base_policy, get_level, level_ids, tabular_model
@@ -15,7 +14,12 @@ from erpo_torchrl.envs.cliffwalking import (
 )
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
-from helpers import assert_model_matches_env, write_layout
+from helpers import (
+    assert_gymnasium_check_env_passes,
+    assert_model_matches_env,
+    assert_torchrl_check_env_specs_passes,
+    write_layout,
+)
 
 LEVEL_IDS = [f"erpo/CliffWalking-L{k}-v0" for k in range(4)]
 
@@ -98,11 +102,11 @@ def test_the_episode_is_cut_at_the_cap():
 
 def test_env_checkers_pass():
     from torchrl.envs import GymEnv
-    from torchrl.envs.utils import check_env_specs
 
-    check_env(gym.make(LEVEL_IDS[1]).unwrapped)
-    check_env(gym.make(LEVEL_IDS[1], render_mode="ansi").unwrapped, skip_render_check=False)
-    check_env_specs(GymEnv(LEVEL_IDS[1]))
+    assert_gymnasium_check_env_passes(gym.make(LEVEL_IDS[1]).unwrapped)
+    assert_gymnasium_check_env_passes(gym.make(LEVEL_IDS[1], render_mode="ansi").unwrapped,
+                                      skip_render_check=False)
+    assert_torchrl_check_env_specs_passes(GymEnv(LEVEL_IDS[1]))
 
 
 def test_ansi_render_marks_the_agent():

@@ -157,4 +157,6 @@ def test_the_ray_weight_sync_gives_workers_longer_to_join():
     assert ray_init_config(num_cpus=1)["runtime_env"]["worker_process_setup_hook"] == \
         WORKER_SETUP_HOOK
     module, name = WORKER_SETUP_HOOK.rsplit(".", 1)
-    assert getattr(__import__(module, fromlist=[name]), name) is compat.apply_patches
+    from erpo_torchrl.distributed import setup_ray_worker  # the patches, then the levels
+
+    assert getattr(__import__(module, fromlist=[name]), name) is setup_ray_worker

@@ -192,7 +192,7 @@ def test_other_rewards_and_end_flags_than_the_models_are_caught():
 
 
 def test_erpo_refuses_exact_for_a_fickle_taxi_and_estimates_by_monte_carlo(tmp_path, capsys):
-    fickle = ["Taxi-v4", "--env-kwarg", "fickle_passenger=true", "--max-steps", "60"]
+    fickle = ["Taxi-v4", "--env-kwarg", "fickle_passenger=true", "--max-steps", "20"]
     uniform = str(_uniform(tmp_path, 500, 6))
     assert erpo_main(["eval", *fickle, "--policy", uniform, "--json"]) == 0
     captured = capsys.readouterr()

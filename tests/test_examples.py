@@ -15,7 +15,10 @@ def _load(name):
     return module
 
 
-def test_deep_to_erpo_adapts_a_ppo_policy_and_distils_it_back(capsys):
+def test_deep_to_erpo_adapts_a_ppo_policy_and_distils_it_back(capsys, monkeypatch):
+    # PPO's budget, the example's own knob: 12 batches of 4,096 frames, not its 100,000 (the
+    # seeded run's greedy policy is optimal on the old lake from 24,576 frames)
+    monkeypatch.setenv("PPO_FRAMES", "49152")
     lines = {line["stage"]: line for line in _load("deep_to_erpo").main()}
     assert lines["ppo"]["converged"]  # PPO solved the old lake
     assert lines["tabulate"]["greedy_return"] == 0.0  # and walks into the new holes

@@ -7,7 +7,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from gymnasium.utils.env_checker import check_env
 from minigrid.minigrid_env import MiniGridEnv
 
 import erpo_torchrl  # noqa: F401  (registers the environments)
@@ -31,7 +30,7 @@ from erpo_torchrl.envs.minigrid_grid import (
 from erpo_torchrl.envs.wallslava import WALLSLAVA_MAX_STEPS, make_wallslava
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
-from helpers import step_every_pair
+from helpers import assert_gymnasium_check_env_passes, step_every_pair
 
 DISTRIBUTIONSHIFT = [f"erpo/DistributionShift-L{k}-v0" for k in range(4)]
 WALLSLAVA = [f"erpo/WallsLava-L{k}-v0" for k in range(4)]
@@ -234,17 +233,17 @@ def test_a_layout_file_registers_a_level_of_the_family(tmp_path):
 
 @pytest.mark.parametrize("env_id", LEVELS)
 def test_gymnasium_check_env_passes(env_id):
-    check_env(gym.make(env_id).unwrapped, skip_render_check=True)
+    assert_gymnasium_check_env_passes(gym.make(env_id).unwrapped, skip_render_check=True)
 
 
 def test_renders():
     env = gym.make(DISTRIBUTIONSHIFT[1], render_mode="ansi")
-    check_env(env.unwrapped, skip_render_check=False)
+    assert_gymnasium_check_env_passes(env.unwrapped, skip_render_check=False)
     env.reset(seed=0)
     env.step(RIGHT)
     assert env.render().splitlines()[:3] == ["WWWWWWWWW", "Wv.LLL.GW", "W..LLL..W"]
     env = gym.make(WALLSLAVA[3], render_mode="rgb_array")
-    check_env(env.unwrapped, skip_render_check=False)
+    assert_gymnasium_check_env_passes(env.unwrapped, skip_render_check=False)
     env.reset(seed=0)
     assert env.render().shape == (8 * 32, 8 * 32, 3)  # minigrid's picture, 32 pixels a cell
 

@@ -395,3 +395,43 @@ def test_the_planners_bonus_is_mbie_ebs_and_zero_changes_nothing():
     with_bonus, _ = fresh.optimistic_values(torch.zeros(3), gamma=0.5, sweeps=60, bonus=0.5)
     without, _ = fresh.optimistic_values(torch.zeros(3), gamma=0.5, sweeps=60)
     assert torch.equal(with_bonus, without) and with_bonus[0, 0] == 0.5 * with_bonus[1, 0]
+
+
+def _safe_report_loss(**options):
+    # 4 states, 2 actions; the base policy takes action 0 in state 0
+    pi_star = torch.tensor([[1.0, 0.0]] + [[0.5, 0.5]] * 3)
+    policy = TabularPolicy(4, 2, pi_star=pi_star, w=0.0, observation_encoding="categorical",
+                           action_encoding="categorical")
+    return ERPOLoss(policy, behaviour="planner", confidence=0.0, eta=10.0, exploration=0.0,
+                    **options)
+
+
+def test_safe_report_keeps_the_base_action_until_the_better_one_is_confidently_better():
+    # action 1 ends in state 1 (reward 1) or state 2 (reward 0): Q = 0.5, a spread of targets
+    # 1 and 0 over 2 tries; action 0 ends in state 3 with reward 0.4 (tried once). By hand: the
+    # pooled variance of the one noisy pair is 0.5 / 1, so se(0, 1) = sqrt(0.5 / 2) = 0.5 and
+    # se(0, 0) = sqrt(0.5 / 1) = 0.707: with c = 0.1, 0.5 - 0.05 < 0.4 + 0.0707
+    noisy = [(0, 1, 1.0, 1, True), (0, 1, 0.0, 2, True), (0, 0, 0.4, 3, True)]
+    loss = _safe_report_loss(safe_report=0.1)
+    loss(transitions_batch(noisy))
+    assert loss.improved[0].argmax().item() == 1  # the table moved to the better estimate
+    assert loss.reported_policy()[0].tolist() == [1.0, 0.0]  # the report did not, yet
+    errors = loss.credit.transitions.standard_errors(*_q_and_v(loss), gamma=0.99)
+    assert errors[0].tolist() == pytest.approx([0.5 ** 0.5, 0.5])
+    # without the test the better estimate is reported at once
+    plain = _safe_report_loss()
+    plain(transitions_batch(noisy))
+    assert plain.reported_policy()[0].argmax().item() == 1
+    # with deterministic dynamics (se = 0) a better action is reported once tried twice: one
+    # try shows no spread whatever the dynamics
+    certain = _safe_report_loss(safe_report=2.0)
+    certain(transitions_batch([(0, 1, 0.5, 1, True), (0, 0, 0.4, 3, True)]))
+    assert certain.reported_policy()[0].tolist() == [1.0, 0.0]
+    certain(transitions_batch([(0, 1, 0.5, 1, True)]))
+    assert certain.reported_policy()[0].tolist() == [0.0, 1.0]
+
+
+def _q_and_v(loss):
+    model, table = loss.credit.transitions, loss.improved
+    q, _, v = model.action_values(table, loss.credit.state_values, gamma=0.99, sweeps=1)
+    return q, v

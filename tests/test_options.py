@@ -16,7 +16,14 @@ from erpo_torchrl import hydra_configs
 from erpo_torchrl.cli import build_parser
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
-from erpo_torchrl.options import ERPOConfig, LossOptions, check_option, default_config, options
+from erpo_torchrl.options import (
+    FAMILY_DEFAULTS,
+    ERPOConfig,
+    LossOptions,
+    check_option,
+    default_config,
+    options,
+)
 
 PACKAGE = Path(__file__).resolve().parents[1] / "erpo_torchrl"
 
@@ -138,17 +145,19 @@ def test_erpo_loss_keeps_its_options_checked_and_frozen():
                                                 "credit": "episode"}
 
 
-def test_family_defaults_pass_the_schemas_checks():
-    for family in ("FrozenLake", "FrozenLakeSlippery", "CliffWalking", "Taxi",
-                   "DistributionShift", "WallsLava", None):
-        default_config(family)  # checks every field
+def test_family_defaults_pass_the_schemas_checks_and_hold_the_family_values():
+    for family, values in FAMILY_DEFAULTS.items():
+        config = default_config(family)  # the constructor checks every field
+        assert {name: getattr(config, name) for name in values} == values, family
+        assert ERPOConfig(**dataclasses.asdict(config)) == config
+    assert default_config(None) == ERPOConfig()
 
 
 # ---- the layers ------------------------------------------------------------------------------
 # Bottom to top. A module may import its own layer or lower ones only.
 LAYERS = [
-    {"compat", "distributed", "options", "tabular", "envs", "modules", "objectives"},
-    {"collectors", "trainers", "baselines.hparams"},
+    {"compat", "distributed", "options", "families", "tabular", "envs", "modules", "objectives"},
+    {"collectors", "trainers", "baselines.hparams", "run_logs", "run_result"},
     {"builders"},
     {"run", "baselines"},
     {"sweep", "benchmark", "export"},

@@ -22,7 +22,7 @@ from erpo_torchrl.trainers.checkpoint import (
 )
 
 LEVEL = "erpo/FrozenLake-L2-v0"
-FRAMES = 600_000  # long enough to be stopped mid-run: about 8 s here
+FRAMES = 300_000  # long enough to be stopped mid-run (after 50,000 frames): about 5 s here
 ERPO = str(Path(sys.executable).with_name("erpo"))
 
 

@@ -70,3 +70,17 @@ def test_sweep_command_prints_the_per_level_table(capsys):
     out = json.loads(capsys.readouterr().out)
     assert [row["variant"] for row in out["levels"]] == ["defaults", "credit=episode"]
     assert out["levels"][0]["env"] == "erpo/FrozenLake-L1-v0" and out["levels"][0]["runs"] == 1
+
+
+def test_sweep_of_baselines_alone_with_no_erpo(capsys):
+    code = main(["sweep", "erpo/FrozenLake-L1-v0", "--seeds", "0", "--no-erpo", "--algo", "rmax",
+                 "--set", "total_frames=2000", "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [run["algo"] for run in out["runs"]] == ["rmax"]
+    assert [row["variant"] for row in out["levels"]] == ["algo=rmax"]
+    # nothing to run, or a variant that would not run
+    assert main(["sweep", "erpo/FrozenLake-L1-v0", "--no-erpo"]) == 2
+    assert main(["sweep", "erpo/FrozenLake-L1-v0", "--no-erpo", "--algo", "rmax",
+                 "--variant", "preset=planner"]) == 2
+    assert "--no-erpo runs only the --algo baselines" in capsys.readouterr().err

@@ -17,6 +17,8 @@ from erpo_torchrl.envs.tabular_env import TabularEnv, make_tabular_env
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.tabular import TabularModel, value_iteration
 
+from helpers import assert_torchrl_check_env_specs_passes
+
 DETERMINISTIC = "erpo/FrozenLake-L1-v0"
 SLIPPERY = "erpo/FrozenLakeSlippery-L1-v0"
 LEFT = 0
@@ -88,7 +90,7 @@ def test_specs_equal_gymenv_specs_with_a_batch_dimension(categorical):
 def test_check_env_specs_passes(env_id, categorical):
     for num_envs in (1, 4):
         env = make_tabular_env(env_id, num_envs=num_envs, categorical_encoding=categorical, seed=0)
-        check_env_specs(env, break_when_any_done="both")
+        assert_torchrl_check_env_specs_passes(env, break_when_any_done="both")
 
 
 @pytest.mark.parametrize("categorical", [False, True])

@@ -7,7 +7,7 @@ from torchrl.collectors import MultiSyncCollector
 from torchrl.envs import GymEnv, GymWrapper
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-import erpo_torchrl  # noqa: F401  (registers the environments)
+import erpo_torchrl.envs  # noqa: F401  (registers the environments)
 from erpo_torchrl.modules import TabularPolicy
 
 ENV_ID = "erpo/FrozenLake-L1-v0"

@@ -7,7 +7,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.envs.toy_text.taxi import TaxiEnv
-from gymnasium.utils.env_checker import check_env
 
 import erpo_torchrl  # noqa: F401  (registers the environments)
 import erpo_torchrl.envs.taxi  # noqa: F401  (registers the Taxi family)
@@ -25,7 +24,12 @@ from erpo_torchrl.envs.taxi import (
 )
 from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
-from helpers import step_every_pair, write_layout
+from helpers import (
+    assert_gymnasium_check_env_passes,
+    assert_torchrl_check_env_specs_passes,
+    step_every_pair,
+    write_layout,
+)
 
 LEVELS = [f"erpo/Taxi-L{k}-v0" for k in range(4)]
 
@@ -190,11 +194,10 @@ def test_render_ansi_marks_the_taxi():
 
 @pytest.mark.parametrize("env_id", LEVELS)
 def test_gymnasium_check_env_passes(env_id):
-    check_env(gym.make(env_id).unwrapped, skip_render_check=True)
+    assert_gymnasium_check_env_passes(gym.make(env_id).unwrapped, skip_render_check=True)
 
 
 def test_torchrl_check_env_specs_passes():
     from torchrl.envs import GymEnv
-    from torchrl.envs.utils import check_env_specs
 
-    check_env_specs(GymEnv(LEVELS[1]))
+    assert_torchrl_check_env_specs_passes(GymEnv(LEVELS[1]))

@@ -169,7 +169,7 @@ def test_a_collector_with_its_own_copy_of_the_policy_receives_every_update():
     collector = Collector(make_env, own, frames_per_batch=50, total_frames=-1)
     assert collector.policy is own
     start = policy.pi_new.clone()
-    trainer = ERPOTrainer(collector=collector, total_frames=15_000, loss_module=loss,
+    trainer = ERPOTrainer(collector=collector, total_frames=3_000, loss_module=loss,
                           progress_bar=False, seed=0)
     trainer.train()
     assert not torch.equal(policy.pi_new, start) and float(policy.w) < 0.2

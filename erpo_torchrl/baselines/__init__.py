@@ -17,30 +17,57 @@ during training, on the level's tabular model).
 
 Hyperparameters are in ``erpo_torchrl/baselines/hparams/<algo>.yaml`` (the paper's appendix
 values, per family).
+
+Each baseline declares itself in its own module, with a :func:`register_baseline` call whose
+arguments (besides the training function) are literals: its ``--algo`` name, summary,
+hyperparameter file, backend and fixed keywords. :data:`BASELINE_MODULES` lists those modules;
+``erpo --help`` reads the declarations from their source without importing them (they import
+torch), and a baseline's module is imported when it is first trained. A new baseline is one
+module, its name in :data:`BASELINE_MODULES` and, if it has its own, a hyperparameter file.
 """
 
 from __future__ import annotations
 
+import ast
+import functools
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the registry imports no torch: `erpo --help` reads it
     from torchrl.record.loggers import Logger
 
-__all__ = ["BASELINES", "Baseline", "REGISTRY", "train_baseline"]
+__all__ = ["BASELINES", "BASELINE_MODULES", "Baseline", "REGISTRY", "register_baseline",
+           "train_baseline"]
+
+# The modules that declare baselines, in the order of ``erpo train --algo`` (and within each,
+# the order of its declarations).
+BASELINE_MODULES = (
+    "ppo",
+    "a2c",
+    "dqn",
+    "warm_start",
+    "ppo_dr",
+    "ppo_bc",
+    "qlearning",
+    "rmax",
+    "sb3",
+)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Baseline:
-    """One baseline of ``erpo train --algo``.
+    """One baseline of ``erpo train --algo``, as its module declares it.
 
     Attributes:
         name: its ``--algo`` name.
         summary: what it is, in a few words.
-        module: the module of :mod:`erpo_torchrl.baselines` holding its training function.
-        function: that function's name; it takes ``(env_id, *, seed, hparams, logger,
-            progress_bar)`` (and ``backend`` where ``backend`` is true) and the ``keywords``.
+        module: the module of :mod:`erpo_torchrl.baselines` that declares it.
+        function: the name of its training function there; it takes ``(env_id, *, seed,
+            hparams, logger, progress_bar)`` (and ``backend`` where ``backend`` is true) and
+            the ``keywords``.
         hparams: the algorithm whose hyperparameter file it reads (``hparams/<hparams>.yaml``).
         backend: whether it runs on this project's envs (``--backend``); the stable-baselines3
             references run on gymnasium's own.
@@ -55,50 +82,86 @@ class Baseline:
     backend: bool = True
     keywords: dict[str, Any] = field(default_factory=dict)
 
-    def train_function(self):
+    def train_function(self) -> Callable[..., Any]:
         """The training function (its module imported now: it imports torch)."""
-        return getattr(importlib.import_module(f"{__name__}.{self.module}"), self.function)
+        if self.name not in _TRAINING:
+            importlib.import_module(f"{__name__}.{self.module}")  # registers it
+        return _TRAINING[self.name]
 
 
-# The one table of the baselines: ``erpo train --algo``, ``erpo sweep --algo`` and their help
-# read it.
-REGISTRY: dict[str, Baseline] = {
-    b.name: b
-    for b in (
-        Baseline("ppo", "TorchRL's ClipPPOLoss and PPOTrainer", "ppo", "train_ppo", "ppo"),
-        Baseline("a2c", "TorchRL's A2CLoss and A2CTrainer", "a2c", "train_a2c", "a2c"),
-        Baseline("dqn", "TorchRL's DQNLoss and DQNTrainer", "dqn", "train_dqn", "dqn"),
-        Baseline("ppo-b", "ppo trained on level 0 first", "warm_start", "train_warm_started",
-                 "ppo", keywords={"algo": "ppo-b"}),
-        Baseline("a2c-b", "a2c trained on level 0 first", "warm_start", "train_warm_started",
-                 "a2c", keywords={"algo": "a2c-b"}),
-        Baseline("dqn-b", "dqn trained on level 0 first", "warm_start", "train_warm_started",
-                 "dqn", keywords={"algo": "dqn-b"}),
-        Baseline("ppo-dr", "PPO on a mixture of the family's levels", "ppo_dr", "train_ppo_dr",
-                 "ppo"),
-        Baseline("ppo-bc", "PPO whose actor starts as the cloned base policy", "ppo_bc",
-                 "train_ppo_bc", "ppo"),
-        Baseline("qlearning", "tabular Q-learning from zeros", "qlearning", "train_qlearning",
-                 "qlearning", keywords={"warm_start": False}),
-        Baseline("qlearning-b", "tabular Q-learning from the base level's Q*", "qlearning",
-                 "train_qlearning", "qlearning", keywords={"warm_start": True}),
-        Baseline("rmax", "R-max: greedy on the empirical model, unknown pairs at v_max", "rmax",
-                 "train_rmax", "rmax", keywords={"algo": "rmax"}),
-        Baseline("rmax-b", "R-max, ties broken towards the base policy", "rmax", "train_rmax",
-                 "rmax", keywords={"algo": "rmax-b"}),
-        Baseline("mbie-eb", "MBIE-EB: the empirical model plus a bonus beta/sqrt(n)", "rmax",
-                 "train_rmax", "rmax", keywords={"algo": "mbie-eb"}),
-        Baseline("mbie-eb-b", "MBIE-EB, ties broken towards the base policy", "rmax",
-                 "train_rmax", "rmax", keywords={"algo": "mbie-eb-b"}),
-        Baseline("sb3-ppo", "stable-baselines3's PPO", "sb3", "train_sb3", "ppo", backend=False,
-                 keywords={"algo": "sb3-ppo"}),
-        Baseline("sb3-a2c", "stable-baselines3's A2C", "sb3", "train_sb3", "a2c", backend=False,
-                 keywords={"algo": "sb3-a2c"}),
-        Baseline("sb3-dqn", "stable-baselines3's DQN", "sb3", "train_sb3", "dqn", backend=False,
-                 keywords={"algo": "sb3-dqn"}),
-    )
-}
-BASELINES = tuple(REGISTRY)
+# the training function of each baseline, set by register_baseline when its module is imported
+_TRAINING: dict[str, Callable[..., Any]] = {}
+
+
+def register_baseline(train: Callable[..., Any], *, name: str, summary: str, hparams: str,
+                      backend: bool = True, keywords: dict[str, Any] | None = None
+                      ) -> Callable[..., Any]:
+    """Declares the baseline ``name`` of ``erpo train --algo``, trained by ``train``, and
+    returns ``train``. Called at the top level of a module of :data:`BASELINE_MODULES`, with
+    literal values for every argument but ``train``: the registry reads them from the module's
+    source (see :class:`Baseline` for what each is).
+
+    Raises:
+        ValueError: a declaration that the registry did not read from its module's source
+            (a module missing from :data:`BASELINE_MODULES`, or arguments that are not literal).
+    """
+    declared = _registry().get(name)
+    given = dict(name=name, summary=summary, hparams=hparams, backend=backend,
+                 keywords=dict(keywords or {}))
+    if declared is None or any(getattr(declared, k) != v for k, v in given.items()):
+        raise ValueError(
+            f"register_baseline({name!r}, ...) in {train.__module__} is not what the registry "
+            "read: call it at the top level of a module listed in "
+            "erpo_torchrl.baselines.BASELINE_MODULES, with literal arguments."
+        )
+    _TRAINING[name] = train
+    return train
+
+
+def _read_declarations(module: str) -> list[Baseline]:
+    """The ``register_baseline(...)`` calls at the top level of ``module``'s source."""
+    path = Path(__file__).with_name(f"{module}.py")
+    found = []
+    for node in ast.parse(path.read_text(), filename=str(path)).body:
+        call = node.value if isinstance(node, ast.Expr) else None
+        if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                and call.func.id == "register_baseline"):
+            continue
+        try:
+            function = call.args[0].id
+            fields = {k.arg: ast.literal_eval(k.value) for k in call.keywords}
+        except (IndexError, AttributeError, ValueError):
+            raise ValueError(f"{path}, line {call.lineno}: register_baseline takes the training "
+                             "function by its name, then literal keyword arguments.") from None
+        found.append(Baseline(module=module, function=function, **fields))
+    return found
+
+
+@functools.cache
+def _registry() -> dict[str, Baseline]:
+    from erpo_torchrl.baselines.hparams import HPARAM_FILES
+
+    registry: dict[str, Baseline] = {}
+    for module in BASELINE_MODULES:
+        for baseline in _read_declarations(module):
+            if baseline.name in registry or baseline.name == "erpo":
+                raise ValueError(f"the baseline {baseline.name!r} of {module} is declared twice.")
+            if baseline.hparams not in HPARAM_FILES:
+                raise ValueError(f"the baseline {baseline.name!r} of {module} reads the "
+                                 f"hyperparameter file {baseline.hparams!r}, which is none of "
+                                 f"{sorted(HPARAM_FILES)}.")
+            registry[baseline.name] = baseline
+    return registry
+
+
+def __getattr__(name: str):
+    # The one table of the baselines: ``erpo train --algo``, ``erpo sweep --algo`` and their
+    # help read it.
+    if name == "REGISTRY":
+        return _registry()
+    if name == "BASELINES":
+        return tuple(_registry())
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def train_baseline(
@@ -139,13 +202,13 @@ def train_baseline(
         >>> result["algo"], result["optimal_return"] > result["base_return"]
         ('qlearning', True)
     """
-    if algo not in BASELINES:
-        raise ValueError(f"algo must be one of {', '.join(BASELINES)}; got {algo!r}.")
+    if algo not in _registry():
+        raise ValueError(f"algo must be one of {', '.join(_registry())}; got {algo!r}.")
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an integer, got {seed!r}.")
     if hparams is not None and not isinstance(hparams, dict):
         raise ValueError(f"hparams must be a dict of hyperparameters or None, got {hparams!r}.")
-    baseline = REGISTRY[algo]
+    baseline = _registry()[algo]
     run = dict(seed=seed, hparams=hparams, logger=logger, progress_bar=progress_bar,
                **baseline.keywords)
     if baseline.backend:

@@ -13,6 +13,7 @@ from torchrl.objectives import A2CLoss
 from torchrl.objectives.value import GAE
 from torchrl.trainers.algorithms import A2CTrainer
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.common import (
     UpdateCounter,
     actor_critic_loss,
@@ -79,3 +80,7 @@ def train_a2c(
         clip_norm=max_grad_norm, num_epochs=1, gae=gae, log_actions=False,
     )
     return result, actor, critic
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_a2c, name="a2c", summary="TorchRL's A2CLoss and A2CTrainer", hparams="a2c")

@@ -28,8 +28,9 @@ from erpo_torchrl.envs import base_policy, get_level, level_ids, tabular_model
 from erpo_torchrl.modules.tabular_policy import discrete_encoding
 from erpo_torchrl.baselines.hparams import HPARAM_FILES, load_hparams
 from erpo_torchrl.builders import BACKENDS, make_env_for
-from erpo_torchrl.tabular import TabularModel, evaluate_policy, table_sha256
-from erpo_torchrl.trainers import ExactEvaluation, is_converged
+from erpo_torchrl.run_result import RunResult, exact_returns
+from erpo_torchrl.tabular import TabularModel, table_sha256
+from erpo_torchrl.trainers import ExactEvaluation
 
 __all__ = [
     "HPARAM_FILES",
@@ -99,8 +100,9 @@ def compiles(setting, total_frames: int) -> bool:
 def family_levels(env_id: str) -> list[str]:
     """The ids of the numbered levels (L0, L1, ...) of ``env_id``'s family, in level order."""
     family = get_level(env_id).family
-    ids = [i for i in level_ids() if get_level(i).family == family and get_level(i).level >= 0]
-    return sorted(ids, key=lambda i: get_level(i).level)
+    levels = [level for level in map(get_level, level_ids())
+              if level.family == family and level.level >= 0]
+    return [level.env_id for level in sorted(levels, key=lambda level: level.level)]
 
 
 class MLP(nn.Module):
@@ -372,45 +374,37 @@ def make_result(
     pretrain_frames: int | None = None,
     extra: dict | None = None,
 ) -> dict[str, Any]:
-    """The result dict of a baseline run, with the fields of :func:`erpo_torchrl.run.adapt`.
+    """The result dict of a baseline run, with the fields of :func:`erpo_torchrl.run.adapt`:
+    the :meth:`~erpo_torchrl.run_result.RunResult.to_dict` of its
+    :class:`~erpo_torchrl.run_result.RunResult`.
 
     The policy is evaluated once more at the end (``final_return``: the training policy, e.g.
     the stochastic PPO actor or the epsilon-greedy Q policy; ``greedy_return``: its greedy
     policy); ``policy`` is the final ``[S, A]`` table and ``initial_policy`` the one training
-    started from (see :func:`start_evaluation`).
+    started from (see :func:`start_evaluation`); ``extra`` holds keys of one algorithm only.
     """
-    spec = get_level(env_id)
-    model = evaluation.model
-    final = evaluation.evaluate(frames)
+    level = get_level(env_id)
+    returns = exact_returns(evaluation, frames=frames, base_policy=base_policy(env_id))
     policy = evaluation.policy_getter().detach().float()
-    result = {
-        "env": env_id,
-        "algo": algo,
-        "seed": seed,
-        "frames": int(frames),
-        "frames_to_converge": evaluation.frames_to_converge,
-        "wall_s": round(wall_s, 3),
-        "final_return": final["return"],
-        "greedy_return": final["greedy_return"],
-        "optimal_return": evaluation.optimal_return,
-        "base_return": evaluate_policy(model, base_policy(env_id)),
-        "converged": is_converged(final["greedy_return"], evaluation.optimal_return),
-        "min_greedy_return": evaluation.min_greedy_return,
-        "table_sha256": table_sha256(policy),
-        "updates": int(updates),
-        "stopped_by": evaluation.stopped_by or "frame budget",
-        "gamma": spec.gamma,
-        "max_steps": spec.max_steps,
-        "backend": backend,
-        "config": copy.deepcopy(hparams),
-        "curve": evaluation.curve(),
-        "policy": policy,
-        "initial_policy": initial_policy,
-    }
-    if pretrain_frames is not None:
-        result["pretrain_frames"] = int(pretrain_frames)
-    result.update(extra or {})
-    return result
+    return RunResult(
+        env=env_id,
+        algo=algo,
+        seed=seed,
+        frames=int(frames),
+        wall_s=round(wall_s, 3),
+        table_sha256=table_sha256(policy),
+        updates=int(updates),
+        stopped_by=evaluation.stopped_by or "frame budget",
+        gamma=level.gamma,
+        max_steps=level.max_steps,
+        backend=backend,
+        config=copy.deepcopy(hparams),
+        policy=policy,
+        initial_policy=initial_policy,
+        pretrain_frames=None if pretrain_frames is None else int(pretrain_frames),
+        extra=dict(extra or {}),
+        **returns,
+    ).to_dict()
 
 
 class Stopwatch:

@@ -17,6 +17,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.trainers.algorithms import DQNTrainer
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.common import (
     MLP,
     UpdateCounter,
@@ -130,3 +131,7 @@ def train_dqn(
         greedy_module=greedy, log_rewards=False,
     )
     return result, q_network
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_dqn, name="dqn", summary="TorchRL's DQNLoss and DQNTrainer", hparams="dqn")

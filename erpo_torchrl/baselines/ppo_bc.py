@@ -14,6 +14,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.common import (
     actor_table,
     load_hparams,
@@ -91,3 +92,8 @@ def train_ppo_bc(
     result["pretrain_frames"] = 0
     result["bc_return"] = bc_return
     return result
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_ppo_bc, name="ppo-bc",
+                  summary="PPO whose actor starts as the cloned base policy", hparams="ppo")

@@ -22,6 +22,7 @@ from torchrl.data import Composite, OneHot
 from torchrl.envs import GymWrapper, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import Transform
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.common import actor_table, family_levels
 from erpo_torchrl.baselines.ppo import train_ppo
 from erpo_torchrl.envs import TabularEnv, tabular_model
@@ -151,3 +152,8 @@ def train_ppo_dr(env_id: str, *, backend: str = "tabular", **options) -> dict:
         }
     result.update(pretrain_frames=0, levels=levels, per_level=per_level)
     return result
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_ppo_dr, name="ppo-dr", summary="PPO on a mixture of the family's levels",
+                  hparams="ppo")

@@ -17,6 +17,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
 from torchrl.trainers import OptimizationStepper, Trainer
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.common import (
     env_sizes,
     epsilon_greedy_table,
@@ -276,3 +277,11 @@ def train_qlearning(env_id: str, *, warm_start: bool = False, **options) -> dict
         trainer, evaluation, hparams=hp, updates=lambda: loss.updates,
         pretrain_frames=0 if warm_start else None,
     )
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_qlearning, name="qlearning", summary="tabular Q-learning from zeros",
+                  hparams="qlearning", keywords={"warm_start": False})
+register_baseline(train_qlearning, name="qlearning-b",
+                  summary="tabular Q-learning from the base level's Q*", hparams="qlearning",
+                  keywords={"warm_start": True})

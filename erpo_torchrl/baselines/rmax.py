@@ -84,6 +84,7 @@ from functools import partial
 import numpy as np
 import torch
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.change_evaluation import ChangeEvaluation
 from erpo_torchrl.baselines.common import (
     Stopwatch,
@@ -468,3 +469,17 @@ def train_rmax(env_id: str, *, algo: str = "rmax", backend: str = "tabular",
         extra={"acting_return": acting_return, "known_pairs": known,
                "planner_backups": learner.acting.backups + learner.known.backups},
     )
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_rmax, name="rmax",
+                  summary="R-max: greedy on the empirical model, unknown pairs at v_max",
+                  hparams="rmax", keywords={"algo": "rmax"})
+register_baseline(train_rmax, name="rmax-b", summary="R-max, ties broken towards the base policy",
+                  hparams="rmax", keywords={"algo": "rmax-b"})
+register_baseline(train_rmax, name="mbie-eb",
+                  summary="MBIE-EB: the empirical model plus a bonus beta/sqrt(n)", hparams="rmax",
+                  keywords={"algo": "mbie-eb"})
+register_baseline(train_rmax, name="mbie-eb-b",
+                  summary="MBIE-EB, ties broken towards the base policy", hparams="rmax",
+                  keywords={"algo": "mbie-eb-b"})

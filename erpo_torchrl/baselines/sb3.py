@@ -18,6 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from torchrl.record.loggers import Logger
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.common import (
     Stopwatch,
     start_evaluation,
@@ -153,3 +154,12 @@ def train_sb3(
         env_id=env_id, algo=algo, seed=seed, frames=agent.num_timesteps, wall_s=wall_s,
         evaluation=evaluation, initial_policy=initial, updates=updates, backend="sb3", hparams=hp,
     )
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_sb3, name="sb3-ppo", summary="stable-baselines3's PPO", hparams="ppo",
+                  backend=False, keywords={"algo": "sb3-ppo"})
+register_baseline(train_sb3, name="sb3-a2c", summary="stable-baselines3's A2C", hparams="a2c",
+                  backend=False, keywords={"algo": "sb3-a2c"})
+register_baseline(train_sb3, name="sb3-dqn", summary="stable-baselines3's DQN", hparams="dqn",
+                  backend=False, keywords={"algo": "sb3-dqn"})

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from torchrl.record.loggers import Logger
 
+from erpo_torchrl.baselines import register_baseline
 from erpo_torchrl.baselines.a2c import train_a2c
 from erpo_torchrl.baselines.common import load_hparams, positive_int
 from erpo_torchrl.baselines.dqn import train_dqn
@@ -72,3 +73,12 @@ def train_warm_started(
     result["pretrain_frames"] = pre_result["frames"]
     result["pretrain_converged"] = pre_result["frames_to_converge"] is not None
     return result
+
+
+# the baselines of `erpo train --algo` this module trains (read by erpo_torchrl.baselines)
+register_baseline(train_warm_started, name="ppo-b", summary="ppo trained on level 0 first", hparams="ppo",
+                  keywords={"algo": "ppo-b"})
+register_baseline(train_warm_started, name="a2c-b", summary="a2c trained on level 0 first", hparams="a2c",
+                  keywords={"algo": "a2c-b"})
+register_baseline(train_warm_started, name="dqn-b", summary="dqn trained on level 0 first", hparams="dqn",
+                  keywords={"algo": "dqn-b"})

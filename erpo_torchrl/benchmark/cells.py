@@ -39,8 +39,8 @@ from typing import Protocol
 import yaml
 
 __all__ = ["ALGOS", "EXECUTORS", "FAMILIES", "Cell", "CellExecutor", "LocalExecutor",
-           "RayExecutor", "algo_kind", "load_profiles", "make_cells", "make_executor",
-           "read_results", "run_cell", "run_cells"]
+           "RayExecutor", "algo_kind", "benchmark_families", "load_profiles", "make_cells",
+           "make_executor", "read_results", "run_cell", "run_cells"]
 
 # the paper's five families, and the algorithms of the comparison: ERPO's default and the
 # paper's literal rule, the paper's seven deep baselines, and three references
@@ -79,6 +79,16 @@ class Cell:
         return f"erpo/{self.family}-L{self.level}-v0"
 
 
+def benchmark_families() -> tuple[str, ...]:
+    """The families the benchmark runs by default: the paper's five (:data:`FAMILIES`), then
+    every family whose declaration asks for it (``benchmark=True`` of
+    :func:`~erpo_torchrl.families.declare_family`)."""
+    from erpo_torchrl.families import declared_families
+
+    return FAMILIES + tuple(f.name for f in declared_families()
+                            if f.benchmark and f.name not in FAMILIES)
+
+
 @lru_cache(maxsize=None)
 def load_profiles() -> dict:
     """The profiles of ``profiles.yaml`` (read with ``yaml.safe_load``)."""
@@ -88,8 +98,10 @@ def load_profiles() -> dict:
 
 def make_cells(profile: str, *, families=None, levels=(1, 2, 3), algos=None,
                seeds=None) -> list[Cell]:
-    """The cells of ``profile`` for the families, levels and algorithms given (default: all),
-    each algorithm with its kind's seeds (``seeds``, if given, for all).
+    """The cells of ``profile`` for the families, levels and algorithms given (default: all,
+    :func:`benchmark_families`), each algorithm with its kind's seeds (``seeds``, if given, for
+    all). A family's budgets are the profile's ``default`` entry, then the family's entry of
+    ``profiles.yaml``, then the ``budgets[profile]`` its module declares.
 
     Raises:
         ValueError: an unknown profile, family, level or algorithm, naming the allowed ones.
@@ -98,16 +110,18 @@ def make_cells(profile: str, *, families=None, levels=(1, 2, 3), algos=None,
     if profile not in profiles:
         raise ValueError(f"unknown profile {profile!r}; the profiles: {sorted(profiles)}.")
     spec = profiles[profile]
-    families = list(families or FAMILIES)
+    known_families = benchmark_families()
+    families = list(families or known_families)
     algos = list(algos or ALGOS)
-    for name, given, allowed in (("family", families, FAMILIES), ("algorithm", algos, ALGOS),
-                                 ("level", levels, (1, 2, 3))):
+    for name, given, allowed in (("family", families, known_families),
+                                 ("algorithm", algos, ALGOS), ("level", levels, (1, 2, 3))):
         unknown = [g for g in given if g not in allowed]
         if unknown:
             raise ValueError(f"unknown {name} {unknown[0]!r}; allowed: {list(allowed)}.")
     cells = []
     for family in families:
-        budgets = {**spec["budgets"].get("default", {}), **spec["budgets"].get(family, {})}
+        budgets = {**spec["budgets"].get("default", {}), **spec["budgets"].get(family, {}),
+                   **_declared_budgets(family, profile)}
         for level in levels:
             for algo in algos:
                 kind = algo_kind(algo)
@@ -116,6 +130,16 @@ def make_cells(profile: str, *, families=None, levels=(1, 2, 3), algos=None,
                     cells.append(Cell(family, level, algo, int(seed), profile, budget,
                                       int(spec["stable_share"] * budget)))
     return cells
+
+
+def _declared_budgets(family: str, profile: str) -> dict:
+    """The budgets of ``profile`` that ``family``'s module declares (none for the paper's five,
+    whose budgets are in ``profiles.yaml``)."""
+    if family in FAMILIES:
+        return {}
+    from erpo_torchrl.families import family_declaration
+
+    return dict(family_declaration(family).budgets.get(profile, {}))
 
 
 def run_cell(cell: Cell) -> dict:

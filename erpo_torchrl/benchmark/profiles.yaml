@@ -1,7 +1,9 @@
 # The frame budgets of the benchmark's cells (erpo bench run --profile NAME), per family and
 # algorithm kind: erpo (ERPO's default and the paper's literal rule), tabular (Q-learning,
 # Q-learning-B) and deep (every TorchRL deep baseline; a -B variant's level-0 pretraining comes
-# on top, as its hyperparameter file says). A family's own entry replaces the default's kinds.
+# on top, as its hyperparameter file says). A family's own entry replaces the default's kinds,
+# and a family outside this file may declare its own (budgets of erpo_torchrl.families'
+# declare_family); a kind that neither gives takes the default's.
 # A cell stops early once its greedy policy has stayed converged for stable_share of its budget.
 quick:
   description: a test of the pipeline (a few minutes here); says nothing about speed
@@ -18,6 +20,7 @@ standard:
   seeds: {erpo: 5, tabular: 5, deep: 2}
   stable_share: 0.25
   budgets:
+    default: {erpo: 500000, tabular: 500000, deep: 500000}  # a family that gives none
     WallsLava: {erpo: 400000, tabular: 400000, deep: 400000}
     CliffWalking: {erpo: 360000, tabular: 360000, deep: 360000}
     Taxi: {erpo: 400000, tabular: 400000, deep: 400000}
@@ -32,6 +35,7 @@ paper:
   seeds: {erpo: 5, tabular: 5, deep: 3}
   stable_share: 0.25
   budgets:
+    default: {erpo: 500000, tabular: 500000, deep: 10000000}  # a family that gives none
     WallsLava: {erpo: 400000, tabular: 400000, deep: 10000000}
     CliffWalking: {erpo: 360000, tabular: 360000, deep: 10000000}
     Taxi: {erpo: 400000, tabular: 400000, deep: 50000000}

@@ -53,6 +53,7 @@ from torchrl.modules import RandomPolicy
 
 from erpo_torchrl.options import default_config
 from erpo_torchrl.envs import base_policy, get_level
+from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.modules import TabularPolicy
 from erpo_torchrl.objectives import ERPOLoss
@@ -131,7 +132,7 @@ def _collect(collector: Collector, warmup_batches: int, closing: contextlib.Exit
 
 
 def _erpo_loop(
-    env_id: str,
+    spec: LevelSpec,
     *,
     closing: contextlib.ExitStack,
     warmup_batches: int,
@@ -141,7 +142,7 @@ def _erpo_loop(
     w: float,
     seed: int,
 ) -> dict:
-    spec = get_level(env_id)
+    env_id = spec.env_id
     env = make_tabular_env(
         env_id, num_envs=num_envs, categorical_encoding=categorical_encoding, seed=seed
     )
@@ -267,6 +268,46 @@ def throughput(
         True
     """
     spec = get_level(env_id)
+    _check_settings(seconds_per_case=seconds_per_case, num_envs=num_envs,
+                    steps_per_batch=steps_per_batch, gym_frames_per_batch=gym_frames_per_batch,
+                    rounds=rounds, num_threads=num_threads, warmup_batches=warmup_batches)
+    settings = dict(
+        seconds_per_case=float(seconds_per_case), rounds=rounds, steps_per_batch=steps_per_batch,
+        frames_per_batch=num_envs * steps_per_batch, gym_frames_per_batch=gym_frames_per_batch,
+        categorical_encoding=categorical_encoding, warmup_batches=warmup_batches, w=w, seed=seed,
+    )
+    with _torch_threads(num_threads), torch.random.fork_rng(devices=[]), \
+            contextlib.ExitStack() as closing:
+        torch.manual_seed(seed)
+        threads = torch.get_num_threads()
+        steps, erpo_report = _cases(
+            spec, closing=closing, num_envs=num_envs, frames_per_batch=num_envs * steps_per_batch,
+            gym_frames_per_batch=gym_frames_per_batch, categorical_encoding=categorical_encoding,
+            warmup_batches=warmup_batches, w=w, seed=seed,
+        )
+        timed = _time_in_rounds(steps, settings["seconds_per_case"], rounds)
+        erpo = {**erpo_report(), "frames": timed["erpo_loop"][0],
+                "seconds": timed["erpo_loop"][1]}
+    return _report(spec, num_envs=num_envs, timed=timed, erpo=erpo, threads=threads,
+                   settings=settings)
+
+
+@contextlib.contextmanager
+def _torch_threads(num_threads: int | None) -> Iterator[None]:
+    """Torch's intra-op thread count set to ``num_threads`` (``None``: as it is), restored on
+    exit."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(previous if num_threads is None else num_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _check_settings(*, seconds_per_case, num_envs, steps_per_batch, gym_frames_per_batch, rounds,
+                    num_threads, warmup_batches) -> None:
+    """Raises ``ValueError`` for the first of :func:`throughput`'s budgets and counts that is
+    not positive (``warmup_batches`` may be 0)."""
     if isinstance(seconds_per_case, bool) or not (
         isinstance(seconds_per_case, (int, float)) and 0 < seconds_per_case < math.inf
     ):
@@ -281,58 +322,60 @@ def throughput(
     if num_threads is not None:
         _check_count("num_threads", num_threads)
     _check_count("warmup_batches", warmup_batches, minimum=0)
-    frames_per_batch = num_envs * steps_per_batch
-    seconds = float(seconds_per_case)
 
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(previous_threads if num_threads is None else num_threads)
-    try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            threads = torch.get_num_threads()
-            with contextlib.ExitStack() as closing:
-                steps = {"raw_gym": _raw_gym(
-                    env_id, warmup_batches * gym_frames_per_batch, seed, closing
-                )}
-                gym_env = GymEnv(env_id, categorical_action_encoding=categorical_encoding)
-                closing.callback(gym_env.close)
-                gym_env.set_seed(seed)
-                collector = make_collector(
-                    gym_env, _random_policy(gym_env), gym_frames_per_batch, track_traj_ids=False
-                )
-                steps["gym_collector"] = _collect(collector, warmup_batches, closing)
-                tabular_env = make_tabular_env(
-                    env_id, num_envs=num_envs, categorical_encoding=categorical_encoding,
-                    seed=seed,
-                )
-                collector = make_collector(
-                    tabular_env, _random_policy(tabular_env), frames_per_batch,
-                    track_traj_ids=False,
-                )
-                steps["tabular_collector"] = _collect(collector, warmup_batches, closing)
-                steps["erpo_loop"], erpo_report = _erpo_loop(
-                    env_id,
-                    closing=closing,
-                    warmup_batches=warmup_batches,
-                    num_envs=num_envs,
-                    frames_per_batch=frames_per_batch,
-                    categorical_encoding=categorical_encoding,
-                    w=w,
-                    seed=seed,
-                )
-                timed = {name: [0, 0.0] for name in steps}
-                for _ in range(rounds):
-                    for name, step in steps.items():
-                        frames, elapsed = _timed(step, seconds / rounds)
-                        timed[name][0] += frames
-                        timed[name][1] += elapsed
-                erpo = {**erpo_report(), "frames": timed["erpo_loop"][0],
-                        "seconds": timed["erpo_loop"][1]}
-    finally:
-        torch.set_num_threads(previous_threads)
+
+def _cases(spec: LevelSpec, *, num_envs: int, closing: contextlib.ExitStack,
+           frames_per_batch: int, gym_frames_per_batch: int, categorical_encoding: bool,
+           warmup_batches: int, w: float, seed: int) -> tuple[dict, Callable[[], dict]]:
+    """The step of each of the four cases, built and warmed up in order (their envs and
+    collectors closed by ``closing``), and the report of case (d)'s own counts."""
+    env_id = spec.env_id
+    steps = {"raw_gym": _raw_gym(env_id, warmup_batches * gym_frames_per_batch, seed, closing)}
+    gym_env = GymEnv(env_id, categorical_action_encoding=categorical_encoding)
+    closing.callback(gym_env.close)
+    gym_env.set_seed(seed)
+    collector = make_collector(
+        gym_env, _random_policy(gym_env), gym_frames_per_batch, track_traj_ids=False
+    )
+    steps["gym_collector"] = _collect(collector, warmup_batches, closing)
+    tabular_env = make_tabular_env(
+        env_id, num_envs=num_envs, categorical_encoding=categorical_encoding, seed=seed,
+    )
+    collector = make_collector(
+        tabular_env, _random_policy(tabular_env), frames_per_batch, track_traj_ids=False,
+    )
+    steps["tabular_collector"] = _collect(collector, warmup_batches, closing)
+    steps["erpo_loop"], erpo_report = _erpo_loop(
+        spec,
+        closing=closing,
+        warmup_batches=warmup_batches,
+        num_envs=num_envs,
+        frames_per_batch=frames_per_batch,
+        categorical_encoding=categorical_encoding,
+        w=w,
+        seed=seed,
+    )
+    return steps, erpo_report
+
+
+def _time_in_rounds(steps: dict[str, Callable[[], int]], seconds: float,
+                    rounds: int) -> dict[str, list]:
+    """``[frames, seconds]`` of each case, timed in ``rounds`` rounds of every case in turn,
+    ``seconds / rounds`` each."""
+    timed = {name: [0, 0.0] for name in steps}
+    for _ in range(rounds):
+        for name, step in steps.items():
+            frames, elapsed = _timed(step, seconds / rounds)
+            timed[name][0] += frames
+            timed[name][1] += elapsed
+    return timed
+
+
+def _report(spec: LevelSpec, *, num_envs: int, timed: dict[str, list], erpo: dict, threads: int,
+            settings: dict) -> dict:
+    """The result of :func:`throughput` (see there) from the timed cases."""
     raw, gym_case = timed["raw_gym"], timed["gym_collector"]
     tabular_case = timed["tabular_collector"]
-
     fps = {
         "raw_gym_fps": raw[0] / raw[1],
         "gym_collector_fps": gym_case[0] / gym_case[1],
@@ -340,7 +383,7 @@ def throughput(
         "erpo_loop_fps": erpo["frames"] / erpo["seconds"],
     }
     result = {
-        "env": env_id,
+        "env": spec.env_id,
         "num_envs": num_envs,
         **fps,
         "speedup": fps["tabular_collector_fps"] / fps["gym_collector_fps"],
@@ -367,15 +410,7 @@ def throughput(
         },
         "torch_threads": threads,
         "settings": {
-            "seconds_per_case": seconds,
-            "rounds": rounds,
-            "steps_per_batch": steps_per_batch,
-            "frames_per_batch": frames_per_batch,
-            "gym_frames_per_batch": gym_frames_per_batch,
-            "categorical_encoding": categorical_encoding,
-            "warmup_batches": warmup_batches,
-            "w": w,
-            "seed": seed,
+            **settings,
             "random_policy": "RandomPolicy(env.action_spec)",
             "collector_device": "cpu",
             "gamma": spec.gamma,

@@ -1,5 +1,12 @@
 """Environment families of the benchmark, registered in gymnasium on import.
 
+Importing this package imports every family module below, each of which registers its levels
+(``erpo/<Family>-L<k>-v0``) and declares what else it brings
+(:func:`~erpo_torchrl.families.declare_family`), then calls :func:`register_levels`, as
+minigrid's and gymnasium's own packages register their envs on import. So ``import
+erpo_torchrl.envs`` (or ``erpo_torchrl.register_envs()``) before ``gymnasium.make("erpo/...")``.
+A new family is one module here and one import line below.
+
 Registering imports gymnasium (and minigrid) only; the batched TorchRL env, ``TabularEnv``, is
 imported when first used.
 """
@@ -15,6 +22,8 @@ from erpo_torchrl.envs.layouts import LayoutError, read_layout
 from erpo_torchrl.envs.registry import *  # noqa: F403  (re-exported, as listed in __all__)
 
 __all__ = ["LayoutError", "TabularEnv", "make_tabular_env", "read_layout", *registry.__all__]
+
+registry.register_levels()
 
 
 def __getattr__(name: str):

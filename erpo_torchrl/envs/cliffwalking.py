@@ -17,6 +17,7 @@ from gymnasium import spaces
 
 from erpo_torchrl.envs.layouts import LayoutError, find_cells, level_layout, read_start_goal_layout
 from erpo_torchrl.envs.registry import register_family
+from erpo_torchrl.families import Picture, declare_family
 
 __all__ = [
     "CLIFFWALKING_GAMMA",
@@ -156,4 +157,7 @@ def make_cliffwalking(
 register_family(
     "CliffWalking", make_cliffwalking, gamma=CLIFFWALKING_GAMMA, max_steps=CLIFFWALKING_MAX_STEPS
 )
+# its ERPO defaults, budgets and baselines' hyperparameters are in the shipped tables
+declare_family(name="CliffWalking", picture=Picture(
+    scene="cells", colours={"S": "#e8e8e8", ".": "#e8e8e8", "C": "#8b5a2b", "G": "#f2c14e"}))
 __all__ += ["LayoutError"]

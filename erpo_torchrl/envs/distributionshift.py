@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from erpo_torchrl.envs.layouts import LayoutError
 from erpo_torchrl.envs.minigrid_grid import register_minigrid_family
+from erpo_torchrl.families import Picture, declare_family
 
 __all__ = ["DISTRIBUTIONSHIFT_GAMMA", "DISTRIBUTIONSHIFT_MAX_STEPS", "LayoutError", "make_distributionshift",
            "read_distributionshift_layout"]
@@ -36,3 +37,5 @@ DISTRIBUTIONSHIFT_MAX_STEPS = 4 * 9 * 9
 make_distributionshift, read_distributionshift_layout = register_minigrid_family(
     "DistributionShift", gamma=DISTRIBUTIONSHIFT_GAMMA, max_steps=DISTRIBUTIONSHIFT_MAX_STEPS
 )
+# its ERPO defaults, budgets and baselines' hyperparameters are in the shipped tables
+declare_family(name="DistributionShift", picture=Picture(scene="minigrid"))

@@ -13,6 +13,7 @@ from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
 
 from erpo_torchrl.envs.layouts import LayoutError, level_layout, read_start_goal_layout
 from erpo_torchrl.envs.registry import register_family
+from erpo_torchrl.families import Picture, declare_family
 
 __all__ = ["FROZENLAKE_GAMMA", "FROZENLAKE_MAX_STEPS", "make_frozenlake", "read_frozenlake_layout"]
 
@@ -56,4 +57,9 @@ register_family(
     "FrozenLakeSlippery", make_frozenlake, gamma=FROZENLAKE_GAMMA,
     max_steps=FROZENLAKE_MAX_STEPS, slippery=True,
 )
+# their ERPO defaults, budgets and baselines' hyperparameters are in the shipped tables
+_LAKE = Picture(scene="cells", colours={"S": "#dbe9f6", "F": "#dbe9f6", "H": "#1f4e79",
+                                        "G": "#f2c14e"})
+declare_family(name="FrozenLake", picture=_LAKE)
+declare_family(name="FrozenLakeSlippery", picture=_LAKE)
 __all__ += ["LayoutError"]

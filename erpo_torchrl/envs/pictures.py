@@ -6,11 +6,14 @@
 exact model from its start; a red cross marks where the base policy's path ends without reaching
 a goal (a hole, or a loop: a fall back to the start, a wall it keeps running into). Taxi, whose
 start is random, shows its walls and stations only, and the slippery FrozenLake its lake only.
+
+How a family is drawn is its declaration's :class:`~erpo_torchrl.families.Picture`: one of the
+scenes here (``"cells"`` with its colours, ``"taxi"``, ``"minigrid"``) or a function of its own.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import matplotlib
@@ -21,16 +24,31 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from erpo_torchrl.envs.registry import base_policy, get_level, tabular_model  # noqa: E402
+from erpo_torchrl.families import Picture, declared_families, family_declaration  # noqa: E402
 from erpo_torchrl.tabular import TabularModel, value_iteration  # noqa: E402
 
 __all__ = ["draw_level", "draw_levels", "most_likely_path"]
 
-# colours of the layout characters of the desc-based families
-_CELL_COLOURS = {
-    "FrozenLake": {"S": "#dbe9f6", "F": "#dbe9f6", "H": "#1f4e79", "G": "#f2c14e"},
-    "CliffWalking": {"S": "#e8e8e8", ".": "#e8e8e8", "C": "#8b5a2b", "G": "#f2c14e"},
-}
-_CELL_COLOURS["FrozenLakeSlippery"] = _CELL_COLOURS["FrozenLake"]
+
+class _CellColours(Mapping):
+    """The colours of the layout characters of each family drawn as cells (its declared
+    picture's), in declaration order."""
+
+    def _table(self) -> dict[str, Mapping[str, str]]:
+        return {f.name: f.picture.colours for f in declared_families(import_families=False)
+                if f.picture is not None and f.picture.scene == "cells"}
+
+    def __getitem__(self, family: str) -> Mapping[str, str]:
+        return self._table()[family]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+
+_CELL_COLOURS = _CellColours()
 _BASE_COLOUR, _OPTIMAL_COLOUR = "#d62728", "#2ca02c"
 
 
@@ -66,8 +84,13 @@ def most_likely_path(model: TabularModel, policy: torch.Tensor, max_steps: int) 
 
 
 def _desc_scene(env, family: str) -> Callable[[plt.Axes], Callable[[int], tuple[float, float]]]:
+    """``env``'s ``desc`` drawn in the colours of ``family``'s cells."""
+    return _cells_scene(env, _CELL_COLOURS[family])
+
+
+def _cells_scene(env, colours: Mapping[str, str]
+                 ) -> Callable[[plt.Axes], Callable[[int], tuple[float, float]]]:
     desc = [[c.decode() for c in row] for row in env.desc]
-    colours = _CELL_COLOURS[family]
 
     def draw(ax: plt.Axes):
         n_rows, n_cols = len(desc), len(desc[0])
@@ -142,18 +165,30 @@ def _grid_lines(ax: plt.Axes, n_rows: int, n_cols: int) -> None:
         ax.plot([c - 0.5, c - 0.5], [-0.5, n_rows - 0.5], color="#999999", linewidth=0.5)
 
 
+# each scene a Picture may name, as a function of the unwrapped env and the picture
+_SCENES: dict[str, Callable] = {
+    "cells": lambda env, picture: _cells_scene(env, picture.colours),
+    "taxi": lambda env, picture: _taxi_scene(env),
+    "minigrid": lambda env, picture: _minigrid_scene(env),
+}
+
+
 def _scene(env_id: str):
     spec = get_level(env_id)
     env = spec.make().unwrapped
-    if spec.family in _CELL_COLOURS:
-        return _desc_scene(env, spec.family)
-    if spec.family == "Taxi":
-        return _taxi_scene(env)
+    picture = family_declaration(spec.family).picture or _generic_picture(env)
+    if picture is None:
+        raise ValueError(f"no picture is defined for the family {spec.family!r} of {env_id}.")
+    if callable(picture.scene):
+        return picture.scene(env)
+    return _SCENES[picture.scene](env, picture)
+
+
+def _generic_picture(env) -> Picture | None:
+    """The picture of a family that declares none: a minigrid env's cells, else none."""
     from erpo_torchrl.envs.minigrid_grid import TabularMiniGrid
 
-    if isinstance(env, TabularMiniGrid):
-        return _minigrid_scene(env)
-    raise ValueError(f"no picture is defined for the family {spec.family!r} of {env_id}.")
+    return Picture(scene="minigrid") if isinstance(env, TabularMiniGrid) else None
 
 
 def draw_level(env_id: str, path: str | Path) -> Path:

@@ -33,6 +33,7 @@ __all__ = [
     "register_gym_variant",
     "register_layout",
     "register_level",
+    "register_levels",
     "register_resolver",
     "run_name",
     "tabular_model",
@@ -81,6 +82,19 @@ _LEVELS: dict[str, LevelSpec] = {}
 def register_level(spec: LevelSpec) -> None:
     """Adds a level to the registry and to gymnasium's (idempotent)."""
     _LEVELS[spec.env_id] = spec
+    _register_in_gymnasium(spec)
+
+
+def register_levels() -> list[str]:
+    """Registers in gymnasium every level of this registry that gymnasium does not have
+    (idempotent), and returns every level id. :mod:`erpo_torchrl.envs` calls it on import,
+    after importing the family modules; call it again after emptying ``gymnasium.registry``."""
+    for spec in _LEVELS.values():
+        _register_in_gymnasium(spec)
+    return list(_LEVELS)
+
+
+def _register_in_gymnasium(spec: LevelSpec) -> None:
     if spec.env_id not in gym.registry:
         gym.register(
             id=spec.env_id,

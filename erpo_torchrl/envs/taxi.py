@@ -40,6 +40,7 @@ border is all walls. The corners between wall positions carry no meaning and may
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +56,7 @@ from erpo_torchrl.envs.layouts import (
     read_layout_text,
 )
 from erpo_torchrl.envs.registry import register_family
+from erpo_torchrl.families import Picture, declare_family
 
 __all__ = [
     "STATIONS",
@@ -152,6 +154,31 @@ def read_taxi_layout(path: str | Path) -> TaxiLayout:
     def fail(i: int, j: int, message: str) -> LayoutError:
         return LayoutError(f"{path}:{line_of[i]}:{j + 1}: {message}")
 
+    found, blocked = _read_taxi_drawing(rows, fail, line_of)
+    missing = [s for s in STATIONS if s not in found]
+    if missing:
+        raise LayoutError(
+            f"{path}: a Taxi layout needs each station {', '.join(STATIONS)} exactly once; "
+            f"missing {', '.join(repr(s) for s in missing)}."
+        )
+    layout = TaxiLayout(
+        n_rows=height // 2,
+        n_cols=width // 2,
+        stations=tuple(found[s] for s in STATIONS),
+        blocked=frozenset(blocked),
+        drawing=tuple(rows),
+    )
+    _check_stations_reachable(layout, fail)
+    return layout
+
+
+def _read_taxi_drawing(
+    rows: list[str], fail: Callable[[int, int, str], LayoutError], line_of: list[int]
+) -> tuple[dict[str, tuple[int, int]], set[tuple[int, int, int]]]:
+    """The stations (letter: cell) and the blocked moves (row, column, action) of a Taxi
+    drawing of odd size, every character checked to be in its place (``fail(i, j, message)``
+    is the error at character ``j`` of row ``i``)."""
+    height, width = len(rows), len(rows[0])
     found: dict[str, tuple[int, int]] = {}
     blocked: set[tuple[int, int, int]] = set()
     for i, row in enumerate(rows):
@@ -193,19 +220,12 @@ def read_taxi_layout(path: str | Path) -> TaxiLayout:
                         blocked.add((r, c, NORTH))
             elif char not in _CORNER_CHARS:
                 raise fail(i, j, f"{char!r} out of place: a corner is '+', '-', '|' or ' '.")
-    missing = [s for s in STATIONS if s not in found]
-    if missing:
-        raise LayoutError(
-            f"{path}: a Taxi layout needs each station {', '.join(STATIONS)} exactly once; "
-            f"missing {', '.join(repr(s) for s in missing)}."
-        )
-    layout = TaxiLayout(
-        n_rows=height // 2,
-        n_cols=width // 2,
-        stations=tuple(found[s] for s in STATIONS),
-        blocked=frozenset(blocked),
-        drawing=tuple(rows),
-    )
+    return found, blocked
+
+
+def _check_stations_reachable(layout: TaxiLayout,
+                              fail: Callable[[int, int, str], LayoutError]) -> None:
+    """Raises ``fail``'s error at the first station that cannot be reached from station R."""
     # walls block both ways, so every station reachable from R means all reach each other
     seen = {layout.stations[0]}
     queue = deque(seen)
@@ -219,7 +239,6 @@ def read_taxi_layout(path: str | Path) -> TaxiLayout:
             raise fail(
                 2 * r + 1, 2 * c + 1, f"station {letter!r} cannot be reached from station 'R'."
             )
-    return layout
 
 
 class TaxiGrid(gym.Env):
@@ -343,4 +362,6 @@ def make_taxi(*, level: int | None = None, layout: str | Path | None = None, **k
 
 
 register_family("Taxi", make_taxi, gamma=TAXI_GAMMA, max_steps=TAXI_MAX_STEPS)
+# its ERPO defaults, budgets and baselines' hyperparameters are in the shipped tables
+declare_family(name="Taxi", picture=Picture(scene="taxi"))
 __all__ += ["LayoutError"]

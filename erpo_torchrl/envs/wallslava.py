@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from erpo_torchrl.envs.layouts import LayoutError
 from erpo_torchrl.envs.minigrid_grid import register_minigrid_family
+from erpo_torchrl.families import Picture, declare_family
 
 __all__ = ["WALLSLAVA_GAMMA", "WALLSLAVA_MAX_STEPS", "LayoutError", "make_wallslava",
            "read_wallslava_layout"]
@@ -36,3 +37,5 @@ WALLSLAVA_MAX_STEPS = 4 * 8 * 8
 make_wallslava, read_wallslava_layout = register_minigrid_family(
     "WallsLava", gamma=WALLSLAVA_GAMMA, max_steps=WALLSLAVA_MAX_STEPS
 )
+# its ERPO defaults, budgets and baselines' hyperparameters are in the shipped tables
+declare_family(name="WallsLava", picture=Picture(scene="minigrid"))

@@ -15,6 +15,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from erpo_torchrl.envs import register_levels
 from erpo_torchrl.compat import apply_patches
 from erpo_torchrl.envs import run_name as registry_run_name
 from erpo_torchrl.run import save_policy
@@ -92,6 +93,7 @@ def train_from_config(
     # TorchRL logs every storage allocation at INFO; keep the log to the run's results
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     apply_patches()
+    register_levels()
     if cfg.get("num_threads") is not None:
         torch.set_num_threads(cfg.num_threads)
     trainer = instantiate(cfg.trainer)

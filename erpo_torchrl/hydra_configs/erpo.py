@@ -123,6 +123,7 @@ class ERPOLossConfig(ConfigBase):
     eta: Optional[float] = None
     sweeps: Optional[int] = None
     confidence: Optional[float] = None
+    safe_report: Optional[float] = None
     optimism: Optional[float] = None
     replan: Optional[str] = None
     behaviour: Optional[str] = None

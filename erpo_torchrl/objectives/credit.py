@@ -70,6 +70,11 @@ class Credit(nn.Module):
         """The ``[S, A]`` table this credit improves (see the module docstring)."""
         raise NotImplementedError
 
+    def reported(self, policy: TabularPolicy) -> torch.Tensor:
+        """The ``[S, A]`` table whose greedy policy a run reports when the collector follows
+        an exploring planner (by default the improved table)."""
+        return self.improved(policy)
+
     @property
     def pending(self) -> ReplayBuffer | None:
         """The steps carried over to a later batch, if this credit keeps any."""

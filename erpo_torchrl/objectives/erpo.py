@@ -112,6 +112,12 @@ class ERPOLoss(LossModule):
         confidence (float): credit='model': select on confidence bounds, the incumbent at Q
             + c * standard error and the others at Q - c * standard error; 0 selects on Q;
             in [0, inf). Default: 2.0.
+        safe_report (float): credit='model' with behaviour='planner': c of the test the
+            improved table's best action must pass to replace a state's reported action (at
+            first the base policy's): Q - c * se above the reported action's Q + c * se,
+            both valued under the reported policy on the model (se: the standard errors of
+            the confidence bounds), and the best action tried at least twice; 0: report the
+            improved table's greedy policy; in [0, inf). Default: 0.0.
         optimism (float): credit='model': share of the sampling given to an optimistic
             (R-max) planner that heads for untried pairs; in [0, 1]. Default: 0.5.
         replan (str): credit='model': update after every batch ('every'), or only when the
@@ -212,6 +218,7 @@ class ERPOLoss(LossModule):
         eta: float = 1.0,
         sweeps: int = 20,
         confidence: float = 2.0,
+        safe_report: float = 0.0,
         optimism: float = 0.5,
         replan: str = "every",
         behaviour: str = "mixture",
@@ -256,11 +263,12 @@ class ERPOLoss(LossModule):
     def reported_policy(self) -> torch.Tensor:
         """The ``[S, A]`` table whose greedy policy a run reports and deploys: with
         ``behaviour="planner"`` the improved table (:attr:`improved`), not the planner's
-        actions that the collector follows; otherwise the training policy
+        actions that the collector follows (with ``safe_report``, only its actions that passed
+        the safe test, the base policy's elsewhere); otherwise the training policy
         ``w * pi_star + (1 - w) * pi_new``, whose greedy policy is the improved table's once
         ``w`` is 0 (``behaviour="mixture"`` never changes its most probable actions)."""
         if self.options.credit == "model" and self.options.behaviour == "planner":
-            return self.improved
+            return self.credit.reported(self.actor_network)
         return self.actor_network.training_policy()
 
     @property

@@ -27,6 +27,7 @@ from erpo_torchrl.objectives.selection import (
     exponential_update,
     planner_actions,
     ratio_update,
+    safe_actions,
 )
 from erpo_torchrl.objectives.transition_model import TransitionModel
 from erpo_torchrl.options import LossOptions
@@ -65,6 +66,10 @@ class ModelCredit(Credit):
         # the replan schedule: the pairs' tries at the last update, and whether it settled
         self.register_buffer("planned_tries", torch.zeros(n_states * n_actions, dtype=torch.float64))
         self.register_buffer("settled", torch.zeros((), dtype=torch.bool))
+        if options.safe_report > 0:  # the reported policy: the base's actions, until beaten
+            self.register_buffer("reported_actions", policy.pi_star.argmax(-1).clone())
+            self.register_buffer("reported_state_values",
+                                 torch.zeros(n_states, dtype=torch.float64))
 
     def improved(self, policy: TabularPolicy) -> torch.Tensor:
         return self.improved_table
@@ -96,12 +101,50 @@ class ModelCredit(Credit):
                                               min_prob=o.min_prob)
         settled = bool((new_table - table).abs().max() <= SETTLE_TOLERANCE)
         table.copy_(new_table)
+        if o.safe_report > 0:
+            self._update_report(table, known)
         sampled = self._exploring(table)
         self.settled.fill_(settled)
         self.planned_tries.copy_(model.pair_tries())
         n_done = int(per_step(batch.get(("next", keys.done)), batch.batch_size, torch.any).sum())
         return CreditStep(sampled, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
                           n_episodes=n_done, n_pairs=n_pairs)
+
+    def _update_report(self, table: torch.Tensor, known: torch.Tensor) -> None:
+        """``safe_report``: each state's reported action becomes the improved table's best
+        where that is better on the model by more than the noise, both valued under the
+        reported policy itself (a policy-improvement step of the reported policy, so that the
+        reported actions improve together)."""
+        model, n_actions = self.transitions, table.shape[-1]
+        reported = torch.nn.functional.one_hot(self.reported_actions, n_actions).double()
+        q, _, v = model.action_values(reported, self.reported_state_values, gamma=self.gamma,
+                                      sweeps=self.options.sweeps)
+        self.reported_state_values.copy_(v)
+        errors = model.standard_errors(q, v, gamma=self.gamma)
+        # one try shows no spread, whatever the dynamics: a challenger needs two
+        verified = model.pair_tries().view_as(known) >= 2
+        self.reported_actions.copy_(safe_actions(table.argmax(-1), self.reported_actions, q,
+                                                 errors, verified,
+                                                 confidence=self.options.safe_report))
+
+    def _pending(self, table: torch.Tensor) -> torch.Tensor | None:
+        """``safe_report``: the pairs the report waits on, the improved table's best actions
+        that differ from the reported ones and were tried once (a second try shows whether
+        their outcome varies), for the planner to head for as it heads for untried pairs."""
+        if self.options.safe_report <= 0:
+            return None
+        best = table.argmax(-1)
+        once = self.transitions.pair_tries().view_as(table) == 1
+        waiting = torch.nn.functional.one_hot(best, table.shape[-1]).bool()
+        return waiting & once & (best != self.reported_actions).unsqueeze(-1)
+
+    def reported(self, policy: TabularPolicy) -> torch.Tensor:
+        """The ``[S, A]`` table whose greedy policy is reported: the improved table, or with
+        ``safe_report`` the one-hot table of the actions that passed the safe test."""
+        if self.options.safe_report > 0:
+            return torch.nn.functional.one_hot(self.reported_actions,
+                                               self.improved_table.shape[-1]).to(policy.pi_new)
+        return self.improved_table
 
     def _count(self, batch: TensorDictBase, policy: TabularPolicy, keys) -> int:
         """Counts the batch's transitions into the model; returns how many were never seen."""
@@ -132,7 +175,7 @@ class ModelCredit(Credit):
         if o.optimism > 0 or planner:
             q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
                                                    gamma=self.gamma, sweeps=o.sweeps,
-                                                   bonus=o.bonus)
+                                                   bonus=o.bonus, pending=self._pending(table))
             self.optimistic_state_values.copy_(v_opt)
             explore = planner_actions(q_opt, table) if planner else q_opt.argmax(-1)
         floor = o.min_prob

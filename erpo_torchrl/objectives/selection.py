@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 __all__ = ["behaviour_policy", "confident_values", "exponential_update", "planner_actions",
-           "ratio_update"]
+           "ratio_update", "safe_actions"]
 
 
 @torch.no_grad()
@@ -173,3 +173,31 @@ def planner_actions(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     top = target.argmax(-1, keepdim=True)
     tied = q.gather(-1, top) >= best - 1e-12 * best.abs().clamp_min(1.0)
     return torch.where(tied, top, q.argmax(-1, keepdim=True)).squeeze(-1)
+
+
+def safe_actions(
+    best: torch.Tensor, current: torch.Tensor, q: torch.Tensor, standard_error: torch.Tensor,
+    known: torch.Tensor, *, confidence: float
+) -> torch.Tensor:
+    """``[S]`` the actions to report: in each state the improved table's ``best`` action where
+    ``known`` lets it challenge (the model credit passes the pairs tried at least twice) and
+    its lower confidence bound ``Q - c * se`` is above the ``current`` reported action's upper
+    bound ``Q + c * se``, else the current one. With deterministic dynamics the standard
+    errors vanish as the values converge, and a better action is then reported as soon as it
+    may challenge.
+
+    Examples:
+        >>> import torch
+        >>> q = torch.tensor([[1.0, 1.5], [1.0, 1.2]], dtype=torch.float64)
+        >>> se = torch.tensor([[0.1, 0.1], [0.1, 0.1]], dtype=torch.float64)
+        >>> known = torch.ones(2, 2, dtype=torch.bool)
+        >>> safe_actions(torch.tensor([1, 1]), torch.tensor([0, 0]), q, se, known,
+        ...              confidence=1.0).tolist()
+        [1, 0]
+    """
+    def at(table, actions):
+        return table.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+    lower = at(q, best) - confidence * at(standard_error, best)
+    upper = at(q, current) + confidence * at(standard_error, current)
+    return torch.where(at(known, best) & (lower > upper), best, current)

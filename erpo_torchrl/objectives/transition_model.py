@@ -194,7 +194,8 @@ class TransitionModel(nn.Module):
         return (variance / tries.clamp_min(1)).sqrt().view(S, A)
 
     def optimistic_values(
-        self, values: torch.Tensor, *, gamma: float, sweeps: int, bonus: float = 0.0
+        self, values: torch.Tensor, *, gamma: float, sweeps: int, bonus: float = 0.0,
+        pending: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Optimal action values of the empirical model in which every untried pair, and every
         state never acted from, is worth more than anything known (R-max): above the largest
@@ -202,7 +203,8 @@ class TransitionModel(nn.Module):
         With ``bonus`` > 0 a tried pair is also worth ``bonus * (r_max - r_min) / sqrt(tries)``
         more (MBIE-EB's exploration bonus, in units of the range of the rewards seen), its value
         capped at the untried pairs': on stochastic dynamics a pair whose few outcomes were
-        unlucky is tried again.
+        unlucky is tried again. The pairs of ``pending`` (``[S, A]``, optional) count as
+        untried: tried, but not yet enough to act on.
 
         Returns:
             ``Q`` (``[S, A]``) and ``V = max_a Q`` (``[S]``) after ``sweeps`` backups from
@@ -229,6 +231,6 @@ class TransitionModel(nn.Module):
             q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
             if cap is not None:
                 q = q.clamp_max(cap)
-            q = torch.where(known, q, v_max)
+            q = torch.where(known if pending is None else known & ~pending, q, v_max)
             v = torch.where(acted, q.amax(-1), v_max)
         return q, v

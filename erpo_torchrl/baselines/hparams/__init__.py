@@ -1,5 +1,7 @@
 """The baselines' hyperparameter files, ``<algo>.yaml``: ``defaults``, per-family ``families``
-entries and per-variant ``variants`` entries. Reading them imports no torch."""
+entries and per-variant ``variants`` entries. A family that a file does not name may declare its
+own values (``baseline_hparams`` of :func:`~erpo_torchrl.families.declare_family`). Reading them
+imports no torch; a new file here is a new key of :data:`HPARAM_FILES`."""
 
 from __future__ import annotations
 
@@ -10,17 +12,19 @@ import yaml
 
 __all__ = ["HPARAM_FILES", "load_hparams"]
 
-# The hyperparameter file of each algorithm (the -B, -DR and -BC variants and the SB3
-# references read the file of the algorithm they vary).
-HPARAM_FILES = {"ppo": "ppo.yaml", "a2c": "a2c.yaml", "dqn": "dqn.yaml", "qlearning": "qlearning.yaml",
-                "rmax": "rmax.yaml"}
+# The hyperparameter file of each algorithm, every <algo>.yaml of this folder (the -B, -DR and
+# -BC variants and the SB3 references read the file of the algorithm they vary).
+HPARAM_FILES = {path.name.removesuffix(".yaml"): path.name
+                for path in sorted(resources.files(__name__).iterdir(), key=lambda p: p.name)
+                if path.name.endswith(".yaml")}
 
 
 def load_hparams(
     algo: str, family: str | None, *, variant: str | None = None, overrides: dict | None = None
 ) -> dict[str, Any]:
     """The hyperparameters of ``algo`` on ``family``: the file's ``defaults``, then its
-    ``families[family]`` entry, then its ``variants[variant]`` entry, then ``overrides``.
+    ``families[family]`` entry (for a family it does not name, the family's declared
+    ``baseline_hparams[algo]``), then its ``variants[variant]`` entry, then ``overrides``.
 
     Args:
         algo: one of the keys of :data:`HPARAM_FILES` (``"ppo"``, ``"a2c"``, ``"dqn"``,
@@ -43,7 +47,12 @@ def load_hparams(
         raise ValueError(f"algo must be one of {sorted(HPARAM_FILES)}, got {algo!r}.")
     content = hparam_file(algo)
     hparams = dict(content["defaults"])
-    hparams.update((content.get("families") or {}).get(family) or {})
+    per_family = (content.get("families") or {}).get(family)
+    if per_family is None and family is not None:
+        from erpo_torchrl.families import family_declaration
+
+        per_family = family_declaration(family).baseline_hparams.get(algo)
+    hparams.update(per_family or {})
     if variant is not None:
         hparams.update((content.get("variants") or {}).get(variant) or {})
     for key, value in (overrides or {}).items():
