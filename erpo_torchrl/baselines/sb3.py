@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 from stable_baselines3 import A2C, DQN, PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger as SB3Logger
 from stable_baselines3.common.env_util import make_vec_env
 from torchrl.record.loggers import Logger
 
@@ -139,6 +140,8 @@ def train_sb3(
     envs = make_vec_env(env_id, n_envs=num_envs, seed=seed, env_kwargs={"render_mode": None})
     cls = {"ppo": PPO, "a2c": A2C, "dqn": DQN}[base]
     agent = cls("MlpPolicy", envs, seed=seed, device="cpu", verbose=0, **kwargs)
+    # a logger with no outputs: SB3's default makes a folder in the temporary directory per run
+    agent.set_logger(SB3Logger(folder=None, output_formats=[]))
     callback = None
     evaluation = evaluation_for(env_id, lambda: callback.table, eval_interval_frames=eval_interval,
                                 frames_per_batch=1)
