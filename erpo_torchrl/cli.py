@@ -18,6 +18,7 @@ from erpo_torchrl.policy_commands import (
     base_policy_source,
     eval_command,
     export_command,
+    give_base_policy,
     solve_command,
     resolve_env,
 )
@@ -118,6 +119,10 @@ def _train(args: argparse.Namespace) -> int:
     return save_and_print(args, env_id, result)
 
 
+# the baselines a user's env with a model runs: they need only the model and the base policy
+_ON_USER_ENVS = ("qlearning", "rmax", "rmax-b", "mbie-eb", "mbie-eb-b")
+
+
 # options of `erpo train` that only ERPO has
 _ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
     "preset", "checkpoint", "collector", "ray_address"
@@ -127,14 +132,21 @@ _ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
 def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     from erpo_torchrl.envs import run_name
 
-    if spec is None or spec.source is not None:
-        print(f"erpo train: the baselines run on the families' levels (erpo envs), not on a "
-              f"user's env ({args.env_id}).", file=sys.stderr)
+    user_env = spec is not None and spec.source is not None
+    if spec is None or (user_env and args.algo not in _ON_USER_ENVS):
+        print(f"erpo train: {args.algo} runs on the families' levels (erpo envs); on a user's "
+              f"env with a model ({args.env_id}) the tabular baselines do: "
+              f"{', '.join(_ON_USER_ENVS)}.", file=sys.stderr)
+        return 2
+    if user_env and args.base_policy == "base":
+        print(f"erpo train: {args.env_id} is a user's env: give the policy that was optimal "
+              "before the change (--base-policy FILE, or 'uniform'); the results report its "
+              "return, and the -b baselines start from it.", file=sys.stderr)
         return 2
     given = [name for name in _ERPO_ONLY if getattr(args, name, None) is not None]
     if args.num_workers != 1:
         given.append("num_workers")
-    if args.base_policy != "base":
+    if args.base_policy != "base" and not user_env:
         given.append("base_policy")
     if args.resume:
         given.append("resume")
@@ -146,6 +158,12 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
                if v is not None}
     _load_torchrl(args)  # the arguments are checked: now the run's imports
+    if user_env:
+        try:
+            give_base_policy(env_id, args.base_policy)
+        except (ValueError, TypeError) as err:
+            print(f"erpo train: {err}", file=sys.stderr)
+            return 2
     from erpo_torchrl.baselines import train_baseline
     from erpo_torchrl.run_logs import make_logger
     from erpo_torchrl.tabular import greedy_policy, save_table
@@ -174,6 +192,8 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     result["policy_path"] = str(save_table(run_dir / "policy.pt", table, deploy=DEPLOY_NOTE,
                                            greedy=greedy_policy(table)))
     result.pop("initial_policy")
+    if user_env:  # named as the user gave it, as ERPO's result is
+        result["env"], result["registered_id"] = args.env_id, env_id
     return save_and_print(args, env_id, result)
 
 

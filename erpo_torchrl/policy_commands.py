@@ -9,7 +9,8 @@ import sys
 from pathlib import Path
 
 __all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "deep_policy_table",
-           "check_export_path", "eval_command", "export_command", "given_env_name", "resolve_env",
+           "check_export_path", "eval_command", "export_command", "give_base_policy",
+           "given_env_name", "resolve_env",
            "save_train_exports", "solve_command", "write_export"]
 
 
@@ -51,6 +52,18 @@ def base_policy_source(source: str, env_id: str):
         return source  # make_base_policy names what is wrong
     deep = deep_policy_table(source, env_id)
     return source if deep is None else deep[0]
+
+
+def give_base_policy(env_id: str, source: str) -> None:
+    """Reads ``--base-policy`` for a user's env and gives it to the env
+    (:func:`~erpo_torchrl.envs.set_base_policy`): what its baselines start from and report."""
+    from erpo_torchrl.builders import make_base_policy
+    from erpo_torchrl.envs import set_base_policy, tabular_model
+
+    model = tabular_model(env_id)
+    table = make_base_policy(base_policy_source(source, env_id), env_id=env_id,
+                             n_states=model.n_states, n_actions=model.n_actions)
+    set_base_policy(env_id, table)
 
 
 def deep_policy_table(path: str, env_id: str) -> tuple | None:

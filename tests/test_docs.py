@@ -41,7 +41,7 @@ def test_own_problem_page_runs_as_written_and_its_numbers_hold(tmp_path):
     done = subprocess.run(["bash", "-c", _script(ROOT / "docs" / "own-problem.md")],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
-    solve, train, evaluated, export, export_sb3, evaluated_sb3, maps, from_dqn = (
+    solve, train, evaluated, export, export_sb3, evaluated_sb3, rmax_b, maps, from_dqn = (
         _json_lines(done.stdout))
     # the command line: the stock optimum scores 0 on the changed lake; ERPO reaches V*
     assert solve["optimal_return"] == pytest.approx(0.8775, abs=1e-4)
@@ -64,6 +64,10 @@ def test_own_problem_page_runs_as_written_and_its_numbers_hold(tmp_path):
     assert evaluated_sb3["episode_figures"] == "exact" and evaluated_sb3["converged"] is True
     assert evaluated_sb3["success_rate"] == pytest.approx(1.0)
     assert evaluated_sb3["return"] == pytest.approx(train["greedy_return"], abs=1e-9)
+    # the classic explorer on the user's env, against the user's old policy
+    assert (rmax_b["algo"], rmax_b["env"], rmax_b["base_return"]) == ("rmax-b",
+                                                                       "FrozenLake8x8-v1", 0.0)
+    assert rmax_b["converged"] is True and rmax_b["frames_to_converge"] == 45
     # the old 12x12 map and the new one
     assert maps["base_return"] == 0.0 and maps["converged"] is True
     assert maps["optimal_return"] == pytest.approx(0.8097, abs=1e-4)

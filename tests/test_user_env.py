@@ -95,6 +95,28 @@ def test_erpo_train_refuses_a_base_level_policy_for_a_users_env(tmp_path, capsys
     assert "--base-policy FILE" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("algo", ["qlearning", "rmax", "rmax-b", "mbie-eb-b"])
+def test_the_tabular_baselines_run_on_a_users_env_against_its_base_policy(tmp_path, capsys,
+                                                                          algo):
+    pi = _stock_optimum(tmp_path)
+    env = ["FrozenLake-v1", "--env-kwarg", "is_slippery=false",
+           "--env-kwarg", "desc=" + json.dumps(CHANGED)]
+    assert erpo_main(["train", *env, "--algo", algo, "--base-policy", str(pi),
+                      "--total-frames", "4000", "--json", "--logger", "none",
+                      "--log-dir", str(tmp_path / "runs")]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["env"] == "FrozenLake-v1" and result["algo"] == algo
+    # exact, against the user's old policy: it walks into the new hole
+    assert result["optimal_return"] == pytest.approx(V_STAR) and result["base_return"] == 0.0
+    if algo != "qlearning":  # the model-based explorers find the way round within the budget
+        assert result["converged"] and result["frames_to_converge"] < 4000
+    # the deep baselines and qlearning-b need a family's base level; a base policy is needed
+    assert erpo_main(["train", *env, "--algo", "qlearning-b", "--base-policy", str(pi)]) == 2
+    assert "the tabular baselines do: qlearning, rmax" in capsys.readouterr().err
+    assert erpo_main(["train", *env, "--algo", algo]) == 2
+    assert "give the policy that was optimal before the change" in capsys.readouterr().err
+
+
 class _Planted:
     """Unpickling this writes a file: the proof that a load ran code."""
 

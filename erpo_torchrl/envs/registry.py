@@ -36,6 +36,7 @@ __all__ = [
     "register_levels",
     "register_resolver",
     "run_name",
+    "set_base_policy",
     "tabular_model",
     "variant_source",
 ]
@@ -254,6 +255,8 @@ def base_policy(env_id: str) -> torch.Tensor:
         ValueError: for a user's gymnasium env, which has no base level.
     """
     spec = get_level(env_id)
+    if spec.base_id is None and env_id in _USER_BASE_POLICIES:
+        return _USER_BASE_POLICIES[env_id].clone()
     if spec.base_id is None:
         raise ValueError(
             f"{spec.source[0] if spec.source else env_id} is a user's env: it has no base level "
@@ -262,6 +265,32 @@ def base_policy(env_id: str) -> torch.Tensor:
             "or 'uniform'."
         )
     return _base_policy(spec.base_id).clone()
+
+
+# the base policies given to users' envs (set_base_policy), by registered id
+_USER_BASE_POLICIES: dict[str, torch.Tensor] = {}
+
+
+def set_base_policy(env_id: str, table: torch.Tensor) -> None:
+    """Gives a user's env (registered with :func:`register_gym_env`) its base policy, the
+    ``[n_states, n_actions]`` table that was optimal before the change: what
+    :func:`base_policy` then returns for it, so that the tabular baselines run on it (the -b
+    variants start from it) and every result reports its return.
+
+    Raises:
+        ValueError: a family's level (its base policy is its level 0's), or a table of
+            another shape than the env's model.
+    """
+    spec = get_level(env_id)
+    if spec.base_id is not None:
+        raise ValueError(f"{env_id} is a family's level: its base policy is the optimum of its "
+                         "level 0.")
+    model = tabular_model(env_id)
+    shape = (model.n_states, model.n_actions)
+    if tuple(table.shape) != shape:
+        raise ValueError(f"the base policy of {spec.source[0] if spec.source else env_id} must "
+                         f"be a {list(shape)} table, got {list(table.shape)}.")
+    _USER_BASE_POLICIES[env_id] = table.detach().float().clone()
 
 
 @lru_cache(maxsize=None)
