@@ -431,6 +431,12 @@ def test_safe_report_keeps_the_base_action_until_the_better_one_is_confidently_b
     assert certain.reported_policy()[0].tolist() == [0.0, 1.0]
 
 
+def test_safe_report_is_refused_where_the_reported_policy_is_the_sampled_one():
+    with pytest.raises(ValueError, match="safe_report applies to credit='model' with "
+                       "behaviour='planner'.*behaviour='mixture'"):
+        ERPOLoss(make_policy(), safe_report=2.0)
+
+
 def _q_and_v(loss):
     model, table = loss.credit.transitions, loss.improved
     q, _, v = model.action_values(table, loss.credit.state_values, gamma=0.99, sweeps=1)

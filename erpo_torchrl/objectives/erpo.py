@@ -233,6 +233,11 @@ class ERPOLoss(LossModule):
                 f"actor_network must be a TabularPolicy, got {type(actor_network).__name__}."
             )
         checked = LossOptions(**chosen)
+        if checked.safe_report > 0 and (checked.credit, checked.behaviour) != ("model", "planner"):
+            raise ValueError(
+                "safe_report applies to credit='model' with behaviour='planner' (the reported "
+                "policy is then not the one sampled), got credit="
+                f"{checked.credit!r}, behaviour={checked.behaviour!r}.")
         check_number("gamma", gamma, low=0.0, high=1.0, low_open=True)
         check_number("min_prob", checked.min_prob, low=0.0,
                      high=1.0 / actor_network.n_actions, high_open=True)

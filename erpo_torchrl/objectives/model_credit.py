@@ -102,7 +102,7 @@ class ModelCredit(Credit):
         settled = bool((new_table - table).abs().max() <= SETTLE_TOLERANCE)
         table.copy_(new_table)
         if o.safe_report > 0:
-            self._update_report(table, known)
+            self._update_report(table)
         sampled = self._exploring(table)
         self.settled.fill_(settled)
         self.planned_tries.copy_(model.pair_tries())
@@ -110,7 +110,7 @@ class ModelCredit(Credit):
         return CreditStep(sampled, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
                           n_episodes=n_done, n_pairs=n_pairs)
 
-    def _update_report(self, table: torch.Tensor, known: torch.Tensor) -> None:
+    def _update_report(self, table: torch.Tensor) -> None:
         """``safe_report``: each state's reported action becomes the improved table's best
         where that is better on the model by more than the noise, both valued under the
         reported policy itself (a policy-improvement step of the reported policy, so that the
@@ -122,7 +122,7 @@ class ModelCredit(Credit):
         self.reported_state_values.copy_(v)
         errors = model.standard_errors(q, v, gamma=self.gamma)
         # one try shows no spread, whatever the dynamics: a challenger needs two
-        verified = model.pair_tries().view_as(known) >= 2
+        verified = model.pair_tries().view_as(table) >= 2
         self.reported_actions.copy_(safe_actions(table.argmax(-1), self.reported_actions, q,
                                                  errors, verified,
                                                  confidence=self.options.safe_report))
