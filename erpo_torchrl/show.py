@@ -135,7 +135,14 @@ def _draw_png(env_id: str, trace: dict, position, out: str) -> Path:
     """The level's picture (:mod:`~erpo_torchrl.envs.pictures`) with the path on it."""
     import numpy as np
 
-    from erpo_torchrl.envs.pictures import _BASE_COLOUR, _CELL_COLOURS, _desc_scene, _scene, plt
+    from erpo_torchrl.envs.pictures import (
+        _BASE_COLOUR,
+        _CELL_COLOURS,
+        _desc_scene,
+        _scene,
+        plt,
+        save_picture,
+    )
 
     try:
         scene = _scene(env_id)
@@ -159,15 +166,10 @@ def _draw_png(env_id: str, trace: dict, position, out: str) -> Path:
             ax.plot(cols[-1], rows[-1], "x", color=_BASE_COLOUR, markersize=14,
                     markeredgewidth=3)
         ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-        ax.set_title(env_id)
-        ax.set_xticks([])
-        ax.set_yticks([])
-        path = Path(out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=80, bbox_inches="tight")
-    finally:
+    except BaseException:
         plt.close(fig)
-    return path
+        raise
+    return save_picture(fig, ax, env_id, out)
 
 
 def show_command(args: argparse.Namespace) -> int:

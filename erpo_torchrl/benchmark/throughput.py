@@ -25,6 +25,19 @@ Running them in one process, interleaved, is the point: on a small shared machin
 numbers drift by tens of percent from one minute to the next, while ratios of cases measured in
 turn are far steadier.
 
+:func:`throughput` sets the torch thread count to ``num_threads`` for the run (``None`` keeps
+torch's own, the machine's cores unless set otherwise) and seeds the global torch random state
+with ``seed``. The collectors' per-step tensors are too small for torch to split among threads,
+so the thread count weighs on the ERPO update only (``docs/performance.md`` gives what a second
+thread brings). It returns a dict with ``env``, ``num_envs``, the four rates ``raw_gym_fps``,
+``gym_collector_fps``, ``tabular_collector_fps`` and ``erpo_loop_fps``, the ratios ``speedup``
+(``tabular_collector_fps / gym_collector_fps``), ``tabular_vs_raw_gym`` and
+``erpo_vs_gym_collector``, ``update_share`` and ``weight_sync_share`` (fractions of case (d)'s
+wall time spent in the ``ERPOLoss`` call and in the weight push), ``erpo_batches``,
+``erpo_updates`` (timed batches on which the replicator update ran: those that completed at
+least ``episodes_per_batch`` episodes), ``erpo_episodes``, ``frames`` and ``seconds`` per case,
+``torch_threads``, ``settings``, ``versions``, ``targets`` and ``targets_met``.
+
 Run it with ``python -m erpo_torchrl.benchmark.throughput [--env ID] [--num-envs N] [--seconds S] [--json]``.
 """
 
@@ -214,13 +227,8 @@ def throughput(
     num_threads: int | None = None,
     seed: int = 0,
 ) -> dict:
-    """Measures the frames per second of the four cases of this module, in turn.
-
-    The torch thread count is set to ``num_threads`` for the run (``None`` keeps torch's own,
-    the machine's cores unless set otherwise) and the global torch random state is seeded with
-    ``seed``; both are restored on return. The collectors' per-step tensors are too small for
-    torch to split among threads, so the thread count weighs on the ERPO update only
-    (``docs/performance.md`` gives what a second thread brings).
+    """Measures the frames per second of the four cases of this module, in turn (the threads
+    and the seed: see the module docstring; both are restored on return).
 
     Args:
         env_id: a registered level (its gymnasium id).
@@ -247,15 +255,7 @@ def throughput(
         seed: seeds the envs and torch's global generator (the policies' sampling).
 
     Returns:
-        A dict with ``env``, ``num_envs``, the four rates ``raw_gym_fps``,
-        ``gym_collector_fps``, ``tabular_collector_fps`` and ``erpo_loop_fps``, the ratios
-        ``speedup`` (``tabular_collector_fps / gym_collector_fps``), ``tabular_vs_raw_gym`` and
-        ``erpo_vs_gym_collector``, ``update_share`` and ``weight_sync_share`` (fractions of case
-        (d)'s wall time spent in the ``ERPOLoss`` call and in the weight push), ``erpo_batches``,
-        ``erpo_updates`` (timed batches on which the replicator update ran: those that
-        completed at least ``episodes_per_batch`` episodes), ``erpo_episodes``, ``frames`` and
-        ``seconds`` per case, ``torch_threads``, ``settings``, ``versions``, ``targets`` and
-        ``targets_met``.
+        The result dict the module docstring lists.
 
     Raises:
         KeyError: if ``env_id`` is not a registered level.

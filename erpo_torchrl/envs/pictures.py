@@ -27,7 +27,7 @@ from erpo_torchrl.envs.registry import base_policy, get_level, tabular_model  # 
 from erpo_torchrl.families import Picture, declared_families, family_declaration  # noqa: E402
 from erpo_torchrl.tabular import TabularModel, value_iteration  # noqa: E402
 
-__all__ = ["draw_level", "draw_levels", "most_likely_path"]
+__all__ = ["draw_level", "draw_levels", "most_likely_path", "save_picture"]
 
 
 class _CellColours(Mapping):
@@ -222,13 +222,21 @@ def draw_level(env_id: str, path: str | Path) -> Path:
                 ax.plot(cols[-1] + offset, rows[-1] + offset, "x", color=colour, markersize=14,
                         markeredgewidth=3)
         ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    ax.set_title(title)
-    ax.set_xticks([])
-    ax.set_yticks([])
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80, bbox_inches="tight")
-    plt.close(fig)
+    return save_picture(fig, ax, title, path)
+
+
+def save_picture(fig: plt.Figure, ax: plt.Axes, title: str, path: str | Path) -> Path:
+    """Titles a level's picture, hides its ticks and writes it as a PNG at ``path`` (folders
+    created); the figure is closed, whatever happens. Returns the path."""
+    try:
+        ax.set_title(title)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=80, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return path
 
 

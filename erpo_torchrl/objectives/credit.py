@@ -18,6 +18,7 @@ is kept beside it.
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 
 import torch
@@ -51,24 +52,24 @@ class CreditStep:
     n_pairs: int
 
 
-class Credit(nn.Module):
+class Credit(nn.Module, abc.ABC):
     """The interface of a credit. Its state (a model, carried-over steps) lives in buffers or
     in ``get_extra_state``, so that the loss's ``state_dict`` checkpoints it."""
 
+    @abc.abstractmethod
     def step(self, batch: TensorDictBase, *, policy: TabularPolicy, keys) -> CreditStep | None:
         """The update a collector batch calls for, or ``None`` when it calls for none yet
         (no episode ended; the model did not change enough). ``keys`` are the loss's
         ``tensor_keys``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def step_on_episodes(self, episodes: TensorDictBase, *, policy: TabularPolicy,
                          keys) -> CreditStep | None:
         """The update on stored, complete episodes (nothing is carried over)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def improved(self, policy: TabularPolicy) -> torch.Tensor:
         """The ``[S, A]`` table this credit improves (see the module docstring)."""
-        raise NotImplementedError
 
     def reported(self, policy: TabularPolicy) -> torch.Tensor:
         """The ``[S, A]`` table whose greedy policy a run reports when the collector follows
