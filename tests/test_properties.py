@@ -14,8 +14,9 @@ from erpo_torchrl.objectives.replicator import replicator_update, replicator_upd
 
 # fitness values the update must survive: zero, tiny, subnormal, huge
 EXTREME = st.sampled_from([0.0, 1e-30, 5e-324, 1.0, 3.5, 1e308])
-# the same without subnormals: the fast path's float sums of those round their ratios away (a
-# mean of 5e-324 over two episodes is 0), where the paper's reading takes exact means
+# the same without subnormals (in the drawn floats too): the fast path's float sums of those
+# round their ratios away (a mean of 5e-324 over two episodes is 0), where the paper's reading
+# takes exact means
 NORMAL = st.sampled_from([0.0, 1e-30, 1e-300, 1.0, 3.5, 1e308])
 MANY = settings(max_examples=1_500, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -38,9 +39,9 @@ def batches(draw, extreme=EXTREME):
     states = torch.randint(n_states, (n_steps,), generator=g)
     actions = torch.randint(n_actions, (n_steps,), generator=g)
     episodes = torch.randint(n_episodes + 1, (n_steps,), generator=g)  # n_episodes: unfinished
-    fitness = torch.tensor(draw(st.lists(st.one_of(extreme, st.floats(0, 1e6)),
-                                         min_size=n_episodes, max_size=n_episodes)),
-                           dtype=torch.float64)
+    plain = st.floats(0, 1e6, allow_subnormal=extreme is EXTREME)
+    fitness = torch.tensor(draw(st.lists(st.one_of(extreme, plain), min_size=n_episodes,
+                                         max_size=n_episodes)), dtype=torch.float64)
     options = {
         "alpha": draw(st.floats(0.05, 20)),
         "counting": draw(st.sampled_from(["unique", "occurrence"])),
