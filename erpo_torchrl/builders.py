@@ -8,8 +8,9 @@ point builds the same env and the same collector from the same settings.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
+import re
+import time
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -41,6 +42,7 @@ from erpo_torchrl.envs import (
 from erpo_torchrl.envs.registry import LevelSpec
 from erpo_torchrl.envs.tabular_env import make_tabular_env
 from erpo_torchrl.tabular import load_table
+from erpo_torchrl.watchdog import WorkerDied, WorkerWatch, exit_code, kill
 
 __all__ = [
     "BACKENDS",
@@ -414,29 +416,50 @@ def _make_multiprocess_collector(create_env_fn, policy, frames_per_batch: int, *
             f"{getattr(collector_cls, '__name__', collector_cls)!r}."
         )
     kwargs = {"auto_register_policy_transforms": False, **kwargs}
-    before = set(multiprocessing.active_children())
+    watch = WorkerWatch(grace_s=_START_GRACE_S)
     try:
-        return collector_cls(
-            [create_env_fn] * num_workers,
-            policy,
-            frames_per_batch=frames_per_batch,
-            total_frames=-1,
-            **kwargs,
-        )
-    except RuntimeError as err:
-        if "worker" not in str(err).lower():  # not a worker's death: as TorchRL says it
-            raise
-        failure = str(err).split(". ")[0]
+        with watch:
+            return collector_cls(
+                [create_env_fn] * num_workers,
+                policy,
+                frames_per_batch=frames_per_batch,
+                total_frames=-1,
+                **kwargs,
+            )
+    except WorkerDied:
+        failure = ", ".join(death.while_starting() for death in watch.deaths)
+    except Exception as err:
+        if _WORKER_RAISED in str(err) or all(exit_code(proc) is None for proc in watch.started()):
+            raise  # an error a worker reported, or no worker's death: as TorchRL says it
+        failure = _start_failure(err, watch.started())
     # a worker died while starting: stop the others, which would wait for it forever. Raised
     # out here, the error holds no frame of the half-built collector (whose clean-up at exit
     # would wait for the dead worker)
-    started = set(multiprocessing.active_children()) - before
-    for worker in started:
-        worker.kill()
-    for worker in started:
-        worker.join(timeout=5)
+    kill(watch.started())
     raise WorkerError(f"a collector worker died while starting: {failure}; the run stopped "
                       "before its first batch.")
+
+
+# seconds from a worker's death at start to the run's stop: TorchRL's own report, which names
+# the worker it was waiting for, comes first where it is due within them
+_START_GRACE_S = 1.5
+# what TorchRL's error of a worker that raised (and reported it) holds: the user's own error
+_WORKER_RAISED = "Worker traceback:"
+
+
+def _start_failure(error: BaseException, started: list) -> str:
+    """What TorchRL says of a worker that died while starting (its first sentence), with the
+    worker's exit code."""
+    failure = str(error).split(". ")[0].splitlines()[0] if str(error) else type(error).__name__
+    named = re.search(r"Worker (\d+)", failure)
+    index = int(named.group(1)) if named else next(
+        i for i, proc in enumerate(started) if exit_code(proc) is not None)
+    if index < len(started):
+        deadline = time.monotonic() + 1  # its exit code, once it is reaped
+        while exit_code(started[index]) is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        failure += f" (exit code {exit_code(started[index])})"
+    return failure
 
 
 class WorkerError(RuntimeError):

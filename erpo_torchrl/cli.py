@@ -3,198 +3,25 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import signal
 import sys
 
 # building the parser reads these two tables only: no torch, no TorchRL
 from erpo_torchrl.baselines import REGISTRY
 from erpo_torchrl.baselines.hparams import hparam_file
-from erpo_torchrl.collector_options import add_collector_options, collector_class
+from erpo_torchrl.collector_options import add_collector_options
 from erpo_torchrl.options import FAMILY_DEFAULTS, PRESETS, Option, options
+from erpo_torchrl.paths import check_writable, os_error_line
 from erpo_torchrl.policy_commands import (
-    add_model_check,
     add_user_env_options,
-    base_policy_source,
     eval_command,
     export_command,
-    give_base_policy,
     solve_command,
-    resolve_env,
 )
-from erpo_torchrl.train_output import (
-    add_run_dir_options,
-    add_save_options,
-    check_save_paths,
-    drop_run_dir,
-    print_result,
-    run_dir_of,
-    save_and_print,
-)
+from erpo_torchrl.train_command import SHARED_OPTIONS, load_torchrl, train_command, what_was_saved
+from erpo_torchrl.train_output import add_run_dir_options, add_save_options
 
 __all__ = ["build_parser", "main"]
-
-# the options every algorithm takes (a baseline's default is its hyperparameter file's)
-_SHARED = ("total_frames", "num_envs")
-
-
-def _train(args: argparse.Namespace) -> int:
-    from erpo_torchrl.envs import get_level, level_ids, run_name
-    from erpo_torchrl.options import default_config, preset
-
-    try:  # the files to write after the run: refused now, before any frame
-        check_save_paths(args)
-        env_id = resolve_env(args)
-    except (KeyError, FileNotFoundError, ValueError) as err:
-        print(f"erpo train: {err.args[0]}", file=sys.stderr)
-        return 2
-    spec = get_level(env_id) if env_id in level_ids() else None  # None: an env with no model
-    if spec is None:
-        args.backend = "gym"
-    if args.algo != "erpo":
-        return _train_baseline(args, env_id, spec)
-    try:
-        chosen = preset(args.preset) if args.preset is not None else {}
-    except ValueError as err:
-        print(f"erpo train: {err}", file=sys.stderr)
-        return 2
-    try:
-        config = default_config(spec and spec.family).replace(**chosen).replace(
-            **{o.name: getattr(args, o.name) for o in options()}
-        )
-    except (ValueError, TypeError) as err:
-        print(f"erpo train: {err}", file=sys.stderr)
-        return 2
-    if args.resume and args.checkpoint is None:
-        print("erpo train: --resume continues the run of a checkpoint: give its directory "
-              "(--checkpoint DIR).", file=sys.stderr)
-        return 2
-    _load_torchrl(args)  # the arguments are checked: now the run's imports
-    from erpo_torchrl.builders import WorkerError
-    from erpo_torchrl.run_logs import make_logger
-    from erpo_torchrl.run import adapt
-
-    made = None
-    try:
-        run_dir, made = run_dir_of(args, run_name("erpo", env_id, args.seed))
-        logger = make_logger(args.logger, run_dir.parent, run_dir.name)
-        result = adapt(
-            env_id,
-            seed=args.seed,
-            config=config,
-            logger=logger,
-            backend=args.backend,
-            num_workers=args.num_workers,
-            checkpoint_path=args.checkpoint,
-            progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
-            collector_cls=collector_class(args.collector),
-            ray_address=args.ray_address,
-            pi_star=base_policy_source(args.base_policy, env_id),
-            policy_path=run_dir / "policy.pt",
-            curve_path=run_dir / "curve.png",
-            gamma=None if spec is not None else args.gamma,  # a level has its own
-            resume=args.resume,
-        )
-    except (ValueError, TypeError, ImportError) as err:
-        print(f"erpo train: {err}{drop_run_dir(made)}", file=sys.stderr)
-        return 2
-    except WorkerError as err:
-        print(f"erpo train: {err}{drop_run_dir(made)}", file=sys.stderr)
-        return 1
-    except BaseException:
-        drop_run_dir(made)
-        raise
-    result.pop("policy")
-    if env_id.startswith("erpo-user/"):  # a user's env: named as the user gave it
-        result["env"], result["registered_id"] = args.env_id, env_id
-    add_model_check(result, env_id)
-    signum = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}.get(result["stopped_by"])
-    if signum is not None:  # one line: where the run is, and how to go on
-        where = (f"its checkpoint is in {args.checkpoint}: run the same command with --resume "
-                 "to continue it" if args.checkpoint is not None else
-                 "no checkpoint (--checkpoint DIR keeps one to resume from)")
-        print(f"erpo train: stopped by {result['stopped_by']} at {result['frames']} frames; "
-              f"{where}; the table so far is in {result['policy_path']}.", file=sys.stderr)
-        return 128 + signum
-    return save_and_print(args, env_id, result)
-
-
-# the baselines a user's env with a model runs: they need only the model and the base policy
-_ON_USER_ENVS = ("qlearning", "rmax", "rmax-b", "mbie-eb", "mbie-eb-b")
-
-
-# options of `erpo train` that only ERPO has
-_ERPO_ONLY = tuple(o.name for o in options() if o.name not in _SHARED) + (
-    "preset", "checkpoint", "collector", "ray_address"
-)
-
-
-def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
-    from erpo_torchrl.envs import run_name
-
-    user_env = spec is not None and spec.source is not None
-    if spec is None or (user_env and args.algo not in _ON_USER_ENVS):
-        print(f"erpo train: {args.algo} runs on the families' levels (erpo envs); on a user's "
-              f"env with a model ({args.env_id}) the tabular baselines do: "
-              f"{', '.join(_ON_USER_ENVS)}.", file=sys.stderr)
-        return 2
-    if user_env and args.base_policy == "base":
-        print(f"erpo train: {args.env_id} is a user's env: give the policy that was optimal "
-              "before the change (--base-policy FILE, or 'uniform'); the results report its "
-              "return, and the -b baselines start from it.", file=sys.stderr)
-        return 2
-    given = [name for name in _ERPO_ONLY if getattr(args, name, None) is not None]
-    if args.num_workers != 1:
-        given.append("num_workers")
-    if args.base_policy != "base" and not user_env:
-        given.append("base_policy")
-    if args.resume:
-        given.append("resume")
-    if given:
-        options = ", ".join("--" + name.replace("_", "-") for name in given)
-        print(f"erpo train: {options}: options of --algo erpo only, not of {args.algo}.",
-              file=sys.stderr)
-        return 2
-    hparams = {k: v for k, v in (("total_frames", args.total_frames), ("num_envs", args.num_envs))
-               if v is not None}
-    _load_torchrl(args)  # the arguments are checked: now the run's imports
-    if user_env:
-        try:
-            give_base_policy(env_id, args.base_policy)
-        except (ValueError, TypeError) as err:
-            print(f"erpo train: {err}", file=sys.stderr)
-            return 2
-    from erpo_torchrl.baselines import train_baseline
-    from erpo_torchrl.run_logs import make_logger
-    from erpo_torchrl.tabular import greedy_policy, save_table
-    from erpo_torchrl.tabular.tables import DEPLOY_NOTE
-
-    made = None
-    try:
-        run_dir, made = run_dir_of(args, run_name(args.algo, env_id, args.seed))
-        logger = make_logger(args.logger, run_dir.parent, run_dir.name)
-        result = train_baseline(
-            env_id,
-            args.algo,
-            seed=args.seed,
-            hparams=hparams,
-            logger=logger,
-            backend=args.backend,
-            progress_bar=sys.stderr.isatty() if args.progress is None else args.progress,
-        )
-    except (ValueError, TypeError) as err:
-        print(f"erpo train: {err}{drop_run_dir(made)}", file=sys.stderr)
-        return 2
-    except BaseException:
-        drop_run_dir(made)
-        raise
-    table = result.pop("policy")
-    result["policy_path"] = str(save_table(run_dir / "policy.pt", table, deploy=DEPLOY_NOTE,
-                                           greedy=greedy_policy(table)))
-    result.pop("initial_policy")
-    if user_env:  # named as the user gave it, as ERPO's result is
-        result["env"], result["registered_id"] = args.env_id, env_id
-    return save_and_print(args, env_id, result)
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -308,7 +135,7 @@ def _add_train_command(sub) -> None:
     add_collector_options(train)
     _add_threads_option(train)
     _add_train_output_options(train)
-    train.set_defaults(func=_train)
+    train.set_defaults(func=train_command)
 
 
 def _add_train_output_options(train: argparse.ArgumentParser) -> None:
@@ -481,6 +308,18 @@ def _add_bench_command(sub) -> None:
     bench.set_defaults(func=_bench)
 
 
+# the paths each command writes (attribute, option, "dir" or "file"), checked before any work
+_WRITES = {
+    # (the export files, --save-sb3, --save-torchrl and erpo export --out, are checked by
+    # policy_commands.check_export_path, with what each kind of file needs besides)
+    "train": (("checkpoint", "--checkpoint", "dir"), ("log_dir", "--log-dir", "dir"),
+              ("out", "--out", "dir")),
+    "solve": (("out", "--out", "file"),),
+    "show": (("png", "--png", "file"),),
+    "envs": (("draw", "--draw", "dir"),),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     # parsed (and --help answered, a wrong argument refused) before torch, TorchRL and gymnasium
     # are imported: the commands import them
@@ -489,35 +328,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"erpo: --num-threads must be at least 1, got {args.num_threads}.", file=sys.stderr)
         return 2
     try:
-        if args.func not in _LOAD_TORCHRL_LATER:  # these check their arguments first
-            _load_torchrl(args)
+        for attr, option, kind in _WRITES.get(args.command, ()):
+            if getattr(args, attr, None) is not None:
+                check_writable(getattr(args, attr), option, kind=kind)
+    except ValueError as err:
+        print(f"erpo {args.command}: {err}", file=sys.stderr)
+        return 2
+    try:
+        if args.func is not train_command:  # it checks its arguments first
+            load_torchrl(args)
         return args.func(args)
-    except KeyboardInterrupt:  # before a run's own handling of SIGINT, or after it
-        print(f"erpo {args.command}: interrupted (SIGINT); nothing was saved.", file=sys.stderr)
-        return 128 + signal.SIGINT
-
-
-def _load_torchrl(args: argparse.Namespace) -> None:
-    """Imports TorchRL quietly, applies the compatibility patches, registers the levels in
-    gymnasium and sets the torch threads (``--num-threads``): before anything of TorchRL runs."""
-    # TorchRL logs every storage allocation at INFO, on stdout, with a logger it sets up when
-    # imported: import it first, then keep the command's output to its results
-    import torchrl  # noqa: F401
-
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
-    from erpo_torchrl.envs import register_levels
-    from erpo_torchrl.compat import apply_patches
-
-    apply_patches()
-    register_levels()
-    if getattr(args, "num_threads", None) is not None:
-        import torch
-
-        torch.set_num_threads(args.num_threads)
-
-
-# the commands that call _load_torchrl themselves, once their arguments are checked
-_LOAD_TORCHRL_LATER = (_train,)
+    except KeyboardInterrupt as err:  # before a run's own handling of signals, or a second one
+        # (erpo_torchrl.entry turns SIGTERM into a KeyboardInterrupt too, naming it)
+        signum = getattr(err, "signum", signal.SIGINT)
+        print(f"erpo {args.command}: interrupted ({signal.Signals(signum).name}); "
+              f"{what_was_saved(args)}.", file=sys.stderr)
+        return 128 + signum
+    except OSError as err:  # a file system fault met mid-way: disk full, a folder removed
+        print(f"erpo {args.command}: {os_error_line(err)}; {what_was_saved(args)}.",
+              file=sys.stderr)
+        return 1
 
 
 def _seed(text: str) -> int:
@@ -551,7 +381,7 @@ def _default_text(option: Option) -> str:
     the options every algorithm takes) each baseline's."""
     text = _with_families(option.default, {f: v.get(option.name, option.default)
                                            for f, v in FAMILY_DEFAULTS.items()})
-    if option.name in _SHARED:
+    if option.name in SHARED_OPTIONS:
         per_algo: dict[str, list[str]] = {}
         # each file read once: several baselines share one
         files = {name: hparam_file(name) for name in {b.hparams for b in REGISTRY.values()}}

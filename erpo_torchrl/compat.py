@@ -37,6 +37,7 @@ __all__ = [
     "setup_worker_process",
     "batch_buffer",
     "carrier",
+    "collector_closed",
     "mark_last_step_truncated",
     "overrides_step_and_maybe_reset",
     "overrides_step_proc_data",
@@ -48,6 +49,7 @@ __all__ = [
     "takes_generic_step",
     "unchecked_tensordict",
     "weight_sync_schemes",
+    "worker_processes",
 ]
 
 
@@ -215,6 +217,26 @@ def weight_sync_schemes(collector: BaseCollector) -> dict | None:
     ``_weight_sync_schemes``, which its own ``UpdateWeights`` reads too).
     """
     return getattr(collector, "_weight_sync_schemes", None)
+
+
+# ---- the worker processes of a multi-process collector ---------------------------------------
+# erpo_torchrl.watchdog watches them, since TorchRL's own waits on them are not all bounded
+# (SharedMemWeightSyncScheme._wait_for_ack reads its queue with no timeout). Waits for: a
+# public list of a collector's worker processes and a public "shutting down" state, or a
+# timeout on every wait of the weight push (torchrl 0.14 has neither).
+
+
+def worker_processes(collector: BaseCollector) -> list:
+    """The worker processes of a multi-process collector, in worker order (its ``procs``,
+    which TorchRL sets but does not document); empty for any other collector."""
+    return list(getattr(collector, "procs", None) or [])
+
+
+def collector_closed(collector: BaseCollector) -> bool:
+    """Whether ``collector`` has begun its shutdown (its ``closed`` flag, which a multi-process
+    collector sets before it tells its workers to stop: a worker exiting after that is no
+    death)."""
+    return bool(getattr(collector, "closed", False))
 
 
 def ray_runtime_lease(ray_init_config: dict[str, Any]) -> Any:

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
 from erpo_torchrl import compat
 
-__all__ = ["RAY_EXTRA", "check_ray_cpus", "ray_errors", "ray_failure", "ray_init_config",
-           "ray_lease", "ray_session", "require_ray", "setup_ray_worker"]
+__all__ = ["RAY_EXTRA", "check_ray_address", "check_ray_cpus", "ray_errors", "ray_failure",
+           "ray_init_config", "ray_lease", "ray_session", "require_ray", "setup_ray_worker"]
 
 RAY_EXTRA = 'pip install "erpo-torchrl[ray]"'
 # what each Ray worker of a run calls first (Ray imports it by this path)
@@ -89,7 +90,39 @@ def ray_lease(address: str | None = None, *, num_cpus: int | None = None, what: 
     """A hold on Ray (:func:`~erpo_torchrl.compat.ray_runtime_lease`) with
     :func:`ray_init_config`'s settings; ``release()`` it when done."""
     require_ray(what)
-    return compat.ray_runtime_lease(ray_init_config(address, num_cpus=num_cpus))
+    config = ray_init_config(address, num_cpus=num_cpus)
+    if address is not None and address != "auto":
+        check_ray_address(address)
+    # Ray 2.5x notes at every start that its token authentication is on: a line on stderr
+    # before each run's own output (and its one line of a worker's death)
+    logging.getLogger(_RAY_AUTH_LOGGER).setLevel(logging.ERROR)
+    return compat.ray_runtime_lease(config)
+
+
+_RAY_AUTH_LOGGER = "ray._private.authentication.authentication_token_setup"
+
+
+# seconds to wait for the head node of a Ray cluster to accept a connection: ray.init itself
+# retries an address where nothing listens for a minute and a half
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def check_ray_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Checks that something accepts connections at ``address`` (``HOST:PORT``, the head
+    node's GCS), within ``timeout_s`` seconds.
+
+    Raises:
+        ValueError: no ``:PORT``, or nothing answers there, in one line.
+    """
+    host, _, port = address.rpartition(":")
+    host = host.removeprefix("ray://").strip("[]")
+    if not host or not port.isdigit():
+        raise ValueError(f"the Ray address must be 'auto' or HOST:PORT, got {address!r}.")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise ValueError(f"no Ray cluster answers at {address} ({err.strerror or err}): start "
+                         "one there (ray start --head) or give its address.") from None
 
 
 @contextmanager

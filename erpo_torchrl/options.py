@@ -74,7 +74,7 @@ class Option:
         if self.type is bool:
             return "True or False"
         if self.type is int:
-            return "a positive integer"
+            return "a positive integer" + ("" if self.high is None else f" up to {self.high:,}")
         low = "(-inf" if self.low is None else ("(" if self.low_open else "[") + f"{self.low:g}"
         high = "inf)" if self.high is None else f"{self.high:g}" + (")" if self.high_open else "]")
         return f"in {low}, {high}"
@@ -89,8 +89,13 @@ class Option:
                 raise TypeError(f"{self.name} must be True or False, got {value!r}.")
         elif self.type is int:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{self.name} must be {self.allowed()}, got {value!r}.")
+                raise ValueError(f"{self.name} must be a positive integer, got {value!r}.")
+            if self.high is not None and value > self.high:
+                raise ValueError(f"{self.name} must be at most {self.high:,} (the limit this "
+                                 f"version states), got {value:,}.")
         else:
+            if isinstance(value, bool):  # a number to Python, never meant as one here
+                raise TypeError(f"{self.name} must be a number, got {value!r}.")
             check_number(self.name, value, low=self.low, high=self.high,
                          low_open=self.low_open, high_open=self.high_open)
 
@@ -121,6 +126,18 @@ def check_seed(seed: Any) -> int:
     return seed
 
 
+# The stated limits of the counts, refused above them before any work: beyond them a run
+# would not end in a day on one machine (frames), would not fit its memory (copies, a batch:
+# about 0.2 kB per frame, so a batch of the largest is about 1 GB), or would spend minutes in
+# one update (sweeps).
+MAX_TOTAL_FRAMES = 10**10
+MAX_NUM_ENVS = 100_000
+MAX_FRAMES_PER_BATCH = 5_000_000
+MAX_PENDING_STEPS = 100_000_000
+MAX_SWEEPS = 10_000
+MAX_COUNT = 1_000_000
+
+
 def _option(default: Any, help: str, *, scope: str = "loss", node: str | None = None, **bounds):
     """A field of :class:`ERPOConfig` and its :class:`Option` (the name and type are the
     field's)."""
@@ -137,15 +154,18 @@ class ERPOConfig:
     """
 
     # the run: collection, the schedule's start, evaluation
-    total_frames: int = _option(250_000, "frame budget", scope="run", node="trainer")
-    num_envs: int = _option(30, "env copies stepped together", scope="run", node="env")
-    frames_per_batch: int = _option(300, "frames per collector batch, all copies together",
-                                    scope="run", node="collector")
+    total_frames: int = _option(250_000, "frame budget", scope="run", node="trainer",
+                                high=MAX_TOTAL_FRAMES)
+    num_envs: int = _option(30, "env copies stepped together", scope="run", node="env",
+                           high=MAX_NUM_ENVS)
+    frames_per_batch: int = _option(300, "frames per collector batch, all copies together: a "
+                                    "multiple of num_envs", scope="run", node="collector",
+                                    high=MAX_FRAMES_PER_BATCH)
     w: float = _option(0.3, "initial weight of the base policy in the training policy",
                        scope="run", node="model", low=0.0, high=1.0)
     eval_interval: int = _option(
         1, "exact evaluation after every this many batches (frames to converge are measured at "
-        "that resolution)", scope="run", node="trainer")
+        "that resolution)", scope="run", node="trainer", high=MAX_COUNT)
     stop_at_optimum: bool = _option(
         False, "end the run once the greedy policy is exactly optimal (within 1% of V*, judged "
         "on the model): wall_s is then the time to reach the optimum", scope="run",
@@ -174,13 +194,13 @@ class ERPOConfig:
         "never", "stopping rule: 'paper' (w <= epsilon and the batch's mean return improved by "
         "at most delta), 'patience' (no gain of the windowed mean for patience updates), "
         "'never' (the frame budget ends the run)", choices=("patience", "paper", "never"))
-    window: int = _option(20, "batches averaged by stopping='patience'")
+    window: int = _option(20, "batches averaged by stopping='patience'", high=MAX_COUNT)
     patience: int = _option(100, "informative updates without gain before stopping='patience' "
-                            "stops")
+                            "stops", high=MAX_COUNT)
     # what only credit="episode" reads
     episodes_per_batch: int = _option(
         30, "episodes that must end before an update of credit='episode' (the paper's "
-        "episodes per batch); until then they are carried over")
+        "episodes per batch); until then they are carried over", high=MAX_COUNT)
     counting: str = _option(
         "unique", "credit='episode': one update per visited pair per batch ('unique'), or one "
         "per occurrence ('occurrence', the pseudo-code's loop)", choices=("unique", "occurrence"))
@@ -192,12 +212,13 @@ class ERPOConfig:
         "have positive mean fitness ('informative'), or every visited pair ('visited', the "
         "literal reading)", choices=("informative", "visited"))
     max_pending_steps: int = _option(
-        10_000_000, "credit='episode': most steps of unfinished episodes carried over")
+        10_000_000, "credit='episode': most steps of unfinished episodes carried over",
+        high=MAX_PENDING_STEPS)
     # what only credit="model" reads
     eta: float = _option(1.0, "credit='model': selection strength of the exponential step",
                          low=0.0, low_open=True)
     sweeps: int = _option(20, "credit='model': Bellman backups per update of each value "
-                          "estimate (warm-started)")
+                          "estimate (warm-started)", high=MAX_SWEEPS)
     confidence: float = _option(
         2.0, "credit='model': select on confidence bounds, the incumbent at Q + c * standard "
         "error and the others at Q - c * standard error; 0 selects on Q", low=0.0)
@@ -234,6 +255,13 @@ class ERPOConfig:
     def __post_init__(self) -> None:
         for option in options():
             option.check(getattr(self, option.name))
+        if self.frames_per_batch % self.num_envs:  # the collector would round it up, silently
+            below = self.frames_per_batch // self.num_envs * self.num_envs
+            near = " or ".join(str(n) for n in (below, below + self.num_envs) if n > 0)
+            raise ValueError(f"frames_per_batch={self.frames_per_batch} is not a multiple of "
+                             f"num_envs={self.num_envs}: the {self.num_envs} copies step "
+                             f"together, so a batch is a multiple of {self.num_envs} frames; "
+                             f"give {near}.")
 
     def loss_kwargs(self) -> dict:
         """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss`: the options of

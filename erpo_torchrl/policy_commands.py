@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+from erpo_torchrl.paths import check_writable
+
 __all__ = ["add_model_check", "add_user_env_options", "base_policy_source", "deep_policy_table",
            "check_export_path", "eval_command", "export_command", "give_base_policy",
            "given_env_name", "resolve_env",
@@ -114,6 +116,7 @@ def check_export_path(to: str, out: str | Path, option: str) -> None:
         raise ValueError(f"{option} {out} cannot be written: Is a directory (give the file "
                          f"to write, e.g. {option} "
                          f"{Path(out) / ('model.zip' if to == 'sb3' else 'actor.pt')}).")
+    check_writable(out, option, kind="file")  # under a file, read-only, ...
 
 
 def write_export(table, out: str | Path, *, to: str, env_id: str, sizes: dict) -> tuple:

@@ -17,7 +17,6 @@ from typing import Any
 
 import torch
 from torchrl.collectors import BaseCollector
-from torchrl.collectors.distributed import RayCollector
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
@@ -30,7 +29,6 @@ from erpo_torchrl.builders import (
     make_erpo_collector,
     resolve_level,
 )
-from erpo_torchrl.distributed import ray_errors, ray_failure
 from erpo_torchrl.options import ERPOConfig, check_seed, default_config
 from erpo_torchrl.envs import tabular_model
 from erpo_torchrl.envs.registry import LevelSpec
@@ -48,11 +46,11 @@ from erpo_torchrl.tabular import (
 from erpo_torchrl.tabular.tables import DEPLOY_NOTE
 from erpo_torchrl.trainers import ERPOTrainer, ExactEvaluation
 from erpo_torchrl.trainers.checkpoint import (
-    CHECKPOINT_FILE,
-    CheckpointError,
     DirectoryLock,
     StopOnSignals,
+    checked_checkpoint_dir,
     checkpoint_frames,
+    run_finished,
 )
 from erpo_torchrl.trainers.evaluation import (
     MONTE_CARLO_EPISODES,
@@ -62,6 +60,7 @@ from erpo_torchrl.trainers.evaluation import (
     monte_carlo_estimates,
 )
 from erpo_torchrl.trainers.curves import draw_learning_curve
+from erpo_torchrl.watchdog import dead_workers, stop_collector, watch_collector
 
 __all__ = [
     "CollectionSettings", "ERPORun", "RunIO", "adapt", "build_run", "make_loss", "make_policy",
@@ -142,16 +141,18 @@ class ERPORun:
         signal), then returns :meth:`result`."""
         start = time.perf_counter()
         dead = None
+        watch = watch_collector(self.collector)  # a dead worker stops the run, where it waits
         try:
-            with StopOnSignals(self.trainer):
-                self.trainer.train()  # shuts the collector down at the end
+            with StopOnSignals(self.trainer), watch:
+                if run_finished(self.trainer):  # resumed at its budget: nothing to do
+                    self.collector.shutdown()
+                else:
+                    self.trainer.train()  # shuts the collector down at the end
         except BaseException as err:
-            failed = isinstance(err, (RuntimeError, *ray_errors()))
-            dead = _dead_workers(self.collector, err) if failed else []
-            if isinstance(self.collector, RayCollector):  # its other workers and Ray end too
-                self.collector.shutdown()
+            dead = dead_workers(self.collector, err, watch)
             if not dead:
                 raise
+            stop_collector(self.collector)  # its other workers (and a Ray it started) end too
         finally:
             if self.lock is not None:
                 self.lock.release()
@@ -259,48 +260,6 @@ def _stopped_by(trainer: ERPOTrainer, loss: ERPOLoss) -> str:
     return "frame budget"
 
 
-def _dead_workers(collector: BaseCollector, error: BaseException) -> list[str]:
-    """``worker i (exit code c)`` for every worker process of ``collector`` that has died, or
-    ``Ray worker i`` for every Ray worker that no longer answers (with what ``error`` says of
-    the death)."""
-    if isinstance(collector, RayCollector):
-        # a death shows first either as Ray's error or as the weight push's closed connection
-        # (gloo's RuntimeError); the workers that answer within the timeout are alive (a
-        # bounded wait, not a hang)
-        stats = collector.stats("per_worker", timeout=10.0)
-        dead = [f"Ray worker {i}" for i in range(stats["workers"])
-                if not any(key.startswith(f"worker_{i}/") for key in stats)]
-        why = (ray_failure(error) if isinstance(error, ray_errors())
-               else "the table's push to it lost its connection")
-        return [*dead[:-1], f"{dead[-1]} ({why})"] if dead else []
-    procs = getattr(collector, "procs", None) or []
-    return [f"worker {i} (exit code {proc.exitcode})" for i, proc in enumerate(procs)
-            if proc.exitcode not in (None, 0)]
-
-
-def _checked_checkpoint_dir(directory: str | Path | None, resume: bool) -> int | None:
-    """The frames of the checkpoint in ``directory`` to resume from (``None``: a fresh run).
-
-    Raises:
-        CheckpointError: a checkpoint there without ``resume``, none there with it, or one
-            that cannot be read; before anything of the run is built.
-    """
-    if directory is None:
-        if resume:
-            raise CheckpointError("resume needs the checkpoint directory of the run to resume "
-                                  "(--checkpoint DIR).")
-        return None
-    frames = checkpoint_frames(directory)
-    if frames is not None and not resume:
-        raise CheckpointError(
-            f"{directory} holds the checkpoint of a run at {frames} frames: continue it with "
-            "--resume (resume=True), or give another checkpoint directory."
-        )
-    if frames is None and resume:
-        raise CheckpointError(f"no checkpoint in {directory} to resume (no {CHECKPOINT_FILE}).")
-    return frames
-
-
 @dataclass(frozen=True, kw_only=True)
 class RunIO:
     """What a run writes and shows, as :func:`build_run` takes it.
@@ -400,7 +359,7 @@ def build_run(
                                     collector_kwargs=collector_kwargs, ray_address=ray_address)
     lock = DirectoryLock(checkpoint_path) if checkpoint_path is not None else None
     try:
-        saved_frames = _checked_checkpoint_dir(checkpoint_path, resume)
+        saved_frames = checked_checkpoint_dir(checkpoint_path, resume)
         return _assemble_run(env, spec, seed=seed, config=config, io=io, collection=collection,
                              pi_star=pi_star, gamma=gamma, trainer_kwargs=trainer_kwargs or {},
                              stop_when_stable=stop_when_stable, saved_frames=saved_frames,
@@ -459,6 +418,8 @@ def _assemble_run(env: EnvMaker, spec: LevelSpec | None, *, seed: int, config: E
         trainer.load_from_file(io.checkpoint_path)
         if io.logger is not None:
             truncate_logs(io.logger, saved_frames)  # the rows logged after the checkpoint go
+    elif io.logger is not None and io.checkpoint_path is not None:
+        truncate_logs(io.logger, None)  # of a run killed before its first checkpoint: all go
     return ERPORun(
         env_id=env.env_id, backend=env.backend, seed=seed, config=config, spec=spec, model=model,
         pi_star=pi_star, policy=policy, loss=loss, collector=collector, evaluation=evaluation,

@@ -73,13 +73,26 @@ class HeaderCSVLogger(CSVLogger):
                                     video_format=self.video_format, video_fps=self.video_fps)
 
 
-def truncate_logs(logger: Logger, frames: int) -> None:
+def truncate_logs(logger: Logger, frames: int | None) -> None:
     """Drops the rows a CSV logger wrote after step ``frames`` (a run resumed from its
-    checkpoint at ``frames`` logs them again); other loggers are left as they are."""
+    checkpoint at ``frames`` logs them again), or every row for ``frames=None`` (a fresh run in
+    a directory that holds the logs of a run killed before its first checkpoint: never appended
+    to); a row cut short by a kill goes too. Other loggers are left as they are."""
     if not isinstance(logger, CSVLogger):
         return
     for path in Path(logger.experiment.log_dir, "scalars").rglob("*.csv"):
         lines = path.read_text().splitlines()
-        kept = [line for line in lines if line == CSV_HEADER or int(line.split(",")[0]) <= frames]
+        kept = [line for line in lines
+                if line == CSV_HEADER or frames is not None and _step(line) <= frames]
         if len(kept) < len(lines):
             path.write_text("".join(f"{line}\n" for line in kept))
+
+
+def _step(row: str) -> float:
+    """The step of a CSV row ``step,value``; infinite for a row that is not one (cut short)."""
+    step, _, value = row.partition(",")
+    try:
+        float(value)
+        return int(step)
+    except ValueError:
+        return float("inf")

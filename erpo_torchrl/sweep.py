@@ -14,18 +14,37 @@ from erpo_torchrl.envs import get_level
 __all__ = ["label", "parse_seeds", "parse_variant", "summarise", "sweep"]
 
 
+# the most seeds (or instances) one sweep takes: each is at least one run
+MAX_SEEDS = 100_000
+
+
 def parse_seeds(text: str) -> list[int]:
-    """``"0-4"`` -> ``[0, 1, 2, 3, 4]``; ``"0,3,7"`` -> ``[0, 3, 7]``."""
+    """``"0-4"`` -> ``[0, 1, 2, 3, 4]``; ``"0,3,7"`` -> ``[0, 3, 7]``.
+
+    Raises:
+        ValueError: text of another form, an empty range (``"5-1"``), a seed outside
+            [0, 2**63), or more than :data:`MAX_SEEDS` seeds; the text named.
+    """
     seeds: list[int] = []
     try:
         for part in text.split(","):
             if "-" in part:
-                lo, hi = part.split("-")
-                seeds.extend(range(int(lo), int(hi) + 1))
+                lo, hi = (int(end) for end in part.split("-"))
+                if hi < lo:
+                    raise ValueError(f"the range {part!r} of seeds {text!r} is empty: give it "
+                                     f"low first, e.g. '{hi}-{lo}'.")
+                if hi - lo >= MAX_SEEDS:
+                    raise ValueError(f"seeds {text!r} are more than {MAX_SEEDS:,}.")
+                seeds.extend(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
-    except ValueError:
+    except ValueError as err:
+        if "seeds" in str(err):
+            raise
         raise ValueError(f"seeds must look like '0-4' or '0,3,7', got {text!r}.") from None
+    if len(seeds) > MAX_SEEDS or not all(0 <= seed < 2**63 for seed in seeds):
+        raise ValueError(f"seeds {text!r} must be at most {MAX_SEEDS:,} integers in "
+                         "[0, 2**63).")
     return seeds
 
 

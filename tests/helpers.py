@@ -1,4 +1,8 @@
-"""Builders of small collector-like batches for the tests."""
+"""What several test modules share: builders of small collector-like batches, checks of envs,
+and a bound on a block that may hang."""
+
+import faulthandler
+from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDict
@@ -99,3 +103,13 @@ def assert_torchrl_check_env_specs_passes(env, steps=3, **kwargs):
         step = rollout[(slice(None),) * len(env.batch_size) + (t,)]["next"]
         for spec in (env.full_observation_spec, env.full_reward_spec, env.full_done_spec):
             assert spec.is_in(step.select(*spec.keys(True, True))), (t, step)
+
+
+@contextmanager
+def bounded(seconds):
+    """Ends the test process with every thread's traceback if the block hangs."""
+    faulthandler.dump_traceback_later(seconds, exit=True)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()

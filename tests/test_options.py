@@ -156,13 +156,16 @@ def test_family_defaults_pass_the_schemas_checks_and_hold_the_family_values():
 # ---- the layers ------------------------------------------------------------------------------
 # Bottom to top. A module may import its own layer or lower ones only.
 LAYERS = [
-    {"compat", "distributed", "options", "families", "tabular", "envs", "modules", "objectives"},
-    {"collectors", "trainers", "baselines.hparams", "run_logs", "run_result"},
+    {"compat", "distributed", "options", "paths", "families", "tabular", "envs", "modules",
+     "objectives"},
+    {"collectors", "trainers", "baselines.hparams", "run_logs", "run_result", "watchdog"},
     {"builders"},
     {"run", "baselines"},
     {"sweep", "benchmark", "export"},
     {"hydra_configs"},
-    {"cli", "collector_options", "policy_commands", "train_output", "show", "level_commands"},
+    {"cli", "collector_options", "policy_commands", "train_output", "train_command", "show",
+     "level_commands"},
+    {"entry"},
 ]
 
 

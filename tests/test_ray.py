@@ -1,13 +1,12 @@
 """ERPO's collection on Ray workers (TorchRL's RayCollector) and the benchmark's cells on Ray
 tasks, on one local Ray cluster of 2 CPUs for the whole module."""
 
-import faulthandler
 import json
 import os
 import signal
 import sys
 import time
-from contextlib import contextmanager, redirect_stdout
+from contextlib import redirect_stdout
 from io import StringIO
 
 import pytest
@@ -35,6 +34,8 @@ from erpo_torchrl.modules import TabularPolicy  # noqa: E402
 from erpo_torchrl.options import default_config  # noqa: E402
 from erpo_torchrl.run import adapt, build_run  # noqa: E402
 
+from helpers import bounded  # noqa: E402
+
 ENV = "erpo/FrozenLake-L1-v0"
 
 
@@ -44,16 +45,6 @@ def cluster():
     ray.init(**ray_init_config(num_cpus=2))
     yield
     ray.shutdown()
-
-
-@contextmanager
-def bounded(seconds):
-    """Ends the test process with every thread's traceback if the block hangs."""
-    faulthandler.dump_traceback_later(seconds, exit=True)
-    try:
-        yield
-    finally:
-        faulthandler.cancel_dump_traceback_later()
 
 
 def test_erpo_on_two_ray_workers_converges_to_v_star():

@@ -213,7 +213,8 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
             file, where a bar's carriage returns pile up); ``False``: nothing. Default: True.
 
     Raises:
-        ValueError: a bad ``jobs``, executor or address (see :func:`make_executor`).
+        ValueError: a bad ``jobs``, executor or address (see :func:`make_executor`), or an
+            ``out`` in use by another run of the benchmark (named with its pid).
     """
     if progress not in (True, False, "lines"):
         raise ValueError(f"progress must be True, False or 'lines', got {progress!r}.")
@@ -222,8 +223,16 @@ def run_cells(cells: list[Cell], out: str | Path, *, jobs: int | None = None,
     elif jobs is not None or ray_address is not None:
         raise ValueError("jobs and ray_address set up a named executor ('local' or 'ray'); an "
                          f"executor object has its own, got {type(executor).__name__}.")
+    from erpo_torchrl.trainers.checkpoint import DirectoryLock
+
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with DirectoryLock(out):  # a second run on out would run every cell again
+        return _run_todo(cells, out, executor, progress)
+
+
+def _run_todo(cells: list[Cell], out: Path, executor: CellExecutor,
+              progress: bool | str) -> dict:
+    """:func:`run_cells` once ``out`` is locked: the cells not in ``out/results.jsonl``."""
     results = out / "results.jsonl"
     done = {r["key"] for r in read_results(results) if r.get("status") == "ok"}
     todo = [cell for cell in cells if cell.key not in done]

@@ -16,6 +16,8 @@ from erpo_torchrl.benchmark.cells import (
 )
 from erpo_torchrl.benchmark.report import (
     DOC_END, DOC_START, README_END, README_START, update_doc, update_readme, write_report)
+from erpo_torchrl.options import check_seed
+from erpo_torchrl.paths import check_writable
 
 __all__ = ["report_main", "run_main"]
 
@@ -49,6 +51,16 @@ def run_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list", action="store_true", help="list the cells and stop")
     args = parser.parse_args(argv)
     try:
+        if args.seeds is not None:
+            for seed in args.seeds:
+                try:
+                    check_seed(seed)
+                except ValueError as err:
+                    raise ValueError(f"--seeds: {err}") from None
+        if args.jobs is not None and args.jobs < 1:
+            raise ValueError(f"--jobs must be at least 1, got {args.jobs}.")
+        if args.out is not None:
+            check_writable(args.out, "--out", kind="dir")
         cells = make_cells(args.profile, families=args.families, levels=args.levels,
                            algos=args.algos, seeds=args.seeds)
     except ValueError as err:

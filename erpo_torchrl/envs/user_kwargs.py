@@ -50,7 +50,44 @@ def parse_env_kwargs(gym_id: str, texts: list[str] | tuple[str, ...]) -> dict[st
             raise ValueError(f"{_OPTION} {key}=...: {key!r} is given twice ({key}={kwargs[key]!r} "
                              f"and {text!r}); give each key once.")
         kwargs[key] = value
+    _check_map(gym_id, kwargs)
     return kwargs
+
+
+# gymnasium's maps given as kwargs, by entry point: (the kwarg, the cells its env knows, the
+# cells there must be exactly one of, the cells there must be at least one of). The env itself
+# reads an unknown cell as frozen ice, so a typo would change the problem silently.
+_MAPS = {
+    "gymnasium.envs.toy_text.frozen_lake:FrozenLakeEnv": ("desc", "SFHG", "S", "G"),
+}
+
+
+def _check_map(gym_id: str, kwargs: dict[str, Any]) -> None:
+    """Refuses a map kwarg of a known gymnasium env (:data:`_MAPS`) with an unknown cell,
+    rows of unequal length, or without its start or goal; the cell named by row and column."""
+    spec = gym.spec(gym_id.rpartition(":")[2])
+    known = _MAPS.get(spec.entry_point) if isinstance(spec.entry_point, str) else None
+    if known is None or kwargs.get(known[0]) is None:
+        return
+    key, cells, one, some = known
+    rows = kwargs[key]
+    if not isinstance(rows, (list, tuple)) or not rows or not all(
+            isinstance(row, (str, list, tuple)) for row in rows):
+        raise ValueError(f"{_OPTION} {key}=...: {gym_id}'s {key} is a list of rows (strings "
+                         f"of the cells {cells}), got {rows!r}.")
+    rows = ["".join(map(str, row)) for row in rows]
+    if len({len(row) for row in rows}) != 1:
+        raise ValueError(f"{_OPTION} {key}=...: the rows of {gym_id}'s map have unequal lengths "
+                         f"{[len(row) for row in rows]}.")
+    for r, row in enumerate(rows):
+        for c, cell in enumerate(row):
+            if cell not in cells:
+                raise ValueError(f"{_OPTION} {key}=...: row {r}, column {c} of {gym_id}'s map is "
+                                 f"{cell!r}; its cells are {', '.join(cells)}.")
+    text = "".join(rows)
+    if text.count(one) != 1 or some not in text:
+        raise ValueError(f"{_OPTION} {key}=...: {gym_id}'s map needs exactly one {one!r} and at "
+                         f"least one {some!r}; it has {text.count(one)} and {text.count(some)}.")
 
 
 def parse_env_kwarg(gym_id: str, text: str, *, params: dict | None = None) -> tuple[str, Any]:

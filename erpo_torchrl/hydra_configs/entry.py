@@ -12,6 +12,7 @@ from typing import Any
 
 import hydra
 import torch
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
@@ -33,6 +34,9 @@ _MODULE = __name__
 
 
 _train_log = logging.getLogger("erpo.train")
+# the nodes of a composed config (ERPO's and the baselines'; Hydra's own is not among them)
+_TOP_LEVEL_KEYS = frozenset({"env", "model", "loss", "collector", "logger", "trainer",
+                             "num_threads"})
 
 
 def _log_result(result: dict[str, Any]) -> None:
@@ -92,10 +96,18 @@ def train_from_config(
     """
     # TorchRL logs every storage allocation at INFO; keep the log to the run's results
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    unknown = sorted(set(cfg) - _TOP_LEVEL_KEYS)
+    if unknown:  # a `+key=...` Hydra lets through: a typo would be ignored
+        raise TypeError(f"unknown top-level settings {unknown}: a config takes "
+                        f"{sorted(_TOP_LEVEL_KEYS)}.")
+    threads = cfg.get("num_threads")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int)
+                                or threads < 1):
+        raise ValueError(f"num_threads must be a positive integer, got {threads!r}.")
     apply_patches()
     register_levels()
-    if cfg.get("num_threads") is not None:
-        torch.set_num_threads(cfg.num_threads)
+    if threads is not None:
+        torch.set_num_threads(threads)
     trainer = instantiate(cfg.trainer)
     if isinstance(trainer, BaselineRun):
         _train_log.info(
@@ -167,7 +179,15 @@ def hydra_main(script: str):
 
     @hydra.main(config_path=config_path, config_name="config", version_base="1.3")
     def main(cfg: DictConfig) -> None:
-        train_from_config(cfg)
+        try:
+            train_from_config(cfg)
+        except (ValueError, TypeError, InstantiationException) as err:
+            # a refused setting: one line naming it, as erpo train prints it, not Hydra's
+            # report of where in the code it was refused
+            cause = err.__cause__ if isinstance(err, InstantiationException) else None
+            print(f"{Path(script).parent.name}/{Path(script).name}: "
+                  f"{str(cause or err).splitlines()[0]}", file=sys.stderr)
+            sys.exit(2)
 
     return main
 

@@ -139,7 +139,10 @@ class TabularPolicy(TensorDictModuleBase):
     def _checked_table(self, name: str, table, default: torch.Tensor) -> torch.Tensor:
         if table is None:
             return default
-        table = torch.as_tensor(table, dtype=torch.float32).clone()
+        table = torch.as_tensor(table)
+        if table.is_complex() or table.dtype == torch.bool:  # a cast would drop or invent
+            raise ValueError(f"{name} must hold real probabilities, got dtype {table.dtype}.")
+        table = table.to(torch.float32).clone()
         if table.shape != default.shape:
             raise ValueError(
                 f"{name} must have shape [{self.n_states}, {self.n_actions}], got {tuple(table.shape)}."
@@ -154,10 +157,23 @@ class TabularPolicy(TensorDictModuleBase):
 
     @staticmethod
     def _checked_weight(w) -> float:
+        if isinstance(w, bool) or (isinstance(w, torch.Tensor) and (w.numel() != 1 or not
+                                                                   w.is_floating_point())):
+            raise ValueError(f"w must be a number in [0, 1], got {w!r}.")
         w = float(w)
         if not 0.0 <= w <= 1.0:
             raise ValueError(f"w must be in [0, 1], got {w}.")
         return w
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        # a state dict is checked as the constructor checks its arguments: no NaN row, no
+        # w outside [0, 1] enters the policy
+        for name in ("pi_star", "pi_new"):
+            if prefix + name in state_dict:
+                self._checked_table(name, state_dict[prefix + name], self._buffers[name])
+        if prefix + "w" in state_dict:
+            self._checked_weight(state_dict[prefix + "w"])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def set_weight(self, w: float) -> None:
         """Sets the weight of ``pi_star`` in the training policy, in place."""

@@ -86,13 +86,13 @@ class ERPOLoss(LossModule):
             improved by at most delta), 'patience' (no gain of the windowed mean for
             patience updates), 'never' (the frame budget ends the run); one of ('patience',
             'paper', 'never'). Default: 'never'.
-        window (int): batches averaged by stopping='patience'; a positive integer. Default:
-            20.
+        window (int): batches averaged by stopping='patience'; a positive integer up to
+            1,000,000. Default: 20.
         patience (int): informative updates without gain before stopping='patience' stops; a
-            positive integer. Default: 100.
+            positive integer up to 1,000,000. Default: 100.
         episodes_per_batch (int): episodes that must end before an update of
             credit='episode' (the paper's episodes per batch); until then they are carried
-            over; a positive integer. Default: 30.
+            over; a positive integer up to 1,000,000. Default: 30.
         counting (str): credit='episode': one update per visited pair per batch ('unique'),
             or one per occurrence ('occurrence', the pseudo-code's loop); one of ('unique',
             'occurrence'). Default: 'unique'.
@@ -104,11 +104,11 @@ class ERPOLoss(LossModule):
             ('visited', the literal reading); one of ('informative', 'visited'). Default:
             'informative'.
         max_pending_steps (int): credit='episode': most steps of unfinished episodes carried
-            over; a positive integer. Default: 10000000.
+            over; a positive integer up to 100,000,000. Default: 10000000.
         eta (float): credit='model': selection strength of the exponential step; in (0,
             inf). Default: 1.0.
         sweeps (int): credit='model': Bellman backups per update of each value estimate
-            (warm-started); a positive integer. Default: 20.
+            (warm-started); a positive integer up to 10,000. Default: 20.
         confidence (float): credit='model': select on confidence bounds, the incumbent at Q
             + c * standard error and the others at Q - c * standard error; 0 selects on Q;
             in [0, inf). Default: 2.0.

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
 from pathlib import Path
 
 import torch
 
-__all__ = ["DEPLOY_NOTE", "load_table", "save_atomically", "save_table", "table_sha256"]
+__all__ = ["DEPLOY_NOTE", "load_table", "remove_stale_temps", "save_atomically", "save_table",
+           "table_sha256"]
 
 # the "deploy" entry of a run's policy.pt: which of its tables to deploy
 DEPLOY_NOTE = (
@@ -85,6 +87,35 @@ def save_atomically(content: object, path: str | Path) -> Path:
     return path
 
 
+# the temporary files of save_atomically: mkstemp's ".<name>." + 8 random characters + ".tmp"
+_TEMP_NAME = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")
+
+
+def remove_stale_temps(directory: str | Path) -> list[Path]:
+    """Removes the temporary files that :func:`save_atomically` left in ``directory``
+    (``.<name>.*.tmp``: a process killed while saving); returns them.
+
+    Only for a directory no other process is saving into (one this process holds the lock
+    of): a live save's temporary file would be removed too.
+    """
+    removed = []
+    try:
+        entries = list(os.scandir(directory))
+    except FileNotFoundError:
+        return removed
+    for entry in entries:
+        if _TEMP_NAME.fullmatch(entry.name) and entry.is_file(follow_symlinks=False):
+            try:
+                os.unlink(entry.path)
+            except FileNotFoundError:
+                continue
+            removed.append(Path(entry.path))
+    return removed
+
+
+_INTEGER_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
+
+
 def load_table(path: str | Path, *, n_states: int, n_actions: int, entry: str = "policy"
                ) -> torch.Tensor:
     """The ``[n_states, n_actions]`` float32 table of a file (see the module's formats): of a
@@ -131,6 +162,9 @@ def load_table(path: str | Path, *, n_states: int, n_actions: int, entry: str = 
             f"{path} holds a table of shape {list(table.shape)}; the env has {n_states} states "
             f"and {n_actions} actions, so it must be [{n_states}, {n_actions}]."
         )
+    if not (table.is_floating_point() or table.dtype in _INTEGER_DTYPES):  # complex, bool
+        raise ValueError(f"{path} holds a table of dtype {table.dtype}: a policy table holds "
+                         "real probabilities (a float or integer dtype).")
     table = table.float()
     sums = table.sum(-1)
     if not torch.isfinite(table).all() or (table < 0).any() or not torch.allclose(

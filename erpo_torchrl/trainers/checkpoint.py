@@ -14,19 +14,27 @@ A checkpoint directory holds ``checkpoint.pt``, written by ``torch.save`` and re
 - ``"rng"``: the states of the global generators of torch, numpy and Python;
 - ``"collector"``: for a collector in this process over a batched tabular env, its position,
   the root its next batch starts from and the env copies' states, step counts and generator
-  (``None`` otherwise: the env copies then start again on resume).
+  (``None`` otherwise: the env copies then start again on resume);
+- ``"digest"`` (version 2): the sha256 of every tensor's dtype, shape and bytes and of every
+  other entry's values, checked at load, so that a file changed on disk (a flipped byte) is
+  refused rather than loaded. A version-1 file (before the digest) is still read, unchecked.
 
 It is written atomically: a temporary file in the same directory, flushed to disk, then renamed
-over the previous one; a crash while saving leaves the previous checkpoint as it was.
+over the previous one; a crash while saving leaves the previous checkpoint as it was, and the
+temporary file it left is removed by the next run that takes the directory (or the next save).
 """
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import math
 import os
 import random
 import signal
 import threading
+import time
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +43,7 @@ import torch
 from tensordict import TensorDict
 
 from erpo_torchrl import compat
-from erpo_torchrl.tabular.tables import save_atomically
+from erpo_torchrl.tabular.tables import remove_stale_temps, save_atomically
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -43,14 +51,18 @@ __all__ = [
     "CheckpointError",
     "DirectoryLock",
     "StopOnSignals",
+    "checked_checkpoint_dir",
     "checkpoint_frames",
+    "holds_lock",
     "load_checkpoint",
+    "run_finished",
     "save_checkpoint",
 ]
 
 CHECKPOINT_FORMAT = "erpo-torchrl-checkpoint"
 CHECKPOINT_FILE = "checkpoint.pt"
-_VERSION = 1
+_VERSION = 2  # 2: with a digest of its contents
+_READ_VERSIONS = (1, 2)  # 1: before the digest, read unchecked
 # the settings a resumed run may change: its frame budget
 _FREE_SETTINGS = {"total_frames"}
 
@@ -69,7 +81,11 @@ def save_checkpoint(trainer: Any, directory: str | Path, *, run: dict) -> Path:
     """
     content = {"format": CHECKPOINT_FORMAT, "version": _VERSION, "run": dict(run),
                **_state(trainer)}
-    return save_atomically(content, Path(directory) / CHECKPOINT_FILE)
+    content["digest"] = _digest(content)
+    path = save_atomically(content, Path(directory) / CHECKPOINT_FILE)
+    if holds_lock(directory):  # a killed save's temporary files: never those of a live run
+        remove_stale_temps(directory)
+    return path
 
 
 def checkpoint_frames(directory: str | Path) -> int | None:
@@ -82,6 +98,38 @@ def checkpoint_frames(directory: str | Path) -> int | None:
     if not path.is_file():
         return None
     return int(_read(path)["trainer"]["collected_frames"])
+
+
+def checked_checkpoint_dir(directory: str | Path | None, resume: bool) -> int | None:
+    """The frames of the checkpoint in ``directory`` to resume from (``None``: a fresh run),
+    once the temporary files of a save killed there are removed (the caller holds the
+    directory's :class:`DirectoryLock`, so none is a live run's).
+
+    Raises:
+        CheckpointError: a checkpoint there without ``resume``, none there with it, or one
+            that cannot be read; before anything of the run is built.
+    """
+    if directory is None:
+        if resume:
+            raise CheckpointError("resume needs the checkpoint directory of the run to resume "
+                                  "(--checkpoint DIR).")
+        return None
+    remove_stale_temps(directory)
+    frames = checkpoint_frames(directory)
+    if frames is not None and not resume:
+        raise CheckpointError(
+            f"{directory} holds the checkpoint of a run at {frames} frames: continue it with "
+            "--resume (resume=True), or give another checkpoint directory."
+        )
+    if frames is None and resume:
+        raise CheckpointError(f"no checkpoint in {directory} to resume (no {CHECKPOINT_FILE}).")
+    return frames
+
+
+def run_finished(trainer: Any) -> bool:
+    """Whether ``trainer`` has its frame budget already (resumed from the checkpoint of a
+    finished run): training it would collect one more batch and change its table."""
+    return trainer.collected_frames >= trainer.total_frames
 
 
 def load_checkpoint(trainer: Any, directory: str | Path, *, run: dict) -> dict:
@@ -112,6 +160,13 @@ def load_checkpoint(trainer: Any, directory: str | Path, *, run: dict) -> dict:
         _apply(trainer, before)
         raise CheckpointError(f"{path} does not fit this run: {type(err).__name__}: "
                               f"{str(err).splitlines()[0] if str(err) else ''}") from None
+    # checked after the structural checks above, which name a foreign or misshapen file more
+    # precisely; a corrupted file is never left applied
+    bad = _corrupted_entry(content) if content["version"] >= 2 else None
+    if bad is not None:
+        _apply(trainer, before)
+        raise CheckpointError(f"{path} is corrupted: the digest of entry {bad} does not match "
+                              "(the file changed on disk after it was saved).")
     return content["run"]
 
 
@@ -125,13 +180,69 @@ def _read(path: Path) -> dict:
                               + (f": {first}" if first else "")) from None
     if not isinstance(content, dict) or content.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a checkpoint of format {CHECKPOINT_FORMAT!r}.")
-    if content.get("version") != _VERSION:
-        raise CheckpointError(f"{path} is a checkpoint of version {content.get('version')!r}; "
-                              f"this version of erpo-torchrl reads version {_VERSION}.")
-    missing = {"run", "trainer", "loss", "hooks", "rng", "collector"} - set(content)
+    version = content.get("version")
+    if type(version) is not int or version not in _READ_VERSIONS:
+        raise CheckpointError(f"{path} is a checkpoint of version {version!r}; this version of "
+                              "erpo-torchrl reads version 1 (unchecked, before the digest) and "
+                              "version 2.")
+    missing = ({"run", "trainer", "loss", "hooks", "rng", "collector"}
+               | ({"digest"} if version >= 2 else set())) - set(content)
     if missing:
         raise CheckpointError(f"{path} lacks the entries {sorted(missing)}.")
+    run, trainer = content["run"], content["trainer"]
+    if not (isinstance(run, dict) and isinstance(run.get("config", {}), dict)
+            and isinstance(trainer, dict) and type(trainer.get("collected_frames")) is int):
+        raise CheckpointError(f"{path} is corrupted: its 'run' or 'trainer' entry is not of a "
+                              "checkpoint.")
     return content
+
+
+def _digest(content: dict) -> dict:
+    """The digest of a checkpoint's ``content`` (its ``"digest"`` entry left out): the sha256
+    of each tensor's dtype, shape and bytes, in order, and of each entry's other values."""
+    tensors: list[list[str]] = []
+    entries = {str(key): hashlib.sha256(_canonical(value, str(key), tensors).encode()
+                                        ).hexdigest()
+               for key, value in content.items() if key != "digest"}
+    return {"algorithm": "sha256", "tensors": tensors, "entries": entries}
+
+
+def _canonical(value: Any, where: str, tensors: list[list[str]]) -> str:
+    """``value`` as text, exactly (floats by ``repr``); each tensor stands as its dtype and
+    shape there, its bytes' digest appended to ``tensors`` with its place ``where``."""
+    if isinstance(value, torch.Tensor):
+        data = value.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy()
+        head = f"tensor({value.dtype}, {list(value.shape)})"
+        tensors.append([where, hashlib.sha256(head.encode() + data.tobytes()).hexdigest()])
+        return head
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k!r}: {_canonical(v, f'{where}/{k}', tensors)}"
+                               for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        inner = ", ".join(_canonical(v, f"{where}/{i}", tensors) for i, v in enumerate(value))
+        return f"{type(value).__name__}[{inner}]"
+    return f"{type(value).__name__}:{value!r}"
+
+
+def _corrupted_entry(content: dict) -> str | None:
+    """The first entry (a tensor's place, such as ``loss/actor_network.pi_new``, or a top-level
+    entry) whose digest differs from the saved one; ``None`` when all match."""
+    saved = content["digest"]
+    try:
+        now = _digest(content)
+        if saved["algorithm"] != now["algorithm"]:
+            return "digest"
+        if len(saved["tensors"]) != len(now["tensors"]):
+            return "digest"
+        for (place, digest), kept in zip(now["tensors"], saved["tensors"]):
+            if list(kept) != [place, digest]:
+                return place
+        for key, digest in now["entries"].items():
+            if saved["entries"].get(key) != digest:
+                return key
+        return "digest" if set(saved["entries"]) != set(now["entries"]) else None
+    except Exception:  # noqa: BLE001  a digest entry that is itself damaged
+        return "digest"
 
 
 def _state(trainer: Any) -> dict:
@@ -271,10 +382,15 @@ class StopOnSignals:
 
 
 class DirectoryLock:
-    """A run's claim on a directory: the file ``.lock`` in it, holding the owner's pid.
+    """A run's claim on a directory: an exclusive ``flock`` on the file ``.lock`` in it, held
+    for the run's life, the file holding the owner's pid (named when another run is refused).
 
-    Taking it fails while another live process holds it; a lock left by a process that is gone
-    (killed) is taken over. :meth:`release` removes it.
+    Two processes never both hold it: the kernel grants the flock to one. It is released when
+    the owner ends, however it ends (SIGKILL too), so a lock left by a killed run is taken over
+    with no pid check. A ``.lock`` that names another live process but is not flocked (written
+    by an erpo-torchrl before this lock) still refuses the directory. :meth:`release` (also
+    ``with DirectoryLock(...)``) removes the file; a process forked from the owner (a collector
+    worker) does not hold it.
 
     Raises:
         CheckpointError: the directory is in use by a live run, named with its pid.
@@ -292,32 +408,129 @@ class DirectoryLock:
     def __init__(self, directory: str | Path) -> None:
         self.path = Path(directory) / ".lock"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):  # a second try after clearing a stale lock
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                owner = self._owner()
-                if owner is not None and owner != os.getpid() and _alive(owner):
-                    raise CheckpointError(f"{self.path.parent} is in use by a live run (pid "
-                                          f"{owner}): wait for it, or give another directory."
-                                          ) from None
-                self.path.unlink(missing_ok=True)  # left by a run that is gone
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
-            return
-        raise CheckpointError(f"cannot take the lock {self.path}: another run took it first.")
+        self._fd: int | None = None
+        fd = self._flocked()
+        owner = _pid_in(fd)
+        if owner is not None and owner != os.getpid() and _alive(owner):
+            os.close(fd)  # an older erpo-torchrl's lock, of a run still alive
+            raise CheckpointError(self._in_use(owner))
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._fd = fd
+        _HELD[self._key] = self
 
-    def _owner(self) -> int | None:
-        try:
-            return int(self.path.read_text().strip())
-        except (OSError, ValueError):
-            return None
+    def _flocked(self) -> int:
+        """A descriptor of ``.lock`` with this process's flock on it."""
+        for _ in range(1_000):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise CheckpointError(self._in_use(self._holder())) from None
+            except OSError as err:  # a file system with no locks
+                os.close(fd)
+                raise CheckpointError(f"cannot lock {self.path}: {err.strerror}.") from None
+            if _same_file(fd, self.path):
+                return fd
+            os.close(fd)  # the file of a lock released (removed) meanwhile: open the new one
+        raise CheckpointError(f"cannot take the lock {self.path}: it is removed and made again "
+                              "without end.")
+
+    def _holder(self) -> int | None:
+        """The pid in the file of a lock held by another process; it writes it just after
+        taking the flock, so an empty file is read again for a moment."""
+        for _ in range(50):
+            try:
+                text = self.path.read_text().strip()
+            except OSError:
+                text = ""
+            if text.isdigit():
+                return int(text)
+            time.sleep(0.005)
+        return None
+
+    def _in_use(self, owner: int | None) -> str:
+        return (f"{self.path.parent} is in use by a live run (pid "
+                f"{owner if owner is not None else 'unknown'}): wait for it, or give another "
+                "directory.")
+
+    @property
+    def _key(self) -> str:
+        return os.path.realpath(self.path.parent)
+
+    @property
+    def held(self) -> bool:
+        """Whether this lock holds its directory."""
+        return self._fd is not None
 
     def release(self) -> None:
-        """Removes the lock if this process holds it."""
-        if self._owner() == os.getpid():
-            self.path.unlink(missing_ok=True)
+        """Removes the lock if this object holds it (again: nothing)."""
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        if _HELD.get(self._key) is self:
+            _HELD.pop(self._key, None)
+        try:
+            if _same_file(fd, self.path):  # removed while held: no other can have it
+                self.path.unlink()
+        except FileNotFoundError:
+            pass
+        finally:
+            os.close(fd)
+
+    def __enter__(self) -> DirectoryLock:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        # dropped unreleased (a run built, never trained): the flock goes, the file stays; its
+        # pid is this process's, so this process may take it again
+        fd, self._fd = getattr(self, "_fd", None), None
+        if fd is not None:
+            try:
+                os.close(fd)
+            except Exception:  # noqa: BLE001  at interpreter exit
+                pass
+
+
+# the directories this process holds (real paths), for the cleaning of temporary files; weak,
+# so that a lock dropped unreleased is closed by its __del__
+_HELD: weakref.WeakValueDictionary[str, DirectoryLock] = weakref.WeakValueDictionary()
+
+
+def holds_lock(directory: str | Path) -> bool:
+    """Whether this process holds the :class:`DirectoryLock` of ``directory``."""
+    return os.path.realpath(directory) in _HELD
+
+
+def _forget_locks_in_child() -> None:
+    """In a forked child: its copies of the parent's locks hold nothing (closing them leaves
+    the parent's flock), so that the child never releases or keeps the parent's claim."""
+    for lock in list(_HELD.values()):
+        fd, lock._fd = lock._fd, None
+        if fd is not None:
+            os.close(fd)
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_forget_locks_in_child)
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        now = os.stat(path)
+    except FileNotFoundError:
+        return False
+    held = os.fstat(fd)
+    return (held.st_dev, held.st_ino) == (now.st_dev, now.st_ino)
+
+
+def _pid_in(fd: int) -> int | None:
+    text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+    return int(text) if text.isdigit() else None
 
 
 def _alive(pid: int) -> bool:
@@ -327,4 +540,7 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:  # another user's live process
         return True
-    return True
+    try:  # a zombie (killed, not yet reaped by its parent) is gone too
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
