@@ -153,9 +153,16 @@ def test_a_save_removes_the_temporary_files_of_a_killed_one(tmp_path):
     assert (tmp_path / "ckpt" / ".checkpoint.pt.not-mkstemp.txt").exists()
 
 
-def test_resuming_a_finished_run_changes_nothing_and_prints_its_result(tmp_path, capsys):
+@pytest.mark.parametrize(("level", "extra", "frames", "stopped_by"), [
+    (LEVEL, ["--total-frames", "3000"], 3000, "frame budget"),
+    # the paper's stopping rule ends this run at 32,400 of its 200,000 frames
+    ("erpo/FrozenLake-L1-v0", ["--preset", "paper", "--total-frames", "200000"], 32_400,
+     "stopping rule"),
+])
+def test_resuming_a_finished_run_changes_nothing_and_prints_its_result(
+        tmp_path, capsys, level, extra, frames, stopped_by):
     checkpoint = str(tmp_path / "ckpt")
-    args = ["train", LEVEL, "--total-frames", "3000", "--checkpoint", checkpoint, "--json"]
+    args = ["train", level, *extra, "--checkpoint", checkpoint, "--json", "--logger", "csv"]
     assert erpo_main(args) == 0
     first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     files = {p: p.read_bytes() for p in Path(checkpoint).rglob("*") if p.is_file()
@@ -163,7 +170,7 @@ def test_resuming_a_finished_run_changes_nothing_and_prints_its_result(tmp_path,
     assert erpo_main([*args, "--resume"]) == 0
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {**again, "wall_s": None} == {**first, "wall_s": None}
-    assert again["frames"] == 3000 and again["stopped_by"] == "frame budget"
+    assert again["frames"] == frames and again["stopped_by"] == stopped_by
     for path, data in files.items():  # the checkpoint, the table and the logs as they were
         assert path.read_bytes() == data, path
 

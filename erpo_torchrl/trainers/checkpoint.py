@@ -127,9 +127,11 @@ def checked_checkpoint_dir(directory: str | Path | None, resume: bool) -> int | 
 
 
 def run_finished(trainer: Any) -> bool:
-    """Whether ``trainer`` has its frame budget already (resumed from the checkpoint of a
-    finished run): training it would collect one more batch and change its table."""
-    return trainer.collected_frames >= trainer.total_frames
+    """Whether ``trainer``'s run is over already (resumed from the checkpoint of a finished
+    run): it has its frame budget, or its objective's stopping rule is met. Training it would
+    collect one more batch."""
+    return (trainer.collected_frames >= trainer.total_frames
+            or bool(getattr(trainer.loss_module, "should_stop", False)))
 
 
 def load_checkpoint(trainer: Any, directory: str | Path, *, run: dict) -> dict:
