@@ -8,6 +8,7 @@ import argparse
 import logging
 import signal
 import sys
+from functools import partial
 
 from erpo_torchrl.collector_options import collector_class
 from erpo_torchrl.options import options
@@ -61,10 +62,12 @@ def train_command(args: argparse.Namespace) -> int:
     from erpo_torchrl.builders import WorkerError
     from erpo_torchrl.run_logs import make_logger
     from erpo_torchrl.run import adapt
+    from erpo_torchrl.watchdog import exit_when_stuck
 
     made = None
     try:
         run_dir, made = run_dir_of(args, run_name("erpo", env_id, args.seed))
+        exit_when_stuck(partial(_stuck_line, args, made))
         logger = make_logger(args.logger, run_dir.parent, run_dir.name)
         result = adapt(
             env_id,
@@ -220,3 +223,11 @@ def what_was_saved(args: argparse.Namespace) -> str:
         return f"no checkpoint was saved in {checkpoint} yet"
     return (f"the last checkpoint ({frames} frames) in {checkpoint} is intact: run the same "
             "command with --resume to continue it")
+
+
+def _stuck_line(args: argparse.Namespace, made, dead: str) -> str:
+    """The line of a run ended where its worker's death could not reach it
+    (:func:`~erpo_torchrl.watchdog.exit_when_stuck`), its empty run directory removed."""
+    return (f"erpo train: collector {dead} died while the run waited inside TorchRL's "
+            f"weight-sync setup, which cannot be interrupted; the process ended{drop_run_dir(made)}"
+            f"; {what_was_saved(args)}.")

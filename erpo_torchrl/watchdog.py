@@ -24,6 +24,7 @@ import multiprocessing
 import os
 import re
 import signal
+import sys
 import threading
 import time
 import warnings
@@ -36,8 +37,8 @@ from torchrl.collectors.distributed import RayCollector
 from erpo_torchrl import compat
 from erpo_torchrl.distributed import ray_errors, ray_failure
 
-__all__ = ["POLL_S", "Death", "WorkerDied", "WorkerWatch", "dead_workers", "exit_code", "kill",
-           "stop_collector", "watch_collector"]
+__all__ = ["POLL_S", "STUCK_S", "Death", "WorkerDied", "WorkerWatch", "dead_workers", "exit_code",
+           "exit_when_stuck", "kill", "stop_collector", "watch_collector"]
 
 POLL_S = 0.1  # how often the workers are looked at (a few system calls each time)
 _SIGNAL = signal.SIGUSR2  # the signal that carries WorkerDied to the main thread
@@ -55,11 +56,15 @@ class Death:
     index: int | None
     code: int | str
     pid: int | None = None
+    kind: str = "worker"
 
     def __str__(self) -> str:
         if self.index is None:
             return f"resource tracker (pid {self.pid}, exit code {self.code})"
-        return f"worker {self.index} (exit code {self.code})"
+        if self.code == "?" and self.kind != "worker":  # not our child: no exit code to read
+            return f"{self.kind} {self.index} (" + (
+                f"pid {self.pid}, " if self.pid is not None else "") + "gone)"
+        return f"{self.kind} {self.index} (exit code {self.code})"
 
     def while_starting(self) -> str:
         """The death as said of a collector that was starting (TorchRL's own words for a
@@ -140,6 +145,8 @@ class WorkerWatch:
             deaths of that moment are all named, and TorchRL's own report of a death while the
             workers start (it names the worker as it found it) comes first where it is due.
         active (bool): ``False``: the watch does nothing (a collector without processes).
+        kind (str): what a watched process is called in a death's words (``"worker"``,
+            ``"Ray worker"``).
 
     Examples:
         >>> from erpo_torchrl.watchdog import WorkerWatch
@@ -151,8 +158,9 @@ class WorkerWatch:
 
     def __init__(self, procs: Callable[[], Sequence[Any]] | None = None, *,
                  closed: Callable[[], bool] = lambda: False, grace_s: float = 0.2,
-                 active: bool = True):
+                 active: bool = True, kind: str = "worker"):
         self._procs, self._closed, self._grace_s, self._active = procs, closed, grace_s, active
+        self._kind = kind
         self._before = set(_children()) if procs is None else set()
         self._seen: list[Any] = []
         self._tracker = _tracker_pid()
@@ -210,7 +218,11 @@ class WorkerWatch:
             if not dead:
                 continue
             time.sleep(self._grace_s)
-            dead = self._look() or dead
+            if self._kind == "worker":  # the deaths of that moment, all named
+                dead = self._look() or dead
+            # (a Ray worker's death takes the others with it within moments, their gloo
+            # connection to it aborting them: the first look is the nearest to the one that
+            # died; where it already saw both, both are named)
             with self._lock:
                 if not self._armed:
                     return
@@ -221,7 +233,27 @@ class WorkerWatch:
                 self._fired = True
                 if self._main is not None:
                     signal.pthread_kill(self._main, _SIGNAL)
+            self._exit_if_stuck()
             return
+
+    def _exit_if_stuck(self) -> None:
+        """The last resort where the run's thread waits inside native code that no signal
+        interrupts (gloo's connection setup of a Ray weight push): after :data:`STUCK_S` with
+        the exception undelivered, the process ends with the line of :func:`exit_when_stuck`
+        (only where a command set one: a library user's process is never ended)."""
+        deadline = time.monotonic() + STUCK_S
+        while time.monotonic() < deadline:
+            if self._delivered or not self._armed:
+                return
+            time.sleep(0.05)
+        if _STUCK_EXIT is None or self._delivered:
+            return
+        try:
+            line = _STUCK_EXIT(", ".join(map(str, self.deaths)))
+        except Exception as err:  # noqa: BLE001  the process ends either way
+            line = f"a collector worker died ({', '.join(map(str, self.deaths))}): {err}"
+        print(line, file=sys.stderr, flush=True)
+        os._exit(1)  # no Python code runs on the stuck thread: nothing else can end it
 
     def _workers(self) -> list[Any]:
         if self._procs is not None:
@@ -246,7 +278,8 @@ class WorkerWatch:
             tracker = "?"  # it died, and the run's thread relaunched it already
         if self._closed():  # read after the codes: a shutdown begun before is no death
             return []
-        dead = [Death(i, code) for i, code in enumerate(codes) if code is not None]
+        dead = [Death(i, code, getattr(workers[i], "pid", None), self._kind)
+                for i, code in enumerate(codes) if code is not None]
         if tracker is not None:
             dead.append(Death(None, tracker, self._tracker))
         return dead
@@ -270,12 +303,96 @@ def kill(procs: Sequence[Any], *, wait_s: float = 5.0) -> None:
             pass
 
 
+# seconds a death's exception may take to reach the run's thread before the process is ended
+STUCK_S = 3.0
+_STUCK_EXIT: Callable[[str], str] | None = None
+
+
+def exit_when_stuck(line: Callable[[str], str] | None) -> None:
+    """Lets a watch end the process where the run's thread cannot be interrupted (see
+    :meth:`WorkerWatch._exit_if_stuck`): ``line`` makes the one line printed from what died
+    (``"Ray worker 1 (pid 4711, gone)"``); ``None`` (the default) never ends the process.
+    Set by the ``erpo`` command, which owns its process."""
+    global _STUCK_EXIT
+    _STUCK_EXIT = line
+
+
+class _LocalProcess:
+    """A process of this machine that is not this process's child (a Ray worker), seen as a
+    ``multiprocessing.Process`` is: ``exitcode`` ``None`` while it runs, ``"?"`` once gone (its
+    parent, Ray's raylet, reaps it and keeps the code)."""
+
+    def __init__(self, pid: int | None) -> None:
+        self.pid = pid  # None: a worker that did not answer, dead already
+
+    @property
+    def exitcode(self) -> int | str | None:
+        if self.pid is None:
+            return "?"
+        try:
+            os.kill(self.pid, 0)
+        except ProcessLookupError:
+            return "?"
+        except PermissionError:
+            return None
+        try:  # a zombie, not yet reaped, is gone too
+            state = open(f"/proc/{self.pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            return None
+        return "?" if state == "Z" else None
+
+    def kill(self) -> None:
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+    def join(self, timeout: float | None = None) -> None:
+        """Nothing to wait for: the process is not this one's child."""
+
+
+def _where(_actor: Any) -> tuple[str, int]:
+    # run inside each Ray worker (actor.__ray_call__): its machine and its pid
+    import socket
+
+    return socket.gethostname(), os.getpid()
+
+
+def _ray_worker_processes(collector: Any) -> list[_LocalProcess]:
+    """The processes of a Ray collector's workers where all of them run on this machine (a
+    local cluster); empty otherwise, or where Ray does not answer within seconds."""
+    import socket
+
+    import ray
+
+    actors = getattr(collector, "remote_collectors", None) or []
+    procs = []
+    for actor in actors:
+        try:
+            host, pid = ray.get(actor.__ray_call__.remote(_where), timeout=10)
+        except ray_errors():  # dead already: the watch reports it at once
+            procs.append(_LocalProcess(None))
+            continue
+        except AttributeError:  # a Ray without __ray_call__: nothing to watch
+            return []
+        if host != socket.gethostname():  # a worker on another machine: not watched here
+            return []
+        procs.append(_LocalProcess(pid))
+    return procs
+
+
 def watch_collector(collector: Any) -> WorkerWatch:
-    """A :class:`WorkerWatch` over the worker processes of a built multi-process collector; one
-    that watches nothing for any other collector."""
-    procs = compat.worker_processes(collector)
-    watch = WorkerWatch(lambda: compat.worker_processes(collector), active=bool(procs),
-                        closed=lambda: compat.collector_closed(collector))
+    """A :class:`WorkerWatch` over the worker processes of a built multi-process collector, or
+    of a Ray collector whose workers run on this machine; one that watches nothing for any
+    other collector."""
+    if isinstance(collector, RayCollector):
+        ray_procs = _ray_worker_processes(collector)
+        watch = WorkerWatch(lambda: ray_procs, active=bool(ray_procs),
+                            closed=lambda: compat.collector_closed(collector), kind="Ray worker")
+    else:
+        procs = compat.worker_processes(collector)
+        watch = WorkerWatch(lambda: compat.worker_processes(collector), active=bool(procs),
+                            closed=lambda: compat.collector_closed(collector))
     # a Ray worker's actor id, by worker: a death is named by it after the collector let go
     watch.ray_actor_ids = [_actor_id(actor) for actor in
                            getattr(collector, "remote_collectors", None) or ()]

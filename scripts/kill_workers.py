@@ -33,7 +33,8 @@ from pathlib import Path
 ERPO = str(Path(sys.executable).with_name("erpo"))
 # the one line of a death: the process, its exit code where known, and how the run stopped
 DEATH = re.compile(r"^erpo train: (a (Ray )?collector worker died while starting: .*(exit code|pid)"
-                   r"|collector (.*worker \d+|resource tracker) \(.*\).* died mid-run)")
+                   r"|collector (.*worker \d+|resource tracker) \(.*\).* died (mid-run|while the "
+                   r"run waited inside TorchRL's weight-sync setup))")
 
 
 @dataclass

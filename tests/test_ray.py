@@ -147,7 +147,8 @@ def test_a_killed_ray_worker_stops_the_run_naming_it():
     run.trainer.register_op("batch_process", kill_after_three)
     start = time.perf_counter()
     # Ray or the table's push notices first: either way the worker is named, with what is known
-    why = r"(pid \d+: The actor is dead because .+|the table's push to it lost its connection)"
+    why = (r"(pid \d+: The actor is dead because .+|the table's push to it lost its connection"
+           r"|pid \d+, gone)")  # the last: the watch over the workers' processes saw it first
     with bounded(180), pytest.raises(WorkerError, match=rf"collector Ray worker 1 \({why}\) "
                                      r"died mid-run; the run stopped at \d+ frames"):
         run.train()

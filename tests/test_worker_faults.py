@@ -82,3 +82,44 @@ def test_a_killed_resource_tracker_stops_the_run_with_one_line(tmp_path):
                     r"died mid-run|a collector worker died while starting: the multiprocessing "
                     r"resource tracker \(pid \d+, exit code (-9|\?)\))", lines[0]), lines[0]
     assert took < 10
+
+
+# a Ray worker killed before the run's first table push: the run's thread then waits inside
+# gloo's connection setup, which no signal interrupts; the watch ends the process with the line
+_RAY_STUCK = '''
+import os, signal
+from torchrl.collectors.distributed import RayCollector
+import ray
+from erpo_torchrl.builders import EnvMaker
+from erpo_torchrl.compat import apply_patches
+from erpo_torchrl.options import default_config
+from erpo_torchrl.run import build_run
+from erpo_torchrl.watchdog import exit_when_stuck
+
+apply_patches()
+exit_when_stuck(lambda dead: f"ended: {dead} died")
+config = default_config("FrozenLake").replace(total_frames=10_000_000)
+run = build_run(EnvMaker.for_level("erpo/FrozenLake-L2-v0", num_envs=config.num_envs), seed=0,
+                config=config, num_workers=2, collector_cls=RayCollector)
+pid = ray.get(run.collector.remote_collectors[1].__ray_call__.remote(lambda self: os.getpid()))
+os.kill(pid, signal.SIGKILL)
+print("killed", flush=True)
+run.train()
+'''
+
+
+@pytest.mark.xdist_group("workers")
+def test_a_ray_worker_killed_before_the_first_push_ends_the_process_with_one_line():
+    pytest.importorskip("ray")
+    run = subprocess.Popen([sys.executable, "-c", _RAY_STUCK], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    assert "killed" in out
+    assert run.returncode == 1, err[-3000:]
+    assert re.search(r"^ended: Ray worker 1 \((pid \d+, )?gone\) died$", err, re.M), err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
