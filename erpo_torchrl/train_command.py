@@ -188,18 +188,26 @@ def _train_baseline(args: argparse.Namespace, env_id: str, spec) -> int:
     return save_and_print(args, env_id, result)
 
 
+# the commands that run on torch and gymnasium alone (value iteration, the levels' table):
+# TorchRL's import (about 2.5 s of a 4.5 s start) is left out of them
+WITHOUT_TORCHRL = ("solve", "envs")
+
+
 def load_torchrl(args: argparse.Namespace) -> None:
     """Imports TorchRL quietly, applies the compatibility patches, registers the levels in
-    gymnasium and sets the torch threads (``--num-threads``): before anything of TorchRL runs."""
-    # TorchRL logs every storage allocation at INFO, on stdout, with a logger it sets up when
-    # imported: import it first, then keep the command's output to its results
-    import torchrl  # noqa: F401
-
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    gymnasium and sets the torch threads (``--num-threads``): before anything of TorchRL runs.
+    The commands of :data:`WITHOUT_TORCHRL` get the levels and the threads only."""
     from erpo_torchrl.envs import register_levels
-    from erpo_torchrl.compat import apply_patches
 
-    apply_patches()
+    if getattr(args, "command", None) not in WITHOUT_TORCHRL:
+        # TorchRL logs every storage allocation at INFO, on stdout, with a logger it sets up
+        # when imported: import it first, then keep the command's output to its results
+        import torchrl  # noqa: F401
+
+        logging.getLogger("torchrl").setLevel(logging.WARNING)
+        from erpo_torchrl.compat import apply_patches
+
+        apply_patches()
     register_levels()
     if getattr(args, "num_threads", None) is not None:
         import torch

@@ -19,6 +19,7 @@ best_of_three() {  # label, command...
 }
 best_of_three "erpo --help" .venv/bin/erpo --help
 best_of_three "erpo train no/SuchEnv-v0 (the error)" .venv/bin/erpo train no/SuchEnv-v0
+best_of_three "erpo solve (torch, no TorchRL)" .venv/bin/erpo solve erpo/FrozenLake-L1-v0 --out "$(mktemp -d)/pi.npy"
 best_of_three "import torchrl.trainers.algorithms.configs" $PY -c "import torchrl.trainers.algorithms.configs"
 best_of_three "python trainers/erpo/train.py --help" $PY trainers/erpo/train.py --help
 best_of_three "python trainers/ppo/train.py --help" $PY trainers/ppo/train.py --help

@@ -58,3 +58,14 @@ def test_registering_the_levels_is_an_explicit_call():
     assert "gymnasium" in _imported(code)
     _imported("import erpo_torchrl.envs, gymnasium as gym\n"
               "gym.make('erpo/WallsLava-L2-v0').close()\n")
+
+
+def test_solve_runs_on_torch_without_importing_torchrl(tmp_path):
+    """erpo solve is value iteration on torch: TorchRL's import (seconds) is left out."""
+    out = tmp_path / "pi.npy"
+    code = ("import contextlib, io\nfrom erpo_torchrl.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            f"    assert main(['solve', 'erpo/FrozenLake-L1-v0', '--out', {str(out)!r}]) == 0\n")
+    imported = _imported(code)
+    assert "torch" in imported and "torchrl" not in imported
+    assert out.is_file()
