@@ -158,14 +158,18 @@ def check_export(table: torch.Tensor, exported: torch.Tensor, *,
 
     Examples:
         >>> import torch
-        >>> from erpo_torchrl.export import check_export
+        >>> from erpo_torchrl.export import ExportCheckError, check_export
         >>> table = torch.tensor([[0.9, 0.1], [0.0, 1.0]])
         >>> check_export(table, table)["greedy_equal"]
         2
-        >>> check_export(table, table.flip(-1))  # doctest: +ELLIPSIS
-        Traceback (most recent call last):
-        ...
-        erpo_torchrl.export.ExportCheckError: the exported policy does not act as its table at 2 of 2 states; at state 0 the table's probabilities are [0.9, 0.1] (greedy action 0), ...
+        >>> try:
+        ...     check_export(table, table.flip(-1))
+        ... except ExportCheckError as err:
+        ...     first, second = str(err).split("; ")[:2]
+        ...     print(first)
+        ...     print(second)
+        the exported policy does not act as its table at 2 of 2 states
+        at state 0 the table's probabilities are [0.9, 0.1] (greedy action 0), the exported policy's [0.1, 0.9] (greedy action 1)
     """
     target = _normalised(table)
     got = exported.double()

@@ -11,10 +11,11 @@ Examples:
     >>> (folder / "a_file").write_text("x")
     1
     >>> check_writable(folder / "runs" / "new", "--log-dir", kind="dir")  # made later: fine
-    >>> check_writable(folder / "a_file", "--log-dir", kind="dir")
-    Traceback (most recent call last):
-    ...
-    ValueError: --log-dir ...a_file: is a file, not a directory.
+    >>> try:
+    ...     check_writable(folder / "a_file", "--log-dir", kind="dir")
+    ... except ValueError as err:
+    ...     print(str(err).removeprefix(f"--log-dir {folder}/"))
+    a_file: is a file, not a directory.
 """
 
 from __future__ import annotations

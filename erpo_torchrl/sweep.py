@@ -26,22 +26,18 @@ def parse_seeds(text: str) -> list[int]:
             [0, 2**63), or more than :data:`MAX_SEEDS` seeds; the text named.
     """
     seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            if "-" in part:
-                lo, hi = (int(end) for end in part.split("-"))
-                if hi < lo:
-                    raise ValueError(f"the range {part!r} of seeds {text!r} is empty: give it "
-                                     f"low first, e.g. '{hi}-{lo}'.")
-                if hi - lo >= MAX_SEEDS:
-                    raise ValueError(f"seeds {text!r} are more than {MAX_SEEDS:,}.")
-                seeds.extend(range(lo, hi + 1))
-            else:
-                seeds.append(int(part))
-    except ValueError as err:
-        if "seeds" in str(err):
-            raise
-        raise ValueError(f"seeds must look like '0-4' or '0,3,7', got {text!r}.") from None
+    for part in text.split(","):
+        low, dash, high = part.partition("-")
+        try:
+            first, last = int(low), int(high if dash else low)
+        except ValueError:
+            raise ValueError(f"seeds must look like '0-4' or '0,3,7', got {text!r}.") from None
+        if last < first:
+            raise ValueError(f"the range {part!r} of seeds {text!r} is empty: give it low "
+                             f"first, e.g. '{last}-{first}'.")
+        if last - first >= MAX_SEEDS:
+            raise ValueError(f"seeds {text!r} are more than {MAX_SEEDS:,}.")
+        seeds.extend(range(first, last + 1))
     if len(seeds) > MAX_SEEDS or not all(0 <= seed < 2**63 for seed in seeds):
         raise ValueError(f"seeds {text!r} must be at most {MAX_SEEDS:,} integers in "
                          "[0, 2**63).")

@@ -11,7 +11,7 @@ import sys
 from functools import partial
 
 from erpo_torchrl.collector_options import collector_class
-from erpo_torchrl.options import options
+from erpo_torchrl.options import ERPOConfig, default_config, options, preset
 from erpo_torchrl.policy_commands import (
     add_model_check,
     base_policy_source,
@@ -29,7 +29,6 @@ SHARED_OPTIONS = ("total_frames", "num_envs")
 def train_command(args: argparse.Namespace) -> int:
     """``erpo train``: ERPO (or ``--algo``'s baseline) on one env; the exit status."""
     from erpo_torchrl.envs import get_level, level_ids, run_name
-    from erpo_torchrl.options import default_config, preset
 
     try:  # the files to write after the run: refused now, before any frame
         check_save_paths(args)
@@ -43,20 +42,9 @@ def train_command(args: argparse.Namespace) -> int:
     if args.algo != "erpo":
         return _train_baseline(args, env_id, spec)
     try:
-        chosen = preset(args.preset) if args.preset is not None else {}
-    except ValueError as err:
-        print(f"erpo train: {err}", file=sys.stderr)
-        return 2
-    try:
-        config = default_config(spec and spec.family).replace(**chosen).replace(
-            **{o.name: getattr(args, o.name) for o in options()}
-        )
+        config = _erpo_config(args, spec)
     except (ValueError, TypeError) as err:
         print(f"erpo train: {err}", file=sys.stderr)
-        return 2
-    if args.resume and args.checkpoint is None:
-        print("erpo train: --resume continues the run of a checkpoint: give its directory "
-              "(--checkpoint DIR).", file=sys.stderr)
         return 2
     load_torchrl(args)  # the arguments are checked: now the run's imports
     from erpo_torchrl.builders import WorkerError
@@ -95,6 +83,28 @@ def train_command(args: argparse.Namespace) -> int:
     except BaseException:
         drop_run_dir(made)
         raise
+    return _report(args, env_id, result)
+
+
+def _erpo_config(args: argparse.Namespace, spec) -> ERPOConfig:
+    """The run's settings: the family's defaults, then the preset, then the options given.
+
+    Raises:
+        ValueError, TypeError: a bad preset or option value, or ``--resume`` without
+            ``--checkpoint``, named.
+    """
+    chosen = preset(args.preset) if args.preset is not None else {}
+    config = default_config(spec and spec.family).replace(**chosen).replace(
+        **{o.name: getattr(args, o.name) for o in options()})
+    if args.resume and args.checkpoint is None:
+        raise ValueError("--resume continues the run of a checkpoint: give its directory "
+                         "(--checkpoint DIR).")
+    return config
+
+
+def _report(args: argparse.Namespace, env_id: str, result: dict) -> int:
+    """Prints a finished ERPO run's result (or, for a run a signal stopped, where it is and how
+    to go on) and writes its exports; the exit status."""
     result.pop("policy")
     if env_id.startswith("erpo-user/"):  # a user's env: named as the user gave it
         result["env"], result["registered_id"] = args.env_id, env_id

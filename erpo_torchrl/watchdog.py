@@ -38,7 +38,7 @@ from erpo_torchrl import compat
 from erpo_torchrl.distributed import ray_errors, ray_failure
 
 __all__ = ["POLL_S", "STUCK_S", "Death", "WorkerDied", "WorkerWatch", "dead_workers", "exit_code",
-           "exit_when_stuck", "kill", "stop_collector", "watch_collector"]
+           "exit_when_stuck", "kill", "pid_alive", "stop_collector", "watch_collector"]
 
 POLL_S = 0.1  # how often the workers are looked at (a few system calls each time)
 _SIGNAL = signal.SIGUSR2  # the signal that carries WorkerDied to the main thread
@@ -121,6 +121,22 @@ def _children() -> list[Any]:
     too (the private ``multiprocessing.process._children``: ``active_children()`` reaps and
     forgets the dead ones, and the standard library has no other list)."""
     return list(multiprocessing.process._children)
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether the process ``pid`` of this machine runs: a zombie (killed, not yet reaped by its
+    parent) is gone; another user's live process runs."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):  # no /proc: kill(pid, 0) is all there is to know
+        return True
 
 
 def exit_code(proc: Any) -> int | None:
@@ -327,19 +343,7 @@ class _LocalProcess:
 
     @property
     def exitcode(self) -> int | str | None:
-        if self.pid is None:
-            return "?"
-        try:
-            os.kill(self.pid, 0)
-        except ProcessLookupError:
-            return "?"
-        except PermissionError:
-            return None
-        try:  # a zombie, not yet reaped, is gone too
-            state = open(f"/proc/{self.pid}/stat").read().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            return None
-        return "?" if state == "Z" else None
+        return None if self.pid is not None and pid_alive(self.pid) else "?"
 
     def kill(self) -> None:
         try:

@@ -113,9 +113,6 @@ def remove_stale_temps(directory: str | Path) -> list[Path]:
     return removed
 
 
-_INTEGER_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
-
-
 def load_table(path: str | Path, *, n_states: int, n_actions: int, entry: str = "policy"
                ) -> torch.Tensor:
     """The ``[n_states, n_actions]`` float32 table of a file (see the module's formats): of a
@@ -162,7 +159,7 @@ def load_table(path: str | Path, *, n_states: int, n_actions: int, entry: str = 
             f"{path} holds a table of shape {list(table.shape)}; the env has {n_states} states "
             f"and {n_actions} actions, so it must be [{n_states}, {n_actions}]."
         )
-    if not (table.is_floating_point() or table.dtype in _INTEGER_DTYPES):  # complex, bool
+    if table.is_complex() or table.dtype == torch.bool:  # a cast would drop or invent
         raise ValueError(f"{path} holds a table of dtype {table.dtype}: a policy table holds "
                          "real probabilities (a float or integer dtype).")
     table = table.float()

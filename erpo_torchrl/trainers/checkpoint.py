@@ -44,6 +44,7 @@ from tensordict import TensorDict
 
 from erpo_torchrl import compat
 from erpo_torchrl.tabular.tables import remove_stale_temps, save_atomically
+from erpo_torchrl.watchdog import pid_alive
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -413,7 +414,7 @@ class DirectoryLock:
         self._fd: int | None = None
         fd = self._flocked()
         owner = _pid_in(fd)
-        if owner is not None and owner != os.getpid() and _alive(owner):
+        if owner is not None and owner != os.getpid() and pid_alive(owner):
             os.close(fd)  # an older erpo-torchrl's lock, of a run still alive
             raise CheckpointError(self._in_use(owner))
         os.ftruncate(fd, 0)
@@ -534,15 +535,3 @@ def _pid_in(fd: int) -> int | None:
     text = os.pread(fd, 32, 0).decode(errors="replace").strip()
     return int(text) if text.isdigit() else None
 
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's live process
-        return True
-    try:  # a zombie (killed, not yet reaped by its parent) is gone too
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
