@@ -188,3 +188,17 @@ def test_every_file_the_your_room_table_names_exists():
     missing = [path for path in named
                if not (ROOT / (path.split("<")[0] if "<" in path else path)).exists()]
     assert not missing
+
+
+def test_ci_runs_the_readme_test_command_and_then_the_system_tier():
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    commands = [line.strip() for line in ci if line.strip() and not line.lstrip().startswith("#")]
+    assert commands.index("scripts/test.sh") < commands.index("exec scripts/test.sh --system")
+    assert "\nscripts/test.sh " in (ROOT / "README.md").read_text()
+    # scripts/test.sh leaves out exactly the tier the second command runs
+    script = (ROOT / "scripts" / "test.sh").read_text()
+    assert 'TIER=(-m "not system")' in script and "--system) TIER=(-m system)" in script
+    tier = sorted(p.name for p in (ROOT / "tests").glob("test_*.py")
+                  if re.search(r"^pytestmark = .*pytest\.mark\.system", p.read_text(), re.M))
+    assert tier == ["test_docs.py", "test_examples.py", "test_ray.py", "test_signals.py",
+                    "test_worker_faults.py"]

@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# the system tier (scripts/test.sh --system; .ci/run runs both tiers)
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

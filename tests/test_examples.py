@@ -5,6 +5,9 @@ from pathlib import Path
 
 import pytest
 
+# the system tier (scripts/test.sh --system; .ci/run runs both tiers)
+pytestmark = pytest.mark.system
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
 
 

@@ -11,6 +11,9 @@ from io import StringIO
 
 import pytest
 
+# the system tier (scripts/test.sh --system; .ci/run runs both tiers)
+pytestmark = pytest.mark.system
+
 ray = pytest.importorskip(
     "ray", reason='the ray extra is not installed (pip install -e ".[ray]"; CI installs it)')
 

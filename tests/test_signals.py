@@ -16,7 +16,8 @@ from erpo_torchrl.trainers.checkpoint import checkpoint_frames
 ERPO = str(Path(sys.executable).with_name("erpo"))
 LEVEL = "erpo/FrozenLake-L2-v0"
 
-pytestmark = pytest.mark.xdist_group("signals")
+# the system tier (scripts/test.sh --system; .ci/run runs both tiers)
+pytestmark = [pytest.mark.system, pytest.mark.xdist_group("signals")]
 
 
 def _start(tmp_path, *extra) -> subprocess.Popen:

@@ -24,6 +24,9 @@ from kill_workers import children, cmdline  # noqa: E402
 
 from helpers import bounded  # noqa: E402
 
+# the system tier (scripts/test.sh --system; .ci/run runs both tiers)
+pytestmark = pytest.mark.system
+
 LEVEL = "erpo/FrozenLake-L2-v0"
 ERPO = str(Path(sys.executable).with_name("erpo"))
 
