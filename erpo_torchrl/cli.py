@@ -59,6 +59,10 @@ def _bench(args: argparse.Namespace) -> int:
         from erpo_torchrl.benchmark import ray_scaling
 
         return ray_scaling.main(args.rest)
+    if args.which == "scale":
+        from erpo_torchrl.benchmark import scale
+
+        return scale.main(args.rest)
     from erpo_torchrl.benchmark import throughput
 
     return throughput.main(args.rest, prog="erpo bench throughput")
@@ -295,14 +299,15 @@ def _add_envs_command(sub) -> None:
 def _add_bench_command(sub) -> None:
     """``erpo bench``: the benchmarks, each with its own arguments."""
     bench = sub.add_parser("bench", help="benchmarks: run, report, throughput, checkpoint, "
-                           "baselines, ray")
+                           "baselines, ray, scale")
     bench.add_argument("which", choices=("run", "report", "throughput", "checkpoint",
-                                         "baselines", "ray"),
+                                         "baselines", "ray", "scale"),
                        help="run: the cells of the paper's Table 1 (resumable); report: its "
                        "tables and figures; throughput: the envs' and ERPO's frames per second; "
                        "checkpoint: a run with and without one; baselines: TorchRL's deep "
                        "baselines against stable-baselines3's; ray: ERPO and the cells on Ray "
-                       "workers beside local ones")
+                       "workers beside local ones; scale: the model, value iteration, exact "
+                       "evaluation, the env and ERPO on lakes of 10^2 to 10^6 states")
     bench.add_argument("rest", nargs=argparse.REMAINDER,
                        help="see erpo bench <which> --help")
     bench.set_defaults(func=_bench)

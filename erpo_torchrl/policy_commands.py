@@ -25,15 +25,17 @@ def add_user_env_options(parser: argparse.ArgumentParser) -> None:
                         "only where the env's constructor parameter takes a string (map_name=8x8, "
                         "render_mode=ansi), else it is refused (is_slippery=flase)")
     parser.add_argument("--max-steps", type=int,
-                        help="episode cap of a gymnasium id (default: the id's own TimeLimit)")
+                        help="episode cap of a gymnasium id (default: the id's own TimeLimit), "
+                        "or of a --layout map with --base-layout (default: its family's)")
     parser.add_argument("--model-check", action=argparse.BooleanOptionalAction, default=True,
                         help="for a gymnasium id with a model (a toy-text P table), compare the "
                         "model with 10,000 seeded steps of its step() first (about 0.15 s): a "
                         "model that is not exact is not used, and the env is evaluated by Monte "
                         "Carlo (default: on; --no-model-check trusts P as it is)")
     parser.add_argument("--gamma", type=float,
-                        help="discount of a gymnasium id's returns (default 0.99; a level has "
-                        "its family's)")
+                        help="discount of a gymnasium id's returns (default 0.99), or of a "
+                        "--layout map's with --base-layout (default: its family's; a shipped "
+                        "level has its family's)")
 
 
 def add_model_check(result: dict, env_id: str) -> None:
@@ -282,7 +284,8 @@ def resolve_env(args: argparse.Namespace) -> str:
         family = {f"erpo/{get_level(i).family}": i for i in reversed(level_ids())
                   if get_level(i).level == 0}
         return envs.register_layout(family.get(args.env_id, args.env_id), args.layout,
-                                    base_layout=getattr(args, "base_layout", None))
+                                    base_layout=getattr(args, "base_layout", None),
+                                    gamma=args.gamma, max_steps=args.max_steps)
     if args.env_id.startswith("erpo/") and args.env_id not in level_ids():
         get_level(args.env_id)  # an unknown level: its message names the closest ids
     kwargs = parse_env_kwargs(args.env_id, args.env_kwarg or [])

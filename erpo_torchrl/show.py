@@ -28,18 +28,19 @@ def greedy_trace(model, policy, max_steps: int) -> dict:
     ``"terminal"``: an end paying less than a goal, ``"loop"`` or ``"cap"``) and
     ``reached_goal``. A goal is a terminal transition paying the most any terminal transition
     pays."""
-    terminal_rewards = model.rewards[model.terminated.bool()]
+    terminal_rewards = model.next_rewards[model.next_terminated]
     goal_reward = terminal_rewards.max() if terminal_rewards.numel() else None
     state = int(model.start.argmax())
     states, actions, seen = [state], [], {state}
     for _ in range(max_steps):
         action = int(policy[state].argmax())
-        next_state = int(model.transitions[state, action].argmax())
+        k = model.most_likely_successor(state, action)
+        next_state = int(model.next_states[state, action, k])
         actions.append(action)
         states.append(next_state)
-        if bool(model.terminated[state, action, next_state]):
+        if bool(model.next_terminated[state, action, k]):
             goal = goal_reward is not None and bool(
-                model.rewards[state, action, next_state] >= goal_reward)
+                model.next_rewards[state, action, k] >= goal_reward)
             return {"states": states, "actions": actions, "end": "goal" if goal else "terminal",
                     "reached_goal": goal}
         if next_state in seen:

@@ -234,7 +234,7 @@ def _corridor_model(cap):
     R[:, :, 3] = 1
     done = torch.zeros_like(P, dtype=torch.bool)
     done[:, :, 3] = True
-    return TabularModel(P, R, done, torch.tensor([1.0, 0, 0, 0], dtype=torch.float64), 0.99, cap)
+    return TabularModel.from_dense(P, R, done, torch.tensor([1.0, 0, 0, 0], dtype=torch.float64), 0.99, cap)
 
 
 def test_eval_of_an_env_with_no_model_gives_seeded_monte_carlo_figures(tmp_path, capsys):

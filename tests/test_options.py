@@ -156,8 +156,8 @@ def test_family_defaults_pass_the_schemas_checks_and_hold_the_family_values():
 # ---- the layers ------------------------------------------------------------------------------
 # Bottom to top. A module may import its own layer or lower ones only.
 LAYERS = [
-    {"compat", "distributed", "options", "paths", "families", "tabular", "envs", "modules",
-     "objectives"},
+    {"compat", "distributed", "options", "paths", "memory_budget", "families", "tabular", "envs",
+     "modules", "objectives"},
     {"collectors", "trainers", "baselines.hparams", "run_logs", "run_result", "watchdog"},
     {"builders"},
     {"run", "baselines"},

@@ -287,15 +287,18 @@ def test_a_dead_worker_stops_the_run_with_its_name_within_seconds(tmp_path, at, 
     assert time.monotonic() - start < 90  # start-up and the few batches before the death
 
 
-def test_bad_inputs_are_refused_before_any_work_naming_them(tmp_path, capsys):
+def test_bad_inputs_are_refused_before_any_work_naming_them(tmp_path, capsys, monkeypatch):
+    # a 1000x1000 lake takes about 1.5 GB with its toy-text P: over a budget of 0.5 GiB
+    monkeypatch.setenv("ERPO_MODEL_MEMORY_GIB", "0.5")
     lake = tmp_path / "huge.txt"
     lake.write_text("S" + "F" * 999 + "\n" + ("F" * 1000 + "\n") * 998 + "F" * 999 + "G\n")
-    (tmp_path / "larger.txt").write_text("F" * 10_000 + "\n" + "F" * 10_000 + "\n")
-    (tmp_path / "larger.txt").write_bytes((tmp_path / "larger.txt").read_bytes() * 60)
+    (tmp_path / "larger.txt").write_bytes(("F" * 100_000 + "\n").encode() * 170)
     (tmp_path / "binary.txt").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
     cases = [
-        (["--layout", str(lake)], f"{lake}:3: the layout has more than 2500 cells (3 rows of 1000"),
-        (["--layout", str(tmp_path / "larger.txt")], "bytes is not a layout (at most 1048576"),
+        (["--layout", str(lake)], f"{lake}:269: the layout has more than 268435 cells (269 rows "
+                                  "of 1000 so far): its exact model would take more than the "
+                                  "memory budget of 0.5 GiB; set ERPO_MODEL_MEMORY_GIB to raise it"),
+        (["--layout", str(tmp_path / "larger.txt")], "bytes is not a layout (at most 16777216"),
         (["--layout", str(tmp_path / "binary.txt")], "binary.txt: not a text layout (byte 0 is "
                                                      "not UTF-8)"),
         (["--total-frames", "1"], "total_frames=1 is less than one batch (frames_per_batch=300)"),

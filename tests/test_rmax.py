@@ -35,7 +35,7 @@ def chain() -> TabularModel:
         P[s, LEFT, max(s - 1, 0)] = 1
         P[s, RIGHT, min(s + 1, 2)] = 1
     R[2, RIGHT, 2], T[2, RIGHT, 2] = 1.0, True
-    return TabularModel(P, R, T, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), GAMMA, 10)
+    return TabularModel.from_dense(P, R, T, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), GAMMA, 10)
 
 
 def chain_explorer(**kwargs) -> ModelBasedExplorer:

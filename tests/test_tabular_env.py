@@ -56,7 +56,7 @@ def tiny_model(start=(1.0, 0.0, 0.0), max_steps=1):
     R[:, 1, 1] = 0.5
     T = torch.zeros_like(P, dtype=torch.bool)
     T[:, 0, 2] = True
-    return TabularModel(P, R, T, torch.tensor(start, dtype=torch.float64), 0.9, max_steps)
+    return TabularModel.from_dense(P, R, T, torch.tensor(start, dtype=torch.float64), 0.9, max_steps)
 
 
 # --------------------------------------------------------------------------------- specs

@@ -18,7 +18,7 @@ def chain(gamma=0.9, max_steps=None):
     R[1, 0, 2] = 1.0
     R[0, 1, 0] = R[1, 1, 1] = 0.1
     T[1, 0, 2] = T[2, :, 2] = True
-    return TabularModel(P, R, T, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), gamma, max_steps)
+    return TabularModel.from_dense(P, R, T, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), gamma, max_steps)
 
 
 def test_value_iteration_on_a_chain_matches_hand_values():
@@ -56,7 +56,7 @@ def test_policy_evaluation_equals_the_sum_of_its_horizon_steps(n_states):
     pi = torch.rand(n_states, 3, generator=g, dtype=torch.float64)
     pi = pi / pi.sum(-1, keepdim=True)
     for horizon in [*range(1, 20), 64, 101]:
-        model = TabularModel(P, R, T, start, 0.97, horizon)
+        model = TabularModel.from_dense(P, R, T, start, 0.97, horizon)
         # sum over t < horizon of the expected reward at step t, from the start distribution
         reward = (pi.unsqueeze(-1) * P * R).sum((1, 2))
         moves = torch.einsum("sa,sat->st", pi, P * ~T)
@@ -105,11 +105,11 @@ def test_greedy_policy_is_one_hot_argmax():
 def test_invalid_models_are_refused():
     good = chain()
     with pytest.raises(ValueError, match="sum to 1"):
-        TabularModel(good.transitions * 2, good.rewards, good.terminated, good.start, 0.9)
+        TabularModel.from_dense(good.transitions * 2, good.rewards, good.terminated, good.start, 0.9)
     with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\], got 1.5"):
-        TabularModel(good.transitions, good.rewards, good.terminated, good.start, 1.5)
+        TabularModel.from_dense(good.transitions, good.rewards, good.terminated, good.start, 1.5)
     with pytest.raises(ValueError, match="gamma = 1 needs a finite max_steps"):
-        TabularModel(good.transitions, good.rewards, good.terminated, good.start, 1.0)
+        TabularModel.from_dense(good.transitions, good.rewards, good.terminated, good.start, 1.0)
     with pytest.raises(ValueError, match=r"policy must have shape \[3, 2\]"):
         evaluate_policy(good, torch.ones(2, 2))
     with pytest.raises(TypeError, match="not a toy-text env"):

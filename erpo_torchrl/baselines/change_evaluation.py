@@ -33,16 +33,15 @@ class ChangeEvaluation(ExactEvaluation):
 
     def __init__(self, model: TabularModel, policy_getter, **kwargs) -> None:
         super().__init__(model, policy_getter, **kwargs)
-        S, A = model.n_states, model.n_actions
-        continuation = model.continuation().double().reshape(S * A, S)
-        self._successors = [[torch.nonzero(continuation[s * A + a]).flatten().tolist()
+        S, A, K = model.n_states, model.n_actions, model.n_successors
+        continuation = model.continuation_weights().double().reshape(S * A, K)
+        index = model.next_states.reshape(S * A, K)
+        self._successors = [[index[s * A + a][continuation[s * A + a] > 0].tolist()
                              for a in range(A)] for s in range(S)]
         self._starts = torch.nonzero(model.start > 0).flatten().tolist()
-        # the continuing outcomes of every pair, padded to the most any pair has
-        k = max(1, int((continuation > 0).sum(-1).max()))
-        probs, index = continuation.topk(k, dim=-1)
+        # the outcomes of every pair, weighted by the chance of going on
         self._next = index.numpy()
-        self._probs = probs.numpy()
+        self._probs = continuation.numpy()
         self._rewards = model.expected_rewards().double().reshape(S * A).numpy()
         self._start = model.start.double().numpy()
         self._evaluated: tuple[list[int], set[int], float] | None = None

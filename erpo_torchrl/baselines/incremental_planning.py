@@ -50,8 +50,7 @@ def value_bounds(model: TabularModel, v_max: Any = "discounted") -> tuple[float,
         >>> round(lower), upper  # rewards -100 .. -1
         (-10000, -1.0)
     """
-    possible = model.transitions > 0
-    rewards = model.rewards[possible]
+    rewards = model.next_rewards[model.next_probs > 0]
     r_min, r_max = float(rewards.min()), float(rewards.max())
     horizon = (1.0 / (1.0 - model.gamma) if model.gamma < 1 else float(model.max_steps))
     lower = r_min * horizon if r_min < 0 else r_min

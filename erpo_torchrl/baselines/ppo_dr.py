@@ -41,15 +41,17 @@ def mixture_model(env_ids: list[str]) -> TabularModel:
     S, A = models[0].n_states, models[0].n_actions
     if any((m.n_states, m.n_actions) != (S, A) for m in models):
         raise ValueError(f"the levels {env_ids} do not all have {S} states and {A} actions.")
-    L = len(models)
-    P = torch.zeros(L * S, A, L * S, dtype=torch.float64)
-    R, T = torch.zeros_like(P), torch.zeros_like(P, dtype=torch.bool)
-    for k, m in enumerate(models):
-        block = slice(k * S, (k + 1) * S)
-        P[block, :, block], R[block, :, block], T[block, :, block] = (
-            m.transitions, m.rewards, m.terminated)
+    L, K = len(models), max(m.n_successors for m in models)
+
+    def padded(m, tensor):  # every level's successors padded to the most any level has
+        return torch.nn.functional.pad(tensor, (0, K - m.n_successors))
+    parts = [[padded(m, m.next_states) + k * S, padded(m, m.next_probs),
+              padded(m, m.next_rewards), padded(m, m.next_terminated)]
+             for k, m in enumerate(models)]
+    next_states, probs, rewards, terminated = (torch.cat(column) for column in zip(*parts))
     start = torch.cat([m.start for m in models]) / L
-    return TabularModel(P, R, T, start, models[0].gamma, models[0].max_steps)
+    return TabularModel.from_successors(next_states, probs, rewards, terminated, start,
+                                        models[0].gamma, models[0].max_steps)
 
 
 class HideLevel(Transform):

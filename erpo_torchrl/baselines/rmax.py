@@ -271,18 +271,20 @@ class _Outcomes:
     """The exact model as Python lists, for stepping one pair at a time."""
 
     def __init__(self, model: TabularModel) -> None:
-        S, A = model.n_states, model.n_actions
-        P = model.transitions.detach().double().reshape(S * A, S)
-        R = model.rewards.detach().double().reshape(S * A, S)
-        T = model.terminated.detach().reshape(S * A, S)
+        S, A, K = model.n_states, model.n_actions, model.n_successors
+        P = model.next_probs.detach().double().reshape(S * A, K)
+        index = model.next_states.detach().reshape(S * A, K)
+        R = model.next_rewards.detach().double().reshape(S * A, K)
+        T = model.next_terminated.detach().reshape(S * A, K)
         self.next_states, self.thresholds, self.rewards, self.terminated = [], [], [], []
         for i in range(S * A):
-            states = torch.nonzero(P[i] > 0).flatten()
-            probs = P[i, states]
-            self.next_states.append(states.tolist())
-            self.thresholds.append(torch.cumsum(probs, 0)[:-1].tolist())
-            self.rewards.append(R[i, states].tolist())
-            self.terminated.append(T[i, states].tolist())
+            # the pair's outcomes in the order of their next states, as drawn from the start
+            real = torch.nonzero(P[i] > 0).flatten()
+            real = real[index[i, real].argsort()]
+            self.next_states.append(index[i, real].tolist())
+            self.thresholds.append(torch.cumsum(P[i, real], 0)[:-1].tolist())
+            self.rewards.append(R[i, real].tolist())
+            self.terminated.append(T[i, real].tolist())
         start = torch.nonzero(model.start > 0).flatten()
         self.start_states = start.tolist()
         self.start_thresholds = torch.cumsum(model.start[start].double(), 0)[:-1].tolist()
@@ -369,7 +371,7 @@ def _learner(env_id: str, model, algo: str, hp: dict) -> ModelBasedExplorer:
     """The explorer of ``algo`` on ``env_id``'s model, with the hyperparameters ``hp``."""
     rule, with_base = ALGOS[algo]
     lower, upper = value_bounds(model, hp["v_max"])
-    possible = model.rewards[model.transitions > 0]
+    possible = model.next_rewards[model.next_probs > 0]
     reward_range = float(possible.max() - possible.min())
     beta = positive_float(hp, "beta", allow_zero=True)
     return ModelBasedExplorer(

@@ -20,8 +20,10 @@ from erpo_torchrl.envs import wallslava  # noqa: F401  (registers the WallsLava 
 from erpo_torchrl.envs import registry
 from erpo_torchrl.envs.layouts import LayoutError, read_layout
 from erpo_torchrl.envs.registry import *  # noqa: F403  (re-exported, as listed in __all__)
+from erpo_torchrl.envs.run_names import run_name
 
-__all__ = ["LayoutError", "TabularEnv", "make_tabular_env", "read_layout", *registry.__all__]
+__all__ = ["LayoutError", "TabularEnv", "make_tabular_env", "read_layout", "run_name",
+           *registry.__all__]
 
 registry.register_levels()
 

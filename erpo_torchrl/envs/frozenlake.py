@@ -12,7 +12,7 @@ from pathlib import Path
 from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
 
 from erpo_torchrl.envs.layouts import LayoutError, level_layout, read_start_goal_layout
-from erpo_torchrl.envs.registry import register_family
+from erpo_torchrl.envs.registry import LevelSpec, register_family, register_model_builder
 from erpo_torchrl.families import Picture, declare_family
 
 __all__ = ["FROZENLAKE_GAMMA", "FROZENLAKE_MAX_STEPS", "make_frozenlake", "read_frozenlake_layout"]
@@ -49,6 +49,20 @@ def make_frozenlake(
     return FrozenLakeEnv(desc=read_frozenlake_layout(layout), is_slippery=slippery, **kwargs)
 
 
+def _large_lake_model(spec: LevelSpec):
+    """A large layout's model built from its map (:func:`~erpo_torchrl.envs.lake_model.lake_model`;
+    ``None``: read from gymnasium's ``P``)."""
+    from erpo_torchrl.envs.lake_model import lake_model  # torch: only once a model is built
+
+    kwargs = spec.kwargs
+    if kwargs.get("layout") is None or set(kwargs) - {"level", "layout", "slippery"}:
+        return None
+    return lake_model(read_frozenlake_layout(kwargs["layout"]),
+                      slippery=bool(kwargs.get("slippery", False)), gamma=spec.gamma,
+                      max_steps=spec.max_steps)
+
+
+register_model_builder(make_frozenlake, _large_lake_model)
 register_family(
     "FrozenLake", make_frozenlake, gamma=FROZENLAKE_GAMMA, max_steps=FROZENLAKE_MAX_STEPS,
     slippery=False,

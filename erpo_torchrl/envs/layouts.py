@@ -6,6 +6,8 @@ from collections import deque
 from importlib import resources
 from pathlib import Path
 
+from erpo_torchrl.memory_budget import MODEL_MEMORY_VARIABLE, gib, model_bytes, model_memory_budget
+
 __all__ = [
     "LEVELS",
     "LayoutError",
@@ -51,11 +53,19 @@ def level_layout(family_dir: str, level: int | None, layout: str | Path | None) 
     return layout_path(family_dir, f"L{level}.txt")
 
 
-# the most states a layout's exact model may have: its [S, A, S] tensors (transitions, rewards,
-# ends) then take at most about 0.6 GB with 6 actions
-MAX_STATES = 2_500
-# a layout file longer than this is not read at all
-_MAX_FILE_BYTES = 1 << 20
+# a layout file longer than this is not read at all (a 4,000 x 4,000 map and its newlines)
+_MAX_FILE_BYTES = 1 << 24
+# what a layout's gymnasium env takes per state to hold its toy-text P (a dict of lists of
+# tuples: about 1.1 kB per state of a 300x300 lake, measured; rounded up)
+TOY_TEXT_BYTES_PER_STATE = 1_500
+
+
+def max_layout_cells(*, states_per_cell: int, n_actions: int, n_successors: int) -> int:
+    """The most cells a layout may have: its exact model (``states_per_cell`` states a cell,
+    ``n_actions`` actions, at most ``n_successors`` next states a pair) and its env's toy-text
+    ``P`` within :func:`~erpo_torchrl.tabular.model_memory_budget`."""
+    per_state = model_bytes(1, n_actions, n_successors) + TOY_TEXT_BYTES_PER_STATE
+    return max(1, int(model_memory_budget() // (states_per_cell * per_state)))
 
 
 def read_layout_text(path: str | Path) -> str:
@@ -69,7 +79,7 @@ def read_layout_text(path: str | Path) -> str:
         size = path.stat().st_size
         if size > _MAX_FILE_BYTES:
             raise LayoutError(f"{path}: {size} bytes is not a layout (at most {_MAX_FILE_BYTES} "
-                              f"bytes; a layout's model has at most {MAX_STATES} states).")
+                              "bytes).")
         return path.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
         raise LayoutError(f"{path}: not a text layout (byte {err.start} is not UTF-8).") from None
@@ -77,8 +87,8 @@ def read_layout_text(path: str | Path) -> str:
         raise LayoutError(f"{path}: cannot read the layout: {err.strerror}.") from None
 
 
-def read_layout(source: str | Path, *, allowed: str, text: str | None = None,
-                max_cells: int = MAX_STATES) -> list[str]:
+def read_layout(source: str | Path, *, allowed: str, max_cells: int,
+                text: str | None = None) -> list[str]:
     """Reads a rectangular grid of characters.
 
     Lines starting with ``#`` are comments; blank lines are ignored. Every other line is one row
@@ -87,9 +97,9 @@ def read_layout(source: str | Path, *, allowed: str, text: str | None = None,
     Args:
         source: the file to read (also named in errors).
         allowed: the characters a cell may hold.
-        text: the content, if already read (``source`` then only names it).
         max_cells: the most cells the grid may have (checked while reading, before anything is
-            built from it). Default: :data:`MAX_STATES`.
+            built from it; :func:`max_layout_cells` gives a family's).
+        text: the content, if already read (``source`` then only names it).
 
     Raises:
         LayoutError: for an unknown character, a row of another width, or a grid over
@@ -121,8 +131,8 @@ def read_layout(source: str | Path, *, allowed: str, text: str | None = None,
         if len(rows) * width > max_cells:
             raise LayoutError(
                 f"{source}:{line_no}: the layout has more than {max_cells} cells ({len(rows)} "
-                f"rows of {width} so far): the exact model of a layout has at most {MAX_STATES} "
-                "states."
+                f"rows of {width} so far): its exact model would take more than the memory "
+                f"budget of {gib(model_memory_budget())}; set {MODEL_MEMORY_VARIABLE} to raise it."
             )
     if not rows:
         raise LayoutError(f"{source}: the layout has no rows.")
@@ -169,7 +179,9 @@ def read_start_goal_layout(
             goal reachable from the start; cells are named by their line and column in the file.
     """
     text = read_layout_text(path)
-    rows = read_layout(path, allowed=allowed, text=text)
+    # the lake and the cliff: a state a cell, 4 moves, up to 3 outcomes where moves slip
+    cells = max_layout_cells(states_per_cell=1, n_actions=4, n_successors=3)
+    rows = read_layout(path, allowed=allowed, max_cells=cells, text=text)
     starts, goals = find_cells(rows, "S"), find_cells(rows, "G")
     if len(starts) != 1:
         where = ", ".join(_where(text, r, c) for r, c in starts) or "none found"

@@ -52,11 +52,11 @@ from minigrid.core.world_object import Goal, Lava, Wall
 from minigrid.minigrid_env import MiniGridEnv
 
 from erpo_torchrl.envs.layouts import (
-    MAX_STATES,
     LayoutError,
     _where,
     find_cells,
     level_layout,
+    max_layout_cells,
     read_layout,
     read_layout_text,
     reachable,
@@ -129,7 +129,9 @@ def read_minigrid_layout(path: str | Path, *, family: str) -> MiniGridLayout:
             reachable from the start without crossing lava.
     """
     text = read_layout_text(path)
-    rows = read_layout(path, allowed=_CELLS, text=text, max_cells=MAX_STATES // 4)  # 4 directions
+    # a state per cell and direction; turn left, turn right, forward
+    cells = max_layout_cells(states_per_cell=4, n_actions=3, n_successors=1)
+    rows = read_layout(path, allowed=_CELLS, max_cells=cells, text=text)
     height, width = len(rows), len(rows[0])
     for r, row in enumerate(rows):
         for c, char in enumerate(row):

@@ -66,15 +66,16 @@ def most_likely_path(model: TabularModel, policy: torch.Tensor, max_steps: int) 
     """
     # a goal is an end paying the best reward any terminal transition pays (holes and lava end
     # episodes too, with less)
-    goal_reward = model.rewards[model.terminated.bool()].max()
+    goal_reward = model.next_rewards[model.next_terminated].max()
     state = int(model.start.argmax())
     path, seen = [state], {state}
     for _ in range(max_steps):
         action = int(policy[state].argmax())
-        next_state = int(model.transitions[state, action].argmax())
-        if bool(model.terminated[state, action, next_state]):
+        k = model.most_likely_successor(state, action)
+        next_state = int(model.next_states[state, action, k])
+        if bool(model.next_terminated[state, action, k]):
             path.append(next_state)
-            return path, bool(model.rewards[state, action, next_state] >= goal_reward)
+            return path, bool(model.next_rewards[state, action, k] >= goal_reward)
         if next_state in seen:
             return path, False
         path.append(next_state)
@@ -207,7 +208,7 @@ def draw_level(env_id: str, path: str | Path) -> Path:
     position = _scene(env_id)(ax)
     title = f"{spec.family}  L{spec.level}" if spec.level >= 0 else f"{spec.family}  {env_id}"
     # a most likely path says little where moves slip (it shows the agent pushing a wall)
-    deterministic = bool((model.transitions.amax(-1) == 1).all())
+    deterministic = bool((model.next_probs.amax(-1) == 1).all())
     if position is not None and deterministic:
         traced = (
             ("optimal", value_iteration(model).policy, _OPTIMAL_COLOUR, "-", 0.12),

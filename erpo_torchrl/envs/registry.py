@@ -35,7 +35,6 @@ __all__ = [
     "register_level",
     "register_levels",
     "register_resolver",
-    "run_name",
     "set_base_policy",
     "tabular_model",
     "variant_source",
@@ -132,17 +131,21 @@ def register_family(
 
 
 def register_layout(
-    env_id: str, layout: str | Path, *, base_layout: str | Path | None = None
+    env_id: str, layout: str | Path, *, base_layout: str | Path | None = None,
+    gamma: float | None = None, max_steps: int | None = None,
 ) -> str:
     """Registers a user's layout file as a new level of ``env_id``'s family and returns its id.
 
-    The level keeps the family's dynamics, discount and cap; only the layout is the user's. Its
-    base level, where the base policy is optimal, is the family's level 0, or with
-    ``base_layout`` that layout (the user's old map: then any size the family allows, the same
-    for both). The layouts are checked when the env is built.
+    The level keeps the family's dynamics, and its discount and cap unless ``gamma`` or
+    ``max_steps`` is given (a large map needs a longer cap and a discount closer to 1); only
+    the layout is the user's. Its base level, where the base policy is optimal, is the family's
+    level 0, or with ``base_layout`` that layout (the user's old map: then any size the family
+    allows, the same for both, with the same discount and cap). The layouts are checked when
+    the env is built.
 
     Raises:
         FileNotFoundError: if a file does not exist.
+        ValueError: a ``gamma`` outside ``(0, 1]`` or a ``max_steps`` below 1, named.
 
     Examples:
         >>> from importlib import resources
@@ -154,21 +157,36 @@ def register_layout(
         True
     """
     spec = get_level(env_id)
+    if gamma is not None or max_steps is not None:
+        if gamma is not None and not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
+            raise ValueError(f"gamma must be in (0, 1], got {gamma!r}.")
+        if max_steps is not None and (isinstance(max_steps, bool)
+                                      or not isinstance(max_steps, int) or max_steps < 1):
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}.")
+        if base_layout is None:
+            raise ValueError("a discount or cap of its own (gamma, max_steps) needs the old map "
+                             "too (base_layout): the family's level 0 has the family's.")
+        spec = dataclasses.replace(spec, gamma=spec.gamma if gamma is None else float(gamma),
+                                   max_steps=spec.max_steps if max_steps is None else max_steps)
+    # a discount or cap of its own is in the ids: one model per setting
+    suffix = "" if gamma is None and max_steps is None else f"-g{spec.gamma:g}-t{spec.max_steps}"
     base_id = spec.base_id
     if base_layout is not None:
-        base_id = _register_layout_level(spec, base_layout, base_id=None)
-    return _register_layout_level(spec, layout, base_id=base_id)
+        base_id = _register_layout_level(spec, base_layout, base_id=None, suffix=suffix)
+    return _register_layout_level(spec, layout, base_id=base_id, suffix=suffix)
 
 
-def _register_layout_level(spec: LevelSpec, layout: str | Path, *, base_id: str | None) -> str:
+def _register_layout_level(spec: LevelSpec, layout: str | Path, *, base_id: str | None,
+                           suffix: str = "") -> str:
     """A level of ``spec``'s family on ``layout``, whose base level is ``base_id`` (``None``:
-    itself, a base layout)."""
+    itself, a base layout); ``suffix`` ends the id's name (its own discount and cap)."""
     path = Path(layout).resolve()
     if not path.is_file():
         raise FileNotFoundError(f"no layout file {str(layout)!r}.")
     # one id per file, so that the cached model of an edited file is not reused: the content's hash
     digest = hashlib.sha1(path.read_bytes()).hexdigest()[:8]
-    new_id = f"erpo/{spec.family}-{path.stem}-{digest}{'-base' if base_id is None else ''}-v0"
+    new_id = (f"erpo/{spec.family}-{path.stem}-{digest}{suffix}"
+              f"{'-base' if base_id is None else ''}-v0")
     register_level(
         dataclasses.replace(
             spec, env_id=new_id, level=-1, base_id=base_id or new_id,
@@ -238,13 +256,32 @@ def get_level(env_id: str) -> LevelSpec:
         ) from None
 
 
+# entry point -> a function of a level's spec giving its model without the gymnasium env's P,
+# or None to read P (register_model_builder)
+_MODEL_BUILDERS: dict[Callable, Callable[[LevelSpec], TabularModel | None]] = {}
+
+
+def register_model_builder(entry_point: Callable,
+                           builder: Callable[[LevelSpec], TabularModel | None]) -> None:
+    """Has :func:`tabular_model` build the levels of ``entry_point`` with ``builder(spec)``
+    (a family whose large maps would take too long or too much memory through ``P``); where it
+    returns ``None``, the model is read from the env's ``P``."""
+    _MODEL_BUILDERS[entry_point] = builder
+
+
 @lru_cache(maxsize=None)
 def tabular_model(env_id: str) -> TabularModel:
-    """The exact tabular model of a registered level (cached)."""
+    """The exact tabular model of a registered level (cached): its family's builder's
+    (:func:`register_model_builder`), or its gymnasium env's ``P``."""
     from erpo_torchrl.tabular import TabularModel
 
     spec = get_level(env_id)
-    return TabularModel.from_toy_text(spec.make(), gamma=spec.gamma, max_steps=spec.max_steps)
+    builder = _MODEL_BUILDERS.get(spec.entry_point)
+    model = builder(spec) if builder is not None else None
+    if model is None:
+        model = TabularModel.from_toy_text(spec.make(), gamma=spec.gamma,
+                                           max_steps=spec.max_steps)
+    return model
 
 
 def base_policy(env_id: str) -> torch.Tensor:
@@ -298,73 +335,6 @@ def _base_policy(base_id: str) -> torch.Tensor:
     from erpo_torchrl.tabular import value_iteration
 
     return value_iteration(tabular_model(base_id)).policy.float()
-
-
-def run_name(algo: str, env_id: str, seed: object) -> str:
-    """The experiment name of a run: ``<algo>_<family>_L<level>_seed<seed>`` for a level (the
-    layout file's stem instead of ``L<level>`` for a user's layout), else
-    ``<algo>_<gymnasium id>[-<key>-<value>...]_seed<seed>``: a user's env (of
-    :func:`register_gym_env` or :func:`register_gym_variant`) is named by its gymnasium id and
-    its make kwargs, each ``-key-value`` (a value that is long or not a plain word by a short
-    hash of it), then ``-max_steps-N`` and ``-gamma-G`` where they are not the id's own; all of
-    it past 80 characters by the id and one hash. ``erpo train`` and the Hydra entry points use
-    it.
-
-    Examples:
-        >>> from erpo_torchrl.envs import register_gym_env, run_name
-        >>> run_name("erpo", "erpo/Taxi-L2-v0", 0), run_name("dqn", "FrozenLake-v1", 1)
-        ('erpo_Taxi_L2_seed0', 'dqn_FrozenLake-v1_seed1')
-        >>> run_name("erpo", register_gym_env("FrozenLake8x8-v1", kwargs={"is_slippery": False}), 0)
-        'erpo_FrozenLake8x8-v1-is_slippery-False_seed0'
-    """
-    source = None
-    if env_id in _LEVELS:
-        spec = _LEVELS[env_id]
-        if spec.source is None:
-            if spec.level >= 0:
-                level = f"L{spec.level}"
-            elif "layout" in spec.kwargs:
-                level = Path(spec.kwargs["layout"]).stem
-            else:  # a generated instance: its parameters
-                level = spec.env_id.removeprefix(f"erpo/{spec.family}-").removesuffix("-v0")
-            return f"{algo}_{spec.family}_{level}_seed{seed}"
-        source = (*spec.source, spec.max_steps, spec.gamma)
-    elif env_id in _VARIANTS:
-        source = (*_VARIANTS[env_id], None)
-    if source is None:  # a gymnasium id as it is
-        return f"{algo}_{_plain(env_id)}_seed{seed}"
-    return f"{algo}_{_readable_name(*source)}_seed{seed}"
-
-
-def _plain(text: str) -> str:
-    return text.replace("/", "_").replace(":", "_")
-
-
-def _readable_name(gym_id: str, items: tuple, max_steps: int | None, gamma: float | None) -> str:
-    """A user's env in words for a run name (see :func:`run_name`)."""
-    parts = [f"{key}-{_word(value)}" for key, value in items]
-    try:
-        own = gym.spec(gym_id.rpartition(":")[2]).max_episode_steps
-    except gym.error.Error:
-        own = None
-    if max_steps is not None and max_steps != own and "max_episode_steps" not in dict(items):
-        parts.append(f"max_steps-{max_steps}")
-    if gamma is not None and float(gamma) != 0.99:
-        parts.append(f"gamma-{float(gamma)!r}")
-    name = "-".join([_plain(gym_id), *parts])
-    if len(name) > 80:
-        key = repr((gym_id, items, max_steps, gamma)).encode()
-        name = f"{_plain(gym_id)}-{hashlib.sha1(key).hexdigest()[:8]}"
-    return name
-
-
-def _word(value) -> str:
-    """A make kwarg's value in a run name: itself where it is a short plain word, else a short
-    hash of it."""
-    text = repr(value) if not isinstance(value, str) else value
-    if len(text) <= 16 and text and all(c.isalnum() or c in "._+" for c in text.replace("-", "")):
-        return text
-    return hashlib.sha1(repr(value).encode()).hexdigest()[:6]
 
 
 class NoModelError(ValueError):

@@ -23,22 +23,25 @@ from erpo_torchrl.tabular import TabularModel
 __all__ = ["TabularEnv", "make_tabular_env"]
 
 
-def _outcome_table(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The nonzero outcomes of each row of ``probs`` [R, S], most probable first, padded to K.
-
-    Returns ``(index [R, K], thresholds [R, K - 1])``. Outcome ``k`` of a row is drawn for a
-    uniform ``u`` when exactly ``k`` thresholds are ``<= u``. The thresholds are the cumulative
-    probabilities of the first ``K - 1`` outcomes; the last real outcome of a row takes whatever
-    rounding leaves over, and the thresholds past it are ``inf`` so that padding is never drawn.
+def _thresholds(top: torch.Tensor) -> torch.Tensor:
+    """The draw thresholds ``[R, K - 1]`` of rows of outcome probabilities ``top`` ``[R, K]``,
+    most probable first and padded with 0. Outcome ``k`` of a row is drawn for a uniform ``u``
+    when exactly ``k`` thresholds are ``<= u``. The thresholds are the cumulative probabilities
+    of the first ``K - 1`` outcomes; the last real outcome of a row takes whatever rounding
+    leaves over, and the thresholds past it are ``inf`` so that padding is never drawn.
     """
-    nonzero = probs > 0
-    k = max(int(nonzero.sum(-1).max()), 1)
-    top, index = probs.topk(k, dim=-1, sorted=True)
     counts = (top > 0).sum(-1, keepdim=True)
     cumulative = top.cumsum(-1)[:, :-1]
-    position = torch.arange(k - 1).expand_as(cumulative)
-    thresholds = torch.where(position < counts - 1, cumulative, torch.inf)
-    return index, thresholds
+    position = torch.arange(top.shape[-1] - 1).expand_as(cumulative)
+    return torch.where(position < counts - 1, cumulative, torch.inf)
+
+
+def _outcome_table(probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The nonzero outcomes of each row of ``probs`` [R, S], most probable first, padded to K:
+    ``(index [R, K], thresholds [R, K - 1])`` (see :func:`_thresholds`)."""
+    k = max(int((probs > 0).sum(-1).max()), 1)
+    top, index = probs.topk(k, dim=-1, sorted=True)
+    return index, _thresholds(top)
 
 
 def _integer(value) -> int | None:
@@ -163,12 +166,13 @@ class TabularEnv(EnvBase):
         self._steps = torch.zeros(num_envs, 1, dtype=torch.int64, device=device)
 
     def _make_tables(self, model: TabularModel, device: torch.device) -> None:
-        S, A = self.n_states, self.n_actions
-        P = model.transitions.detach().to("cpu", torch.float64).reshape(S * A, S)
-        index, thresholds = _outcome_table(P)
-        rows = torch.arange(S * A).unsqueeze(-1)
-        rewards = model.rewards.detach().to("cpu", torch.float64).reshape(S * A, S)[rows, index]
-        terminated = model.terminated.detach().to("cpu").reshape(S * A, S)[rows, index]
+        S, A, K = model.n_states, model.n_actions, model.n_successors
+        # the model's successors are the outcomes, most probable first
+        index = model.next_states.detach().to("cpu").reshape(S * A, K)
+        thresholds = _thresholds(model.next_probs.detach().to("cpu", torch.float64)
+                                 .reshape(S * A, K))
+        rewards = model.next_rewards.detach().to("cpu", torch.float64).reshape(S * A, K)
+        terminated = model.next_terminated.detach().to("cpu").reshape(S * A, K)
         self.n_outcomes = index.shape[-1]
         # [S * A * K] tables: one gather at (s * A + a) * K + k reads an outcome (the reward
         # and the flag in the [N, 1] shape of their specs).

@@ -49,9 +49,9 @@ import numpy as np
 from gymnasium import spaces
 
 from erpo_torchrl.envs.layouts import (
-    MAX_STATES,
     LayoutError,
     level_layout,
+    max_layout_cells,
     read_layout,
     read_layout_text,
 )
@@ -137,7 +137,8 @@ def read_taxi_layout(path: str | Path) -> TaxiLayout:
     text = read_layout_text(path)
     # a state per cell, passenger place (a station or the taxi) and destination; the drawing
     # has about four characters per cell
-    rows = read_layout(path, allowed=_CELL_CHARS + "+-|:", text=text, max_cells=MAX_STATES // 5)
+    cells = max_layout_cells(states_per_cell=5, n_actions=6, n_successors=1)
+    rows = read_layout(path, allowed=_CELL_CHARS + "+-|:", max_cells=cells, text=text)
     line_of = _content_lines(text)
     height, width = len(rows), len(rows[0])
     if height < 3 or height % 2 == 0:

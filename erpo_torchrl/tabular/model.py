@@ -4,6 +4,11 @@ Every environment of this project is a finite MDP whose model can be written dow
 model is what every reported number is measured against: the optimal value ``V*`` of a level and
 the exact expected return of any tabular policy on it.
 
+A model is stored as successor lists: for each pair ``(s, a)`` its ``K`` possible next states
+with their probabilities, rewards and end flags (``[S, A, K]`` tensors), so its memory and the
+cost of a backup grow as ``S * A * K`` and not as ``S^2``. The dense ``[S, A, S]`` views
+(:attr:`TabularModel.transitions` and the others) are built on demand, for small models only.
+
 Episodes in the real environments are capped at ``max_steps`` (a ``TimeLimit``), so returns here
 are finite-horizon discounted returns over at most ``max_steps`` steps: the quantity the
 environment actually pays out. Where the cap is never binding (deterministic levels whose paths are
@@ -16,6 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
+from erpo_torchrl.memory_budget import check_model_size
+
 __all__ = [
     "TabularModel",
     "ValueIterationResult",
@@ -25,40 +32,64 @@ __all__ = [
 ]
 
 
+# models of at most this many states order tied successors as torch.topk does on their dense
+# [S]-wide rows, as every model of this project was built before models were sparse (the order
+# decides only which uniform draw lands on which of two equally likely outcomes, so seeded runs
+# stay what they were); larger ones order them by next state
+_DENSE_ORDER_MAX_STATES = 2_500
+# the dense views are built only up to this many [S, A, S] entries (about 0.3 GB with the three)
+_DENSE_VIEW_MAX_ENTRIES = 25_000_000
+
+
 @dataclass(frozen=True)
 class TabularModel:
-    """A finite MDP as dense tensors.
+    """A finite MDP as successor lists: each pair's possible next states, most probable first.
+
+    Build one with :meth:`from_toy_text` (a gymnasium env's ``P``), :meth:`from_dense`
+    (``[S, A, S]`` tensors) or directly from the four ``[S, A, K]`` tensors; ``K`` is the most
+    successors any pair has, and a pair with fewer is padded with probability 0.
 
     Attributes:
-        transitions: ``[S, A, S]`` probabilities ``P(s' | s, a)``; each ``[s, a]`` row sums to 1.
-        rewards: ``[S, A, S]`` reward paid on the transition ``(s, a, s')``.
-        terminated: ``[S, A, S]`` bool, whether the transition ``(s, a, s')`` ends the episode.
+        next_states: ``[S, A, K]`` int64, the possible next states of each pair.
+        next_probs: ``[S, A, K]`` float, their probabilities; each ``[s, a]`` row sums to 1.
+        next_rewards: ``[S, A, K]`` the reward paid on each transition.
+        next_terminated: ``[S, A, K]`` bool, whether the transition ends the episode.
         start: ``[S]`` start-state distribution.
         gamma: discount factor in ``(0, 1]``.
         max_steps: the episode cap (truncation) of the environment, or ``None`` if uncapped.
     """
 
-    transitions: torch.Tensor
-    rewards: torch.Tensor
-    terminated: torch.Tensor
+    next_states: torch.Tensor
+    next_probs: torch.Tensor
+    next_rewards: torch.Tensor
+    next_terminated: torch.Tensor
     start: torch.Tensor
     gamma: float
     max_steps: int | None = None
 
     def __post_init__(self) -> None:
-        P = self.transitions
-        if P.ndim != 3 or P.shape[0] != P.shape[2]:
-            raise ValueError(f"transitions must have shape [S, A, S], got {tuple(P.shape)}.")
-        for name in ("rewards", "terminated"):
-            if getattr(self, name).shape != P.shape:
+        index = self.next_states
+        if index.ndim != 3:
+            raise ValueError(f"next_states must have shape [S, A, K], got {tuple(index.shape)}.")
+        if index.dtype != torch.int64:
+            raise ValueError(f"next_states must be int64, got {index.dtype}.")
+        for name in ("next_probs", "next_rewards", "next_terminated"):
+            if getattr(self, name).shape != index.shape:
                 raise ValueError(
-                    f"{name} must have the shape of transitions {tuple(P.shape)}, "
+                    f"{name} must have the shape of next_states {tuple(index.shape)}, "
                     f"got {tuple(getattr(self, name).shape)}."
                 )
-        if self.start.shape != (P.shape[0],):
-            raise ValueError(f"start must have shape [{P.shape[0]}], got {tuple(self.start.shape)}.")
+        S = index.shape[0]
+        if self.start.shape != (S,):
+            raise ValueError(f"start must have shape [{S}], got {tuple(self.start.shape)}.")
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= S):
+            raise ValueError(f"every next state must be in 0..{S - 1}, got "
+                             f"{int(index.min())}..{int(index.max())}.")
+        if bool((self.next_probs < 0).any()):
+            raise ValueError("every probability must be at least 0.")
+        P = self.next_probs
         if not torch.allclose(P.sum(-1), torch.ones((), dtype=P.dtype), atol=1e-6):
-            raise ValueError("every transitions[s, a] row must sum to 1.")
+            raise ValueError("every transition row (the probabilities of a pair) must sum to 1.")
         if not (0.0 < self.gamma <= 1.0):
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}.")
         if self.max_steps is not None and self.max_steps < 1:
@@ -68,11 +99,44 @@ class TabularModel:
 
     @property
     def n_states(self) -> int:
-        return self.transitions.shape[0]
+        return self.next_states.shape[0]
 
     @property
     def n_actions(self) -> int:
-        return self.transitions.shape[1]
+        return self.next_states.shape[1]
+
+    @property
+    def n_successors(self) -> int:
+        """``K``: the most next states any pair has."""
+        return self.next_states.shape[2]
+
+    @classmethod
+    def from_dense(cls, transitions: torch.Tensor, rewards: torch.Tensor,
+                   terminated: torch.Tensor, start: torch.Tensor, gamma: float,
+                   max_steps: int | None = None) -> TabularModel:
+        """The model of dense ``[S, A, S]`` tensors: ``P(s' | s, a)``, the reward and the end
+        flag of each transition (entries where ``P`` is 0 are dropped).
+
+        Examples:
+            >>> import torch
+            >>> P = torch.tensor([[[0.0, 1.0]], [[0.0, 1.0]]], dtype=torch.float64)
+            >>> R = torch.ones_like(P)
+            >>> model = TabularModel.from_dense(P, R, P > 0, torch.tensor([1.0, 0.0]), 0.9)
+            >>> model.next_states.tolist(), model.n_successors
+            ([[[1]], [[1]]], 1)
+        """
+        P = transitions
+        if P.ndim != 3 or P.shape[0] != P.shape[2]:
+            raise ValueError(f"transitions must have shape [S, A, S], got {tuple(P.shape)}.")
+        for name, tensor in (("rewards", rewards), ("terminated", terminated)):
+            if tensor.shape != P.shape:
+                raise ValueError(f"{name} must have the shape of transitions {tuple(P.shape)}, "
+                                 f"got {tuple(tensor.shape)}.")
+        k = max(int((P > 0).sum(-1).max()), 1) if P.numel() else 1
+        probs, index = P.topk(k, dim=-1, sorted=True)  # most probable first, as every model
+        real = probs > 0
+        return cls(index, probs, torch.where(real, rewards.gather(-1, index), 0.0).to(P.dtype),
+                   terminated.bool().gather(-1, index) & real, start, gamma, max_steps)
 
     @classmethod
     def from_toy_text(
@@ -87,49 +151,188 @@ class TabularModel:
             gamma: the discount factor of the returns.
             max_steps: the episode cap; defaults to the env's ``TimeLimit`` if it has one.
 
+        Raises:
+            ModelTooLarge: the model would exceed the memory budget (:func:`check_model_size`).
+
         Examples:
             >>> import gymnasium as gym
             >>> from erpo_torchrl.tabular import TabularModel
             >>> model = TabularModel.from_toy_text(gym.make("FrozenLake-v1"), gamma=0.99)
-            >>> model.n_states, model.n_actions, model.max_steps
-            (16, 4, 100)
+            >>> model.n_states, model.n_actions, model.n_successors, model.max_steps
+            (16, 4, 3, 100)
         """
         base = env.unwrapped
         if not hasattr(base, "P"):
             raise TypeError(f"{type(base).__name__} has no tabular model P: not a toy-text env.")
-        n_states, n_actions = base.observation_space.n, base.action_space.n
-        P = torch.zeros(n_states, n_actions, n_states, dtype=torch.float64)
-        R = torch.zeros_like(P)
-        T = torch.zeros_like(P, dtype=torch.bool)
+        n_states, n_actions = int(base.observation_space.n), int(base.action_space.n)
+        # each pair's outcomes, a next state listed twice counted once (its probabilities
+        # added, the last reward and end flag kept, as a dense table written entry by entry),
+        # gathered into flat lists: position k of pair s * A + a, next state, prob, reward, end
+        pairs, slots, columns = [], [], ([], [], [], [])
+        width = 1
         for s, by_action in base.P.items():
             for a, outcomes in by_action.items():
+                row = {}
                 for prob, s_next, reward, done in outcomes:
-                    if prob == 0:
-                        continue
-                    P[s, a, s_next] += prob
-                    R[s, a, s_next] = reward
-                    T[s, a, s_next] = bool(done)
+                    if prob != 0:
+                        old = row.get(s_next)
+                        row[s_next] = (prob if old is None else old[0] + prob, reward, done)
+                width = max(width, len(row))
+                pair = s * n_actions + a
+                for k, (s_next, (prob, reward, done)) in enumerate(sorted(row.items())):
+                    pairs.append(pair)
+                    slots.append(k)
+                    for column, value in zip(columns, (s_next, prob, reward, bool(done))):
+                        column.append(value)
+        check_model_size(n_states, n_actions, width, what=f"{type(base).__name__}")
+        position = torch.tensor(pairs, dtype=torch.int64) * width + torch.tensor(slots)
+        size = n_states * n_actions * width
+        index, probs, rewards, ends = (
+            torch.zeros(size, dtype=dtype).index_put_((position,), torch.tensor(column, dtype=dtype))
+            .view(n_states, n_actions, width)
+            for column, dtype in zip(columns, (torch.int64, torch.float64, torch.float64,
+                                               torch.bool)))
         if max_steps is None and env.spec is not None:
             max_steps = env.spec.max_episode_steps
         start = torch.as_tensor(base.initial_state_distrib, dtype=torch.float64)
-        return cls(P, R, T, start / start.sum(), float(gamma), max_steps)
+        return cls.from_successors(index, probs, rewards, ends, start / start.sum(),
+                                   float(gamma), max_steps)
+
+    @classmethod
+    def from_successors(cls, next_states: torch.Tensor, next_probs: torch.Tensor,
+                        next_rewards: torch.Tensor, next_terminated: torch.Tensor,
+                        start: torch.Tensor, gamma: float,
+                        max_steps: int | None = None) -> TabularModel:
+        """The model of successor lists in any order (``[S, A, K]`` each, padded with
+        probability 0), each pair's successors put most probable first as every model has
+        them (what the batched env draws from; ties in a fixed order).
+
+        Examples:
+            >>> import torch
+            >>> model = TabularModel.from_successors(
+            ...     torch.tensor([[[0, 1]]]).expand(2, 1, 2), torch.tensor([[[0.25, 0.75]]] * 2),
+            ...     torch.zeros(2, 1, 2), torch.zeros(2, 1, 2, dtype=torch.bool),
+            ...     torch.tensor([1.0, 0.0]), 0.9)
+            >>> model.next_states[0].tolist(), model.next_probs[0].tolist()
+            ([[1, 0]], [[0.75, 0.25]])
+        """
+        ordered = _most_probable_first(next_states, next_probs, next_rewards, next_terminated)
+        return cls(*ordered, start, gamma, max_steps)
+
+    def most_likely_successor(self, state: int, action: int) -> int:
+        """The position ``k`` of the most likely next state of ``(state, action)`` (the lowest
+        next state among equally likely ones)."""
+        probs = self.next_probs[state, action]
+        likeliest = probs == probs.max()
+        return int(torch.where(likeliest, self.next_states[state, action],
+                               self.n_states).argmin())
 
     def expected_rewards(self) -> torch.Tensor:
         """``[S, A]`` expected immediate reward (computed once: the model is immutable; do
         not write into the tensor returned)."""
-        return self._derived("expected_rewards", lambda: (self.transitions * self.rewards).sum(-1))
+        if self._dense_backups():
+            return self._derived("expected_rewards",
+                                 lambda: (self.transitions * self.rewards).sum(-1))
+        return self._derived("expected_rewards",
+                             lambda: (self.next_probs * self.next_rewards).sum(-1))
+
+    def continuation_weights(self) -> torch.Tensor:
+        """``[S, A, K]`` probability of each successor times whether the episode goes on
+        (computed once, as :meth:`expected_rewards`)."""
+        return self._derived("continuation_weights",
+                             lambda: self.next_probs * ~self.next_terminated)
 
     def continuation(self) -> torch.Tensor:
-        """``[S, A, S]`` probability of moving to ``s'`` without the episode ending (computed
-        once, as :meth:`expected_rewards`)."""
+        """``[S, A, S]`` probability of moving to ``s'`` without the episode ending (dense:
+        small models only; computed once, as :meth:`expected_rewards`)."""
         return self._derived("continuation", lambda: self.transitions * (~self.terminated))
 
+    def discounted_next(self, values: torch.Tensor) -> torch.Tensor:
+        """``[S, A]``: ``gamma sum_s' P(s' | s, a) (1 - done) values[s']``, the discounted value
+        of going on, for ``values`` ``[S]`` (dense on small models, successor lists otherwise)."""
+        if self._dense_backups():
+            return self._derived("discounted_continuation",
+                                 lambda: self.gamma * self.continuation()) @ values
+        weights = self._derived("discounted_weights",
+                                lambda: self.gamma * self.continuation_weights())
+        return (weights * values[self.next_states]).sum(-1)
+
+    def _dense_backups(self) -> bool:
+        # a dense backup costs S^2 A; on the smallest models it is also the faster one, and
+        # there it gives the numbers every model gave before models were sparse
+        return self.n_states <= DENSE_BACKUP_MAX_STATES
+
+    @property
+    def transitions(self) -> torch.Tensor:
+        """``[S, A, S]`` probabilities ``P(s' | s, a)`` (dense: small models only)."""
+        return self._dense("transitions", self.next_probs)
+
+    @property
+    def rewards(self) -> torch.Tensor:
+        """``[S, A, S]`` reward paid on the transition ``(s, a, s')`` (dense: small models)."""
+        return self._dense("rewards", self.next_rewards)
+
+    @property
+    def terminated(self) -> torch.Tensor:
+        """``[S, A, S]`` bool, whether ``(s, a, s')`` ends the episode (dense: small models)."""
+        return self._dense("terminated", self.next_terminated)
+
+    def _dense(self, name: str, values: torch.Tensor) -> torch.Tensor:
+        S, A = self.n_states, self.n_actions
+        if S * A * S > _DENSE_VIEW_MAX_ENTRIES:
+            raise ValueError(
+                f"the dense view {name} of a model of {S} states would have {S * A * S} entries "
+                f"(at most {_DENSE_VIEW_MAX_ENTRIES}); read the successor lists next_states, "
+                "next_probs, next_rewards and next_terminated instead.")
+
+        def build():
+            dense = torch.zeros(S, A, S, dtype=values.dtype, device=values.device)
+            real = self.next_probs > 0  # padding would overwrite a real entry's value
+            return dense.index_put_(self._dense_index(real), values[real])
+        return self._derived(name, build)
+
+    def _dense_index(self, real: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        s, a, _ = real.nonzero(as_tuple=True)
+        return s, a, self.next_states[real]
+
     def _derived(self, name: str, compute) -> torch.Tensor:
-        # every exact evaluation reads both; a frozen dataclass keeps them in its __dict__
+        # every exact evaluation reads them; a frozen dataclass keeps them in its __dict__
         cache = self.__dict__.setdefault("_derived_cache", {})
         if name not in cache:
             cache[name] = compute()
         return cache[name]
+
+
+def _most_probable_first(index, probs, rewards, ends):
+    """Each pair's successors sorted most probable first, padding last: ties as ``torch.topk``
+    orders them on the pair's dense row for models of at most ``_DENSE_ORDER_MAX_STATES``
+    states (dense rows built a block at a time), by next state for larger ones."""
+    S, A, K = index.shape
+    if S > _DENSE_ORDER_MAX_STATES:
+        by_state = torch.sort(index, dim=-1, stable=True).indices
+        order = by_state.gather(-1, torch.sort(-probs.gather(-1, by_state), dim=-1,
+                                               stable=True).indices)
+        return tuple(t.gather(-1, order) for t in (index, probs, rewards, ends))
+    out = [torch.empty(S * A, K, dtype=t.dtype) for t in (index, probs, rewards, ends)]
+    flat = [t.reshape(S * A, K) for t in (index, probs, rewards, ends)]
+    block = max(1, _DENSE_VIEW_MAX_ENTRIES // (10 * S))
+    for first in range(0, S * A, block):
+        rows = slice(first, first + block)
+        n = flat[0][rows].shape[0]
+        real = flat[1][rows] > 0
+        row, successor = real.nonzero(as_tuple=True)[0], flat[0][rows][real]
+        dense = [torch.zeros(n, S, dtype=t.dtype).index_put_((row, successor), t[rows][real])
+                 for t in flat[1:]]
+        top, order = dense[0].topk(K, dim=-1, sorted=True)
+        kept = top > 0
+        out[0][rows], out[1][rows] = order, top
+        out[2][rows] = torch.where(kept, dense[1].gather(-1, order), 0.0)
+        out[3][rows] = dense[2].gather(-1, order) & kept
+    return tuple(t.view(S, A, K) for t in out)
+
+
+#: models of at most this many states back up on dense [S, A, S] tensors (docs/performance.md)
+DENSE_BACKUP_MAX_STATES = 256
 
 
 @dataclass(frozen=True)
@@ -173,14 +376,16 @@ def value_iteration(
         0.95099
     """
     horizon = _horizon(model, horizon)
-    r = model.expected_rewards()
-    cont = model.continuation()
-    V = torch.zeros(model.n_states, dtype=model.transitions.dtype)
-    Q = r.clone()
     limit = horizon if horizon is not None else 1_000_000
+    if not model._dense_backups():
+        V, Q, it = _value_iteration_sparse(model, limit, tol)
+        return ValueIterationResult(V, Q, greedy_policy(Q), float(model.start @ V), it)
+    r = model.expected_rewards()
+    V = torch.zeros(model.n_states, dtype=model.next_probs.dtype, device=r.device)
+    Q = r.clone()
     it = 0
     while it < limit:
-        Q = r + model.gamma * cont @ V
+        Q = r + model.discounted_next(V)
         V_next = Q.max(-1).values
         it += 1
         delta = (V_next - V).abs().max().item()
@@ -189,6 +394,60 @@ def value_iteration(
             break
     policy = greedy_policy(Q)
     return ValueIterationResult(V, Q, policy, float(model.start @ V), it)
+
+
+def _value_iteration_sparse(model: TabularModel, limit: int,
+                            tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """The backups of :func:`value_iteration` on the successor lists, each only on the states
+    with a successor whose value the last one changed: a state whose successors kept their
+    values would compute what it holds, to the bit (same inputs, same operations), so the
+    values, the number of backups and the stopping rule are those of full backups, at a cost
+    in proportion to the values that change (a wave from the goal on a deterministic map)."""
+    r = model.expected_rewards()
+    weights = model.gamma * model.continuation_weights()
+    successors = model.next_states
+    predecessors, first = _predecessors(successors, weights > 0)
+    V = torch.zeros(model.n_states, dtype=model.next_probs.dtype, device=r.device)
+    Q = r.clone()
+    everyone = active = torch.arange(model.n_states, device=r.device)
+    it = 0
+    while it < limit:
+        full = active is everyone  # then no gathers: the same numbers, sooner
+        q = (r + (weights * V[successors]).sum(-1) if full
+             else r[active] + (weights[active] * V[successors[active]]).sum(-1))
+        new = q.max(-1).values
+        old = V if full else V[active]
+        moved = new != old
+        it += 1
+        delta = (new - old).abs().max().item() if active.numel() else 0.0
+        if full:
+            Q, V = q, new
+        else:
+            Q[active], V[active] = q, new
+        if delta <= tol:
+            break
+        changed = active[moved]
+        if changed.numel() * 8 > model.n_states:  # a wide wave: a full backup costs less
+            active = everyone
+            continue
+        # the states leading to a changed one: predecessors[first[t]:first[t + 1]] for each
+        counts = first[changed + 1] - first[changed]
+        starts = torch.repeat_interleave(first[changed] - counts.cumsum(0) + counts, counts)
+        active = predecessors[starts + torch.arange(int(counts.sum()), device=r.device)].unique()
+    return V, Q, it
+
+
+def _predecessors(successors: torch.Tensor,
+                  possible: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(predecessors, first)``: the states with a ``possible`` move into each state ``t``
+    (``predecessors[first[t]:first[t + 1]]``, with repeats), from ``[S, A, K]`` successors."""
+    S = successors.shape[0]
+    source = torch.arange(S, device=successors.device).view(S, 1, 1).expand_as(successors)
+    target, source = successors[possible], source[possible]
+    order = target.argsort(stable=True)
+    first = torch.zeros(S + 1, dtype=torch.int64, device=successors.device)
+    first[1:] = torch.bincount(target, minlength=S).cumsum(0)
+    return source[order], first
 
 
 def greedy_policy(table: torch.Tensor) -> torch.Tensor:
@@ -225,12 +484,14 @@ def evaluate_policy(
             f"policy must have shape [{model.n_states}, {model.n_actions}], "
             f"got {tuple(policy.shape)}."
         )
-    pi = policy.to(model.transitions.dtype)
+    pi = policy.to(model.next_probs.dtype)
     pi = pi / pi.sum(-1, keepdim=True)
     r_pi = (pi * model.expected_rewards()).sum(-1)
-    P_pi = torch.einsum("sa,sat->st", pi, model.continuation())
     horizon = _horizon(model, horizon)
     limit = horizon if horizon is not None else 1_000_000
+    if not model._dense_backups():
+        return _evaluate_sparse(model, pi, r_pi, limit, tol)
+    P_pi = torch.einsum("sa,sat->st", pi, model.continuation())
     # On small models a backup costs little more than its call: there, the backups go
     # _BLOCK at a time, V <- b + M V with M = (gamma P)^_BLOCK and b the return of _BLOCK
     # steps, built by squaring (the squarings cost S^3 each: small models only, and horizons of
@@ -254,6 +515,54 @@ def evaluate_policy(
             break
         V = V_next
     return float(model.start @ V)
+
+
+def _evaluate_sparse(model: TabularModel, pi: torch.Tensor, r_pi: torch.Tensor, limit: int,
+                     tol: float) -> float:
+    """:func:`evaluate_policy` on the successor lists: a backup costs ``S * A * K``, with the
+    pairs the policy never takes left out, and only the states the policy can reach from the
+    start taking part where they are fewer than a quarter of all (a deterministic policy on a
+    large map walks a path: its return is that path's)."""
+    S = model.n_states
+    weights = (pi.unsqueeze(-1) * model.continuation_weights()).reshape(S, -1)
+    successors = model.next_states.reshape(S, -1)
+    taken = weights.ne(0).sum(-1).max().clamp_min(1)
+    if int(taken) < weights.shape[1]:  # a deterministic policy: one pair per state
+        weights, keep = weights.topk(int(taken), dim=-1)
+        successors = successors.gather(-1, keep)
+    start = model.start.to(pi.dtype)
+    reached = _reachable(start > 0, successors, weights > 0, stop_at=S // 4)
+    if reached is not None:  # renumber the reached states 0..R-1
+        number = torch.full((S,), -1, dtype=torch.int64, device=pi.device)
+        number[reached] = torch.arange(reached.numel(), device=pi.device)
+        weights, r_pi, start = weights[reached], r_pi[reached], start[reached]
+        successors = number[successors[reached]].clamp_min(0)  # a weight-0 one may be unreached
+    gamma_weights = model.gamma * weights
+    V = torch.zeros(r_pi.shape[0], dtype=pi.dtype, device=pi.device)
+    backups = 0
+    while backups < limit:
+        V_next = r_pi + (gamma_weights * V[successors]).sum(-1)
+        backups += 1
+        if backups % _CHECK_EVERY == 0 and (V_next - V).abs().max().item() <= tol:
+            V = V_next
+            break
+        V = V_next
+    return float(start @ V)
+
+
+def _reachable(start: torch.Tensor, successors: torch.Tensor, possible: torch.Tensor, *,
+               stop_at: int) -> torch.Tensor | None:
+    """The states reachable from ``start`` (``[S]`` bool) along the ``possible`` successors
+    (``[S, M]`` each), sorted; ``None`` once more than ``stop_at`` are."""
+    seen = start.clone()
+    frontier = start.nonzero().flatten()
+    while frontier.numel():
+        if int(seen.sum()) > stop_at:
+            return None
+        ahead = successors[frontier][possible[frontier]].unique()
+        frontier = ahead[~seen[ahead]]
+        seen[frontier] = True
+    return seen.nonzero().flatten()
 
 
 # backups between two convergence checks of evaluate_policy

@@ -55,15 +55,22 @@ def exact_episode_figures(model, policy: torch.Tensor, *, max_steps: int) -> dic
     dtype = torch.float64
     pi = policy.to(dtype)
     pi = pi / pi.sum(-1, keepdim=True)
-    P, R = model.transitions.to(dtype), model.rewards.to(dtype)
-    done = model.terminated
-    moves = pi[:, :, None] * P  # [S, A, S']: probability of (a, s') from s
+    S = model.n_states
+    P, R = model.next_probs.to(dtype), model.next_rewards.to(dtype)
+    done = model.next_terminated
+    moves = (pi.unsqueeze(-1) * P).reshape(S, -1)  # [S, A * K]: probability of (a, k) from s
+    R, done, successors = R.reshape(S, -1), done.reshape(S, -1), model.next_states.reshape(-1)
     cont, end = moves * ~done, moves * done
-    # on going on: [S, S'] of the probability, and the probability times r and r^2
-    Pc, Rc, R2c = cont.sum(1), (cont * R).sum(1), (cont * R * R).sum(1)
+
+    def onwards(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """``[S']``: ``sum_s x[s] weights[s, (a, k)]`` over the moves that land on ``s'``."""
+        return torch.zeros(S, dtype=dtype).index_add_(0, successors,
+                                                      (x.unsqueeze(-1) * weights).reshape(-1))
+    # on going on: the probability, and the probability times r and r^2
+    Rc, R2c = cont * R, cont * R * R
     # on ending: [S] of the same, and of ending with a positive reward
-    pe, re, r2e = end.sum((1, 2)), (end * R).sum((1, 2)), (end * R * R).sum((1, 2))
-    success = (end * (R > 0)).sum((1, 2))
+    pe, re, r2e = end.sum(-1), (end * R).sum(-1), (end * R * R).sum(-1)
+    success = (end * (R > 0)).sum(-1)
     alive = model.start.to(dtype)
     # on every state still alive: E[G 1{here}] and E[G^2 1{here}], discounted and not
     g1, g2 = torch.zeros_like(alive), torch.zeros_like(alive)
@@ -78,9 +85,11 @@ def exact_episode_figures(model, policy: torch.Tensor, *, max_steps: int) -> dic
         out["U2"] += float(u2 @ pe + 2 * (u1 @ re) + alive @ r2e)
         out["success"] += float(alive @ success)
         out["length"] += (steps + 1) * float(alive @ pe)
-        g1, g2 = g1 @ Pc + d * (alive @ Rc), g2 @ Pc + 2 * d * (g1 @ Rc) + d2 * (alive @ R2c)
-        u1, u2 = u1 @ Pc + alive @ Rc, u2 @ Pc + 2 * (u1 @ Rc) + alive @ R2c
-        alive = alive @ Pc
+        g1, g2 = (onwards(g1, cont) + d * onwards(alive, Rc),
+                  onwards(g2, cont) + 2 * d * onwards(g1, Rc) + d2 * onwards(alive, R2c))
+        u1, u2 = (onwards(u1, cont) + onwards(alive, Rc),
+                  onwards(u2, cont) + 2 * onwards(u1, Rc) + onwards(alive, R2c))
+        alive = onwards(alive, cont)
         discount *= model.gamma
         steps += 1
         if float(alive.sum()) <= _ALIVE_TOL:

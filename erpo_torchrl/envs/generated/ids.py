@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from erpo_torchrl.envs.layouts import MAX_STATES
+from erpo_torchrl.memory_budget import check_model_size
 
 LAKE_GAMMA = 0.99
 GARNET_GAMMA = 0.9
@@ -71,9 +71,11 @@ class GarnetParams:
     seed: int = 0
 
     def check(self) -> GarnetParams:
-        _check_int("states", self.states, 2, MAX_STATES)
+        _check_int("states", self.states, 2, None)
         _check_int("actions", self.actions, 2, 64)
         _check_int("branching", self.branching, 1, self.states)
+        check_model_size(self.states, self.actions, self.branching,
+                         what=f"a Garnet MDP of {self.states} states")
         changes = max(1, self.states // 10) if self.changes is None else self.changes
         _check_int("changes", changes, 1, self.states)
         if self.kind not in GARNET_KINDS:
