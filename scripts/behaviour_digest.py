@@ -10,6 +10,13 @@ digest, the frames, the exact returns of the training and greedy policies, the s
 and the whole exact-evaluation curve. ``--part K --parts N`` runs every N-th run from the K-th
 (N processes share the work; ``--check`` then compares only the runs it ran); ``--kind erpo``
 or ``--kind baseline`` runs only those.
+
+Where digests differ, the results say how: ``--results FILE`` writes each run's whole result
+(without its wall time), and on the new tree ``--against FILE`` (the old tree's results) prints,
+for every run, the fields that differ and the largest absolute difference of a number::
+
+    python scripts/behaviour_digest.py --kind erpo --results old.json        # on the old tree
+    python scripts/behaviour_digest.py --kind erpo --against old.json        # on the new one
 """
 
 from __future__ import annotations
@@ -40,6 +47,33 @@ def digest(result: dict, *, settings: bool = True) -> str:
     left_out = UNTIMED if settings else UNTIMED | {"config"}
     kept = {k: v for k, v in result.items() if k not in left_out}
     return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def differences(old, new, path: str = "") -> list[tuple[str, object]]:
+    """``(field, difference)`` of every entry of two results that differs: the absolute
+    difference of two numbers, else both values (list positions left out of the field)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for key in sorted(old.keys() | new.keys())
+                for d in differences(old.get(key), new.get(key), f"{path}.{key}".lstrip("."))]
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        return [d for u, v in zip(old, new) for d in differences(u, v, path)]
+    if old == new:
+        return []
+    numbers = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (old, new))
+    return [(path, abs(old - new) if numbers else (old, new))]
+
+
+def report_differences(old: dict, new: dict) -> None:
+    """Prints, per run of both, ``same`` or the fields that differ and the largest number's."""
+    for key in sorted(old.keys() & new.keys()):
+        found = differences(old[key], new[key])
+        numbers = [d for _, d in found if isinstance(d, (int, float))]
+        others = [f"{field}: {d[0]!r} -> {d[1]!r}"[:120] for field, d in found
+                  if not isinstance(d, (int, float))]
+        fields = sorted({field for field, _ in found})
+        print(f"{key}: " + ("same" if not found else
+                            f"max |difference| {max(numbers, default=0):.3g} in {fields}"
+                            + (f"; {'; '.join(others[:3])}" if others else "")))
 
 
 def runs() -> list[tuple[str, str, str]]:
@@ -75,6 +109,9 @@ def main() -> int:
     parser.add_argument("--without-config", action="store_true",
                         help="leave each run's settings out of its digest (for a change that "
                         "adds an option: its new key is the only difference there)")
+    parser.add_argument("--results", help="write each run's result (no wall time) to this file")
+    parser.add_argument("--against", help="print how each run's result differs from this "
+                        "file's (of --results on the old tree)")
     parser.add_argument("--part", type=int, default=0)
     parser.add_argument("--parts", type=int, default=1)
     args = parser.parse_args()
@@ -82,11 +119,14 @@ def main() -> int:
     logging.getLogger("torchrl").setLevel(logging.ERROR)
     torch.set_num_threads(1)
     expected = json.loads(open(args.check).read()) if args.check else {}
-    found, differ = {}, []
+    found, differ, results = {}, [], {}
     chosen = [run for run in runs() if args.kind in (None, run[0])]
     for kind, name, env_id in chosen[args.part :: args.parts]:
         key = f"{kind} {name} {env_id}"
-        found[key] = digest(run_one(kind, name, env_id), settings=not args.without_config)
+        result = run_one(kind, name, env_id)
+        results[key] = json.loads(json.dumps({k: v for k, v in result.items()
+                                              if k not in UNTIMED}, default=str))
+        found[key] = digest(result, settings=not args.without_config)
         same = "" if not args.check else (" same" if expected.get(key) == found[key] else " DIFFERS")
         if same == " DIFFERS":
             differ.append(key)
@@ -94,6 +134,11 @@ def main() -> int:
     if args.out:
         with open(args.out, "w") as f:
             json.dump(found, f, indent=1, sort_keys=True)
+    if args.results:
+        with open(args.results, "w") as f:
+            json.dump(results, f, sort_keys=True)
+    if args.against:
+        report_differences(json.loads(open(args.against).read()), results)
     if args.check:
         print(f"{len(found) - len(differ)} of {len(found)} runs identical")
     return 1 if differ else 0

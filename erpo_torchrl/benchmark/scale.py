@@ -72,6 +72,7 @@ def measure(n: int, *, frames: int, seed: int = 0) -> dict:
         row["model_mib"] = sum(t.nbytes for t in (model.next_states, model.next_probs,
                                                    model.next_rewards, model.next_terminated,
                                                    model.start)) / 2**20
+        row["rss_after_model_mib"] = _peak_rss_mib()
         start = time.perf_counter()
         vi = value_iteration(model)
         row["vi_s"], row["vi_backups"] = time.perf_counter() - start, vi.iterations
@@ -81,6 +82,7 @@ def measure(n: int, *, frames: int, seed: int = 0) -> dict:
             start = time.perf_counter()
             row[f"{name}_return"] = evaluate_policy(model, policy)
             row[f"eval_{name}_s"] = time.perf_counter() - start
+        row["rss_after_evaluation_mib"] = _peak_rss_mib()
         row["env_steps_per_s"] = _env_steps_per_s(TabularEnv(model, num_envs=30,
                                                              categorical_encoding=True))
         config = default_config("FrozenLake").replace(total_frames=frames, stop_at_optimum=True,
@@ -95,8 +97,12 @@ def measure(n: int, *, frames: int, seed: int = 0) -> dict:
                erpo_frames_to_converge=result["frames_to_converge"], erpo_s=wall,
                erpo_eval_s=spent[0],
                erpo_s_per_1000_frames=1000 * (wall - spent[0]) / max(result["frames"], 1),
-               peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+               peak_rss_mib=_peak_rss_mib())
     return row
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _env_steps_per_s(env, steps: int = 2_000) -> float:

@@ -65,8 +65,12 @@ class ERPOEnvConfig(EnvConfig):
         family: the family, e.g. ``"FrozenLake"`` (``erpo envs`` lists them).
         level: the level, 0 (the base level) to 3. Default: 1.
         layout: a layout file of the family (same format and size as
-            ``envs/<family>/L0.txt``), used instead of the level's layout; ``level`` is then
-            ignored. Default: ``None``.
+            ``envs/<family>/L0.txt``, or as ``base_layout``), used instead of the level's
+            layout; ``level`` is then ignored. Default: ``None``.
+        base_layout: with ``layout``, the old map (any size the family allows): the base
+            policy is value iteration on it instead of on level 0. Default: ``None``.
+        gamma: with ``base_layout``, the discount of the pair (``None``: the family's).
+        max_steps: with ``base_layout``, the episode cap of the pair (``None``: the family's).
         backend: ``"tabular"`` (the batched env over the exact model) or ``"gym"``
             (``GymEnv``). Default: ``"tabular"``.
         num_envs: env copies stepped together; ``None`` is the family's default.
@@ -75,6 +79,9 @@ class ERPOEnvConfig(EnvConfig):
     family: str = MISSING
     level: int = 1
     layout: str | None = None
+    base_layout: str | None = None
+    gamma: float | None = None
+    max_steps: int | None = None
     backend: str = "tabular"
     num_envs: int | None = None
     _target_: str = f"{_MODULE}.make_erpo_env"
@@ -88,6 +95,9 @@ def make_erpo_env(
     family: str,
     level: int = 1,
     layout: str | None = None,
+    base_layout: str | None = None,
+    gamma: float | None = None,
+    max_steps: int | None = None,
     backend: str = "tabular",
     num_envs: int | None = None,
 ) -> EnvMaker:
@@ -101,8 +111,12 @@ def make_erpo_env(
     if family not in known:
         raise ValueError(f"unknown family {family!r}; the families are: {', '.join(known)}.")
     ids = {get_level(i).level: i for i in level_ids() if get_level(i).family == family}
+    if base_layout is not None and layout is None:
+        raise ValueError("base_layout (the old map) needs layout (the new one).")
     if layout is not None:
-        env_id = register_layout(ids[0], to_absolute_path(str(layout)))
+        env_id = register_layout(
+            ids[0], to_absolute_path(str(layout)), gamma=gamma, max_steps=max_steps,
+            base_layout=None if base_layout is None else to_absolute_path(str(base_layout)))
     elif level in ids and level >= 0:
         env_id = ids[level]
     else:

@@ -143,22 +143,43 @@ class TransitionModel(nn.Module):
         S, A = self.n_states, self.n_actions
         reward, pair, successor, weight, known = self._expected()
         weight = gamma * weight
+        # the backups run on the states acted from only (the others hold no tried pair), in
+        # the order full backups would: the same numbers at a cost in proportion to them
+        acted = known.any(-1)
+        states, pair_c, successor_c = self._compact(acted, pair, successor)
+        reward_c = reward.view(S, A)[states].reshape(-1)
         # the policy over the tried actions of each state (untried ones take V(s))
-        pi_known = pi.double() * known
+        pi_known = pi.double()[states] * known[states]
         mass = pi_known.sum(-1, keepdim=True)
         pi_known = torch.where(mass > 0, pi_known / mass.clamp_min(1e-300), 0.0)
         # a state never acted from is worth the least of the states acted from: the values
         # are those of the known model, and an unexplored state promises nothing there
-        acted = known.any(-1)
-        some_acted = bool(acted.any())
-        v = values.double().clone()
-        q = reward.view(S, A)
+        successor_values = values.double()[successor]  # the first backup reads the values given
+        v_c, v_rest = values.double()[states], None
+        q_c = reward_c.view(-1, A)
         for _ in range(sweeps):
-            q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
-            v = (pi_known * q).sum(-1)
-            if some_acted:
-                v = torch.where(acted, v, v[acted].min())
+            q_c = reward_c.clone().index_add_(0, pair_c, weight * successor_values).view(-1, A)
+            v_c = (pi_known * q_c).sum(-1)
+            if states.numel():
+                v_rest = v_c.min()
+                successor_values = torch.where(successor_c >= 0, v_c[successor_c.clamp_min(0)],
+                                               v_rest)
+        v = values.double().clone()
+        if sweeps > 0:  # the values of the backups, the other states at the least of them
+            rest = float(v_rest) if v_rest is not None else 0.0
+            v = torch.full_like(v, rest).index_copy_(0, states, v_c)
+        q = torch.zeros(S, A, dtype=torch.float64, device=v.device).index_copy_(0, states, q_c)
         return torch.where(known, q, v.unsqueeze(-1)), known, v
+
+    def _compact(self, acted: torch.Tensor, pair: torch.Tensor, successor: torch.Tensor):
+        """The states acted from (``[S_a]``, sorted), each transition's pair among theirs
+        (``state position * A + action``) and its successor's position among them (-1 for a
+        successor never acted from)."""
+        A = self.n_actions
+        states = acted.nonzero().flatten()
+        position = torch.full((self.n_states,), -1, dtype=torch.int64, device=acted.device)
+        position[states] = torch.arange(states.numel(), device=acted.device)
+        return states, position[pair // A] * A + pair % A, position[successor]
 
     def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float) -> torch.Tensor:
         """``[S, A]`` standard error of each tried pair's value estimate: the spread of its
@@ -227,10 +248,20 @@ class TransitionModel(nn.Module):
             cap = v_max  # as MBIE-EB caps Q at the largest value possible
         v = torch.where(acted, values.double(), v_max)
         q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward.device)
+        # on the states acted from only, as action_values (the others are worth v_max)
+        states, pair_c, successor_c = self._compact(acted, pair, successor)
+        reward_c = reward.view(S, A)[states].reshape(-1)
+        usable = (known if pending is None else known & ~pending)[states]
+        successor_values = v[successor]
         for _ in range(sweeps):
-            q = reward.clone().index_add_(0, pair, weight * v[successor]).view(S, A)
+            q_c = reward_c.clone().index_add_(0, pair_c, weight * successor_values).view(-1, A)
             if cap is not None:
-                q = q.clamp_max(cap)
-            q = torch.where(known if pending is None else known & ~pending, q, v_max)
-            v = torch.where(acted, q.amax(-1), v_max)
+                q_c = q_c.clamp_max(cap)
+            q_c = torch.where(usable, q_c, v_max)
+            v_c = q_c.amax(-1)
+            successor_values = torch.where(successor_c >= 0, v_c[successor_c.clamp_min(0)],
+                                           v_max)
+        if sweeps > 0:
+            q.index_copy_(0, states, q_c)
+            v = torch.full_like(v, float(v_max)).index_copy_(0, states, v_c)
         return q, v
