@@ -66,6 +66,9 @@ class ModelCredit(Credit):
         # the replan schedule: the pairs' tries at the last update, and whether it settled
         self.register_buffer("planned_tries", torch.zeros(n_states * n_actions, dtype=torch.float64))
         self.register_buffer("settled", torch.zeros((), dtype=torch.bool))
+        # the last table the collector was given (rebuilt whole at the first update of a
+        # process: not in checkpoints)
+        self._sampled: torch.Tensor | None = None
         if options.safe_report > 0:  # the reported policy: the base's actions, until beaten
             self.register_buffer("reported_actions", policy.pi_star.argmax(-1).clone())
             self.register_buffer("reported_state_values",
@@ -168,23 +171,38 @@ class ModelCredit(Credit):
     def _exploring(self, table: torch.Tensor) -> torch.Tensor:
         """The table the collector samples: ``table`` mixed with the optimistic planner's
         action (share ``optimism``; ``behaviour="planner"``: the planner's action, its ties
-        broken towards the table's best), every entry at least the exploration floor."""
+        broken towards the table's best), every entry at least the exploration floor.
+
+        A state never acted from has a fixed row here (its table row, its planner's choice
+        and its floor do not move until it is acted from), so after the first update only the
+        rows of the states acted from are computed again."""
         o, model = self.options, self.transitions
         explore = None
         planner = o.behaviour == "planner"
+        visits = model.state_visits()
+        rows = visits.gt(0).nonzero().flatten() if self._sampled is not None else None
+
+        def of(tensor):  # the rows computed this time
+            return tensor if rows is None else tensor[rows]
         if o.optimism > 0 or planner:
             q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
                                                    gamma=self.gamma, sweeps=o.sweeps,
                                                    bonus=o.bonus, pending=self._pending(table))
             self.optimistic_state_values.copy_(v_opt)
-            explore = planner_actions(q_opt, table) if planner else q_opt.argmax(-1)
+            explore = (planner_actions(of(q_opt), of(table)) if planner
+                       else of(q_opt).argmax(-1))
         floor = o.min_prob
         if o.exploration > 0:
-            visits = model.state_visits().unsqueeze(-1)
-            floor = (o.exploration / (1.0 + visits).sqrt()).clamp(o.min_prob,
-                                                                   1.0 / table.shape[-1])
-        return behaviour_policy(table, explore=explore, floor=floor, cap=not planner,
-                                optimism=1.0 if planner else o.optimism)
+            floor = (o.exploration / (1.0 + of(visits).unsqueeze(-1)).sqrt()).clamp(
+                o.min_prob, 1.0 / table.shape[-1])
+        sampled = behaviour_policy(of(table), explore=explore, floor=floor, cap=not planner,
+                                   optimism=1.0 if planner else o.optimism)
+        if rows is None:
+            self._sampled = sampled
+        else:
+            self._sampled = self._sampled.clone()
+            self._sampled[rows] = sampled
+        return self._sampled
 
     def _update_due(self, n_new: int) -> bool:
         """Whether the batch warrants an update (``replan``): always, or under ``"changes"``

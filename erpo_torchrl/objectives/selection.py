@@ -50,12 +50,13 @@ def exponential_update(
         >>> [round(x, 4) for x in new[0].tolist()], n
         ([0.8808, 0.1192], 2)
     """
-    old = pi.double()
-    acted = known.any(-1, keepdim=True)
+    # only the rows of states with a tried pair can move: the step runs on those alone
+    states = known.any(-1).nonzero().flatten()
+    old, q, known = pi[states].double(), q[states], known[states]
     value = (old * q).sum(-1, keepdim=True)
     regret = q.amax(-1, keepdim=True) - value
-    scale = q.abs().where(acted, 0.0).amax().clamp_min(1.0) if known.any() else 1.0
-    rows = (acted & (regret > 1e-9 * scale)).squeeze(-1)
+    scale = q.abs().amax().clamp_min(1.0) if states.numel() else 1.0
+    rows = (regret > 1e-9 * scale).squeeze(-1)
     advantage = (q - value) / regret.clamp_min(1e-300)
     favoured = ~known & (old >= 1.0 / old.shape[-1])
     advantage = torch.where(favoured, 1.0, advantage)
@@ -63,8 +64,9 @@ def exponential_update(
     if min_prob > 0:
         new_rows = new_rows.clamp_min(min_prob)
         new_rows = new_rows / new_rows.sum(-1, keepdim=True)
-    out = torch.where(rows.unsqueeze(-1), new_rows, old).to(pi.dtype)
-    return out, int((known & rows.unsqueeze(-1)).sum())
+    out = pi.clone()
+    out[states[rows]] = new_rows[rows].to(pi.dtype)
+    return out, int(known[rows].sum())
 
 
 @torch.no_grad()
