@@ -200,5 +200,5 @@ def test_ci_runs_the_readme_test_command_and_then_the_system_tier():
     assert 'TIER=(-m "not system")' in script and "--system) TIER=(-m system)" in script
     tier = sorted(p.name for p in (ROOT / "tests").glob("test_*.py")
                   if re.search(r"^pytestmark = .*pytest\.mark\.system", p.read_text(), re.M))
-    assert tier == ["test_docs.py", "test_examples.py", "test_ray.py", "test_signals.py",
-                    "test_worker_faults.py"]
+    assert tier == ["test_docs.py", "test_examples.py", "test_large_layouts.py", "test_ray.py",
+                    "test_signals.py", "test_worker_faults.py"]

@@ -17,6 +17,9 @@ from erpo_torchrl.options import default_config
 
 from test_hydra_configs import TRAIN
 
+# the system tier (scripts/test.sh --system; .ci/run runs both tiers)
+pytestmark = pytest.mark.system
+
 N, FRAMES = 100, 3_000
 
 
