@@ -441,3 +441,22 @@ def _q_and_v(loss):
     model, table = loss.credit.transitions, loss.improved
     q, _, v = model.action_values(table, loss.credit.state_values, gamma=0.99, sweeps=1)
     return q, v
+
+
+def test_the_sampled_rows_of_states_never_acted_from_are_kept_and_rebuilt_after_a_load():
+    loss = plain_loss(make_policy(w=0.3))
+    loss(transitions_batch(STEPS))
+    credit = loss.credit
+    cached = credit._sampled
+    assert cached is not None
+    # a second update recomputes only the rows of the states acted from: the others are the
+    # rows computed whole at the first
+    visits = credit.transitions.state_visits()
+    loss(transitions_batch(STEPS))
+    never = visits == 0
+    assert never.any() and not never.all()
+    assert torch.equal(credit._sampled[never], cached[never])
+    # a loaded state is another run's: its rows are computed whole again
+    other = plain_loss(make_policy(w=0.3))
+    credit.load_state_dict(other.credit.state_dict())
+    assert credit._sampled is None

@@ -74,6 +74,10 @@ class ModelCredit(Credit):
             self.register_buffer("reported_state_values",
                                  torch.zeros(n_states, dtype=torch.float64))
 
+    def _load_from_state_dict(self, *args, **kwargs):
+        super()._load_from_state_dict(*args, **kwargs)
+        self._sampled = None  # rows of another run's tables: rebuilt whole at the next update
+
     def improved(self, policy: TabularPolicy) -> torch.Tensor:
         return self.improved_table
 
