@@ -331,7 +331,8 @@ def _most_probable_first(index, probs, rewards, ends):
     return tuple(t.view(S, A, K) for t in out)
 
 
-#: models of at most this many states back up on dense [S, A, S] tensors (docs/performance.md)
+#: models of at most this many states back up on dense [S, A, S] tensors, there the faster ones
+#: (scripts/dense_vs_sparse.py times both)
 DENSE_BACKUP_MAX_STATES = 256
 
 
