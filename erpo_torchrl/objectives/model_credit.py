@@ -97,9 +97,11 @@ class ModelCredit(Credit):
                                           sweeps=o.sweeps)
         self.state_values.copy_(v)
         selected = q
-        if o.confidence > 0:
-            errors = model.standard_errors(q, v, gamma=self.gamma)
-            selected = confident_values(q, errors, table, confidence=o.confidence)
+        if o.confidence > 0:  # on the rows of the states acted from: the others do not move
+            rows = known.any(-1).nonzero().flatten()
+            errors = model.standard_errors(q, v, gamma=self.gamma, rows=rows)
+            selected = q.index_copy(0, rows, confident_values(q[rows], errors, table[rows],
+                                                              confidence=o.confidence))
         if o.selection == "exponential":
             new_table, n_pairs = exponential_update(table, selected, known, eta=o.eta,
                                                     min_prob=o.min_prob)

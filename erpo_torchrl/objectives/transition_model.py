@@ -181,18 +181,29 @@ class TransitionModel(nn.Module):
         position[states] = torch.arange(states.numel(), device=acted.device)
         return states, position[pair // A] * A + pair % A, position[successor]
 
-    def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float) -> torch.Tensor:
+    def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float,
+                        rows: torch.Tensor | None = None) -> torch.Tensor:
         """``[S, A]`` standard error of each tried pair's value estimate: the spread of its
         one-step targets ``r + gamma * V(s')`` over its observed successors, over the square root
-        of its number of tries (0 under deterministic dynamics, whatever the number of tries)."""
+        of its number of tries (0 under deterministic dynamics, whatever the number of tries).
+        With ``rows`` (states, sorted, every state acted from among them), those rows only
+        (``[len(rows), A]``): the same numbers, at a cost in proportion to them."""
         S, A = self.n_states, self.n_actions
         pair, successor, tries = self._pairs()
+        if rows is not None:
+            position = torch.full((S,), -1, dtype=torch.int64, device=pair.device)
+            position[rows] = torch.arange(rows.numel(), device=pair.device)
+            q, tries = q[rows], tries.view(S, A)[rows].reshape(-1)
+            pair_of = position[pair // A] * A + pair % A
+            S = rows.numel()
+        else:
+            pair_of = pair
         # one entry per distinct transition (s, a, s'): its mean one-step target, and its
         # squared deviation from Q(s, a) weighted by how often it was seen, summed per pair
         target = self.reward_sum / self.count
         target = target + gamma * (1.0 - self.terminal_count / self.count) * values.double()[successor]
-        deviation = (target - q.reshape(-1)[pair]) ** 2 * self.count
-        squares = torch.zeros_like(tries).index_add_(0, pair, deviation)
+        deviation = (target - q.reshape(-1)[pair_of]) ** 2 * self.count
+        squares = torch.zeros_like(tries).index_add_(0, pair_of, deviation)
         # A pair tried once or twice shows little or no spread even where the dynamics are
         # noisy: its variance is at least the variance pooled over the pairs whose targets do
         # vary (0 where every pair has one successor: deterministic dynamics are never
