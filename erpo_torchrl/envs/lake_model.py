@@ -1,7 +1,7 @@
 """The exact model of a large FrozenLake layout, built from the map in a few tensor operations.
 
 Gymnasium's ``FrozenLakeEnv`` writes its model ``P`` as a dict of Python lists, about 1.3 kB and
-16 us a state: a 1000x1000 lake (10^6 states) takes 16 s and 1.3 GB before any tensor exists.
+16 us a state: a 1000x1000 lake (10^6 states) takes 16 s and 1.3 GiB before any tensor exists.
 :func:`lake_model` computes the same successor lists directly: each move's next cell, clamped at
 the edges; holes and the goal end the episode and hold it (one outcome, probability 1); a
 slippery move goes to the intended side with ``success_rate`` and to either perpendicular one
