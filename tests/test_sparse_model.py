@@ -136,6 +136,10 @@ def test_bad_successor_lists_are_refused_naming_what_is_wrong():
     fields = dict(next_states=good.next_states, next_probs=good.next_probs,
                   next_rewards=good.next_rewards, next_terminated=good.next_terminated,
                   start=good.start, gamma=0.9)
+    P = torch.full((4, 2, 4), 0.25, dtype=torch.float64)
+    with pytest.raises(ValueError, match="next_states must be int64, got torch.float64 .dense "
+                                         r"\[S, A, S\] .*TabularModel.from_dense"):
+        TabularModel(P, P, P > 0, good.start, 0.9, 100)  # the dense tensors of before
     for change, message in [
         ({"next_states": good.next_states + 4}, r"every next state must be in 0..3, got 4..7"),
         ({"next_states": good.next_states.int()}, "next_states must be int64"),

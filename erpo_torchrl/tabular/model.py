@@ -72,7 +72,9 @@ class TabularModel:
         if index.ndim != 3:
             raise ValueError(f"next_states must have shape [S, A, K], got {tuple(index.shape)}.")
         if index.dtype != torch.int64:
-            raise ValueError(f"next_states must be int64, got {index.dtype}.")
+            hint = (" (dense [S, A, S] probabilities, rewards and end flags: build the model "
+                    "with TabularModel.from_dense)" if index.is_floating_point() else "")
+            raise ValueError(f"next_states must be int64, got {index.dtype}{hint}.")
         for name in ("next_probs", "next_rewards", "next_terminated"):
             if getattr(self, name).shape != index.shape:
                 raise ValueError(
