@@ -447,7 +447,7 @@ def test_the_sampled_rows_of_states_never_acted_from_are_kept_and_rebuilt_after_
     loss = plain_loss(make_policy(w=0.3))
     loss(transitions_batch(STEPS))
     credit = loss.credit
-    cached = credit._sampled
+    cached = credit._sampled.clone()  # the kept table is written in place
     assert cached is not None
     # a second update recomputes only the rows of the states acted from: the others are the
     # rows computed whole at the first

@@ -116,6 +116,7 @@ def _build(desc: list[str], *, slippery: bool, gamma: float, max_steps: int | No
     ends = real & ((arrive == ord("G")) | (arrive == ord("H"))) | (real & ends_here[:, None, None])
     rewards = torch.where(real & (arrive == ord("G")) & ~ends_here[:, None, None], 1.0, 0.0)
     next_states = torch.where(real, next_states, 0)
+    # normalised twice, as gymnasium's env and then from_toy_text do: the same floats
     start = (cells == ord("S")).double()
     start = start / start.sum()
     return TabularModel.from_successors(next_states, next_probs, rewards.double(), ends,

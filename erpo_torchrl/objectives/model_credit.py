@@ -205,8 +205,7 @@ class ModelCredit(Credit):
                                    optimism=1.0 if planner else o.optimism)
         if rows is None:
             self._sampled = sampled
-        else:
-            self._sampled = self._sampled.clone()
+        else:  # in place: the loss copies the table into the policy, holding none of it
             self._sampled[rows] = sampled
         return self._sampled
 

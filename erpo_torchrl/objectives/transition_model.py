@@ -146,7 +146,8 @@ class TransitionModel(nn.Module):
         # the backups run on the states acted from only (the others hold no tried pair), in
         # the order full backups would: the same numbers at a cost in proportion to them
         acted = known.any(-1)
-        states, pair_c, successor_c = self._compact(acted, pair, successor)
+        states = acted.nonzero().flatten()
+        pair_c, successor_c = self._compact(states, pair, successor)
         reward_c = reward.view(S, A)[states].reshape(-1)
         # the policy over the tried actions of each state (untried ones take V(s))
         pi_known = pi.double()[states] * known[states]
@@ -171,15 +172,14 @@ class TransitionModel(nn.Module):
         q = torch.zeros(S, A, dtype=torch.float64, device=v.device).index_copy_(0, states, q_c)
         return torch.where(known, q, v.unsqueeze(-1)), known, v
 
-    def _compact(self, acted: torch.Tensor, pair: torch.Tensor, successor: torch.Tensor):
-        """The states acted from (``[S_a]``, sorted), each transition's pair among theirs
-        (``state position * A + action``) and its successor's position among them (-1 for a
-        successor never acted from)."""
+    def _compact(self, states: torch.Tensor, pair: torch.Tensor, successor: torch.Tensor):
+        """For ``states`` (``[R]``, sorted, every state acted from among them): each
+        transition's pair among their rows (``row * A + action``) and its successor's row
+        (-1 for a successor not among them)."""
         A = self.n_actions
-        states = acted.nonzero().flatten()
-        position = torch.full((self.n_states,), -1, dtype=torch.int64, device=acted.device)
-        position[states] = torch.arange(states.numel(), device=acted.device)
-        return states, position[pair // A] * A + pair % A, position[successor]
+        position = torch.full((self.n_states,), -1, dtype=torch.int64, device=states.device)
+        position[states] = torch.arange(states.numel(), device=states.device)
+        return position[pair // A] * A + pair % A, position[successor]
 
     def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float,
                         rows: torch.Tensor | None = None) -> torch.Tensor:
@@ -191,10 +191,8 @@ class TransitionModel(nn.Module):
         S, A = self.n_states, self.n_actions
         pair, successor, tries = self._pairs()
         if rows is not None:
-            position = torch.full((S,), -1, dtype=torch.int64, device=pair.device)
-            position[rows] = torch.arange(rows.numel(), device=pair.device)
             q, tries = q[rows], tries.view(S, A)[rows].reshape(-1)
-            pair_of = position[pair // A] * A + pair % A
+            pair_of, _ = self._compact(rows, pair, successor)
             S = rows.numel()
         else:
             pair_of = pair
@@ -260,7 +258,8 @@ class TransitionModel(nn.Module):
         v = torch.where(acted, values.double(), v_max)
         q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward.device)
         # on the states acted from only, as action_values (the others are worth v_max)
-        states, pair_c, successor_c = self._compact(acted, pair, successor)
+        states = acted.nonzero().flatten()
+        pair_c, successor_c = self._compact(states, pair, successor)
         reward_c = reward.view(S, A)[states].reshape(-1)
         usable = (known if pending is None else known & ~pending)[states]
         successor_values = v[successor]
