@@ -81,9 +81,14 @@ def test_a_killed_resource_tracker_stops_the_run_with_one_line(tmp_path):
             run.wait()
     lines = err.strip().splitlines()
     assert run.returncode == 1 and len(lines) == 1, err[-3000:]
-    assert re.match(r"erpo train: (collector resource tracker \(pid \d+, exit code (-9|\?)\) "
-                    r"died mid-run|a collector worker died while starting: the multiprocessing "
-                    r"resource tracker \(pid \d+, exit code (-9|\?)\))", lines[0]), lines[0]
+    # where the kill lands decides which of the three lines is right: mid-run, while a worker
+    # starts, or while the run's thread waits inside TorchRL's weight-sync setup
+    tracker_died = r"resource tracker \(pid \d+, exit code (-9|\?)\)"
+    assert re.match(rf"erpo train: (collector {tracker_died} died mid-run"
+                    rf"|a collector worker died while starting: the multiprocessing {tracker_died}"
+                    rf"|collector {tracker_died} died while the run waited inside TorchRL's "
+                    r"weight-sync setup, which cannot be interrupted; the process ended)",
+                    lines[0]), lines[0]
     assert took < 10
 
 
