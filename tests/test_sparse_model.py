@@ -9,6 +9,7 @@ import erpo_torchrl  # noqa: F401  (registers the levels)
 from erpo_torchrl.envs import level_ids, tabular_model
 from erpo_torchrl.memory_budget import ModelTooLarge, check_model_size, model_memory_budget
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, value_iteration
+from erpo_torchrl.tabular import evaluation as evaluation_module
 from erpo_torchrl.tabular import model as model_module
 
 
@@ -182,7 +183,7 @@ def test_a_deterministic_policy_on_a_large_map_is_evaluated_on_the_states_it_rea
     on_its_path = evaluate_policy(model, vi.policy)
     assert on_its_path == vi.optimal_return == pytest.approx(0.99 ** (2 * n - 3), rel=1e-12)
     reached = []
-    monkeypatch.setattr(model_module, "_reachable",
+    monkeypatch.setattr(evaluation_module, "_reachable",
                         lambda *args, **kwargs: reached.append(True))  # every state, as before
     assert evaluate_policy(model, vi.policy) == pytest.approx(on_its_path, abs=1e-15)
     assert reached == [True]

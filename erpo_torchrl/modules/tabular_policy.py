@@ -105,8 +105,6 @@ class TabularPolicy(TensorDictModuleBase):
         self.register_buffer("pi_star", self._checked_table("pi_star", pi_star, uniform))
         self.register_buffer("pi_new", self._checked_table("pi_new", pi_new, uniform))
         self.register_buffer("w", torch.tensor(self._checked_weight(w)))
-        # (w, pi_new, pi_star, cdf) of the last training table sampled from (see _training_cdf)
-        self._cdf_cache: tuple[torch.Tensor, ...] | None = None
 
     @classmethod
     def from_env(cls, env, **kwargs) -> TabularPolicy:
@@ -183,27 +181,13 @@ class TabularPolicy(TensorDictModuleBase):
         """``[S, A]`` probabilities ``w * pi_star + (1 - w) * pi_new`` that the policy acts with."""
         return self.w * self.pi_star + (1 - self.w) * self.pi_new
 
-    def _training_cdf(self) -> torch.Tensor:
-        """``[S, A]`` cumulative sums along the rows of :meth:`training_policy`, cached.
-
-        The tables change once per update and are sampled from at every step. The cache is
-        checked against the tables' values, not a version counter: in a collector's worker
-        process the tables change in shared memory without an op of the worker's own.
-        """
+    def _training_rows(self, states: torch.Tensor) -> torch.Tensor:
+        """The rows of :meth:`training_policy` of a batch of state indices (``[..., A]``), the
+        same numbers at a cost in proportion to the batch: sampling reads the tables as they are
+        now, also in a collector's worker process, where they change in shared memory."""
         buffers = self._buffers  # read directly: nn.Module's attribute lookup costs more here
-        w, pi_new, pi_star = buffers["w"], buffers["pi_new"], buffers["pi_star"]
-        cache = self._cdf_cache
-        if not (
-            cache is not None
-            and cache[3].dtype == pi_new.dtype
-            and cache[3].device == pi_new.device
-            and torch.equal(cache[0], w)
-            and torch.equal(cache[1], pi_new)
-            and torch.equal(cache[2], pi_star)
-        ):
-            cdf = self.training_policy().cumsum(-1)
-            cache = self._cdf_cache = (w.clone(), pi_new.clone(), pi_star.clone(), cdf)
-        return cache[3]
+        w = buffers["w"]
+        return w * buffers["pi_star"][states] + (1 - w) * buffers["pi_new"][states]
 
     def state_index(self, observation: torch.Tensor) -> torch.Tensor:
         """State indices of a batch of observations in this policy's observation encoding."""
@@ -221,10 +205,10 @@ class TabularPolicy(TensorDictModuleBase):
         """Action indices for a batch of state indices: drawn from the training policy, or its
         most probable action under ``ExplorationType.DETERMINISTIC`` or ``MODE``."""
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
-            return self.training_policy()[states].argmax(-1)
+            return self._training_rows(states).argmax(-1)
         # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
         # The first entry of the row's cdf >= u is the number of entries below u.
-        cdf = self._training_cdf()[states]
+        cdf = self._training_rows(states).cumsum(-1)
         # sizes unpacked: torch's factories parse a torch.Size slower than plain ints
         u = torch.rand(*states.shape, 1, device=cdf.device) * cdf[..., -1:]
         return torch.searchsorted(cdf, u).squeeze(-1).clamp_max(self.n_actions - 1)

@@ -43,6 +43,8 @@ class CreditStep:
             of the states acted from).
         n_episodes: episodes that ended in the batch.
         n_pairs: pairs whose entry the update changed.
+        rows: the states whose rows of ``table`` may differ from the table the credit gave
+            before (``None``: any row): the loss copies and measures those rows alone.
     """
 
     table: torch.Tensor
@@ -50,6 +52,7 @@ class CreditStep:
     mean_return: float
     n_episodes: int
     n_pairs: int
+    rows: torch.Tensor | None = None
 
 
 class Credit(nn.Module, abc.ABC):

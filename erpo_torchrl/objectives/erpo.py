@@ -327,8 +327,15 @@ class ERPOLoss(LossModule):
         w = float(policy.w)
         if step is None:
             return self._metrics(torch.zeros(0, dtype=torch.float64), 0, 0.0, w, updated=False)
-        change = (step.table - policy.pi_new).abs().sum(-1).max().item()
-        policy.pi_new.copy_(step.table)
+        if step.rows is None:
+            change = (step.table - policy.pi_new).abs().sum(-1).max().item()
+            policy.pi_new.copy_(step.table)
+        else:  # the other rows are those of the table given before: they did not change
+            new_rows = step.table[step.rows]
+            change = ((new_rows - policy.pi_new[step.rows]).abs().sum(-1).max().item()
+                      if step.rows.numel() else 0.0)
+            policy.pi_new[step.rows] = new_rows
+        self._entropy = _row_entropies(policy.pi_new, self._entropy, step.rows)
         policy.set_weight(max(w - self.options.nu, 0.0))
         self.updates += 1
         self._step_stopping_rule(step.mean_return, informative=step.n_pairs > 0)
@@ -358,12 +365,8 @@ class ERPOLoss(LossModule):
             )
 
     def _metrics(self, returns, n_episodes, change, w, *, updated, n_pairs=0) -> TensorDict:
-        pi = self.actor_network.pi_new
-        # computed again only when the table changed (its version counts in-place writes)
-        cached = self._entropy
-        if cached is None or cached[0] is not pi or cached[1] != pi._version:
-            self._entropy = (pi, pi._version, -(pi * torch.log(pi.clamp_min(1e-12))).sum(-1).mean())
-        entropy = self._entropy[2]
+        self._entropy = _row_entropies(self.actor_network.pi_new, self._entropy)
+        entropy = self._entropy[2].mean()
         if returns.numel():
             low, high = torch.aminmax(returns)
             mean = returns.mean()
@@ -386,6 +389,22 @@ class ERPOLoss(LossModule):
             },
             batch_size=torch.Size([]),
         )
+
+
+def _row_entropies(pi: torch.Tensor, cached: tuple | None,
+                   rows: torch.Tensor | None = None) -> tuple:
+    """``(pi, its version, [S] entropy of each row)``: from ``cached`` where it is still that
+    of ``pi`` (its version counts in-place writes), or, just after ``rows`` of ``pi`` were
+    written, ``cached`` with those rows computed again; otherwise every row."""
+    def entropy(table):
+        return -(table * torch.log(table.clamp_min(1e-12))).sum(-1)
+    if cached is not None and cached[0] is pi:
+        if cached[1] == pi._version:
+            return cached
+        if rows is not None and cached[1] == pi._version - 1:  # one write since: those rows
+            cached[2][rows] = entropy(pi[rows])
+            return pi, pi._version, cached[2]
+    return pi, pi._version, entropy(pi)
 
 
 def _check_batch(batch: TensorDictBase) -> None:

@@ -93,31 +93,32 @@ class ModelCredit(Credit):
         if not self._update_due(n_new):
             return None
         o, model, table = self.options, self.transitions, self.improved_table
-        q, known, v = model.action_values(table, self.state_values, gamma=self.gamma,
-                                          sweeps=o.sweeps)
+        # on the rows of the states acted from: the others hold no tried pair and do not move
+        rows, q, known, v = model.acted_action_values(table, self.state_values, gamma=self.gamma,
+                                                      sweeps=o.sweeps)
         self.state_values.copy_(v)
+        old_rows = table[rows]
         selected = q
-        if o.confidence > 0:  # on the rows of the states acted from: the others do not move
-            rows = known.any(-1).nonzero().flatten()
-            errors = model.standard_errors(q, v, gamma=self.gamma, rows=rows)
-            selected = q.index_copy(0, rows, confident_values(q[rows], errors, table[rows],
-                                                              confidence=o.confidence))
+        if o.confidence > 0:
+            errors = model.standard_errors(q, v, gamma=self.gamma, acted_rows=True)
+            selected = confident_values(q, errors, old_rows, confidence=o.confidence)
         if o.selection == "exponential":
-            new_table, n_pairs = exponential_update(table, selected, known, eta=o.eta,
-                                                    min_prob=o.min_prob)
+            new_rows, n_pairs = exponential_update(old_rows, selected, known, eta=o.eta,
+                                                   min_prob=o.min_prob)
         else:
-            new_table, n_pairs = ratio_update(table, selected, known, alpha=o.alpha,
-                                              min_prob=o.min_prob)
-        settled = bool((new_table - table).abs().max() <= SETTLE_TOLERANCE)
-        table.copy_(new_table)
+            new_rows, n_pairs = ratio_update(old_rows, selected, known, alpha=o.alpha,
+                                             min_prob=o.min_prob)
+        settled = not rows.numel() or bool((new_rows - old_rows).abs().max() <= SETTLE_TOLERANCE)
+        table[rows] = new_rows
         if o.safe_report > 0:
             self._update_report(table)
-        sampled = self._exploring(table)
+        sampled, sampled_rows = self._exploring(table)
         self.settled.fill_(settled)
-        self.planned_tries.copy_(model.pair_tries())
+        # the tries of the rows acted from (the others are 0 now and were at the last update)
+        self.planned_tries.view(-1, model.n_actions)[rows] = model.acted_tries()
         n_done = int(per_step(batch.get(("next", keys.done)), batch.batch_size, torch.any).sum())
-        return CreditStep(sampled, fitness=q[known], mean_return=v[known.any(-1)].mean().item(),
-                          n_episodes=n_done, n_pairs=n_pairs)
+        return CreditStep(sampled, fitness=q[known], mean_return=v[rows].mean().item(),
+                          n_episodes=n_done, n_pairs=n_pairs, rows=sampled_rows)
 
     def _update_report(self, table: torch.Tensor) -> None:
         """``safe_report``: each state's reported action becomes the improved table's best
@@ -174,10 +175,11 @@ class ModelCredit(Credit):
                 .reshape(-1),
             )
 
-    def _exploring(self, table: torch.Tensor) -> torch.Tensor:
+    def _exploring(self, table: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The table the collector samples: ``table`` mixed with the optimistic planner's
         action (share ``optimism``; ``behaviour="planner"``: the planner's action, its ties
-        broken towards the table's best), every entry at least the exploration floor.
+        broken towards the table's best), every entry at least the exploration floor; and the
+        states whose rows were computed again (``None``: every row).
 
         A state never acted from has a fixed row here (its table row, its planner's choice
         and its floor do not move until it is acted from), so after the first update only the
@@ -185,29 +187,29 @@ class ModelCredit(Credit):
         o, model = self.options, self.transitions
         explore = None
         planner = o.behaviour == "planner"
-        visits = model.state_visits()
-        rows = visits.gt(0).nonzero().flatten() if self._sampled is not None else None
+        rows = model.acted_states() if self._sampled is not None else None
 
         def of(tensor):  # the rows computed this time
             return tensor if rows is None else tensor[rows]
         if o.optimism > 0 or planner:
             q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
                                                    gamma=self.gamma, sweeps=o.sweeps,
-                                                   bonus=o.bonus, pending=self._pending(table))
+                                                   bonus=o.bonus, pending=self._pending(table),
+                                                   acted_rows=rows is not None)
             self.optimistic_state_values.copy_(v_opt)
-            explore = (planner_actions(of(q_opt), of(table)) if planner
-                       else of(q_opt).argmax(-1))
+            explore = (planner_actions(q_opt, of(table)) if planner else q_opt.argmax(-1))
         floor = o.min_prob
         if o.exploration > 0:
-            floor = (o.exploration / (1.0 + of(visits).unsqueeze(-1)).sqrt()).clamp(
+            visits = model.state_visits() if rows is None else model.acted_tries().sum(-1)
+            floor = (o.exploration / (1.0 + visits.unsqueeze(-1)).sqrt()).clamp(
                 o.min_prob, 1.0 / table.shape[-1])
         sampled = behaviour_policy(of(table), explore=explore, floor=floor, cap=not planner,
                                    optimism=1.0 if planner else o.optimism)
         if rows is None:
             self._sampled = sampled
-        else:  # in place: the loss copies the table into the policy, holding none of it
+        else:  # in place: the loss copies the changed rows into the policy
             self._sampled[rows] = sampled
-        return self._sampled
+        return self._sampled, rows
 
     def _update_due(self, n_new: int) -> bool:
         """Whether the batch warrants an update (``replan``): always, or under ``"changes"``
@@ -216,6 +218,7 @@ class ModelCredit(Credit):
         the last update still moved the table (it has not settled on the model)."""
         if self.options.replan == "every" or n_new > 0 or not bool(self.settled):
             return True
-        tries = self.transitions.pair_tries()
-        planned = self.planned_tries
+        rows, model = self.transitions.acted_states(), self.transitions
+        tries = model.acted_tries()  # the rows never acted from are 0 in both
+        planned = self.planned_tries.view(-1, model.n_actions)[rows]
         return bool((tries >= 2 * planned).logical_and_(planned > 0).any())

@@ -16,6 +16,8 @@ pressure either way); a state never acted from is worth 0.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
@@ -54,6 +56,7 @@ class TransitionModel(nn.Module):
         for name, dtype in (("keys", torch.long), ("count", torch.float64),
                             ("reward_sum", torch.float64), ("terminal_count", torch.float64)):
             self.register_buffer(name, torch.zeros(0, dtype=dtype))
+        self._acted_cache: _ActedModel | None = None  # see _acted: dropped at every change
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # the buffers grow with every new transition: take the saved ones' sizes first
@@ -62,6 +65,11 @@ class TransitionModel(nn.Module):
             if saved is not None and saved.shape != getattr(self, name).shape:
                 setattr(self, name, torch.empty_like(saved, device=getattr(self, name).device))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._acted_cache = None
+
+    def _apply(self, fn, *args, **kwargs):
+        self._acted_cache = None  # moved or cast: rebuilt from the buffers as they are then
+        return super()._apply(fn, *args, **kwargs)
 
     @property
     def n_transitions(self) -> int:
@@ -101,6 +109,7 @@ class TransitionModel(nn.Module):
         self.terminal_count = merged(self.terminal_count, terminated.reshape(-1).double())
         n_new = keys.numel() - n_old
         self.keys = keys
+        self._acted_cache = None
         return n_new
 
     def pair_tries(self) -> torch.Tensor:
@@ -115,14 +124,28 @@ class TransitionModel(nn.Module):
         tries = torch.zeros(S * A, dtype=torch.float64, device=pair.device)
         return pair, self.keys % S, tries.index_add_(0, pair, self.count)
 
-    def _expected(self):
-        """Per pair: expected reward ``[S * A]``, and per distinct transition its pair, its
-        successor and the weight of the successor's value (probability times the chance of
-        going on, before ``gamma``)."""
-        pair, successor, tries = self._pairs()
-        reward = torch.zeros_like(tries).index_add_(0, pair, self.reward_sum / tries[pair])
-        weight = self.count / tries[pair] * (1.0 - self.terminal_count / self.count)
-        return reward, pair, successor, weight, (tries > 0).view(self.n_states, self.n_actions)
+    def _acted(self) -> "_ActedModel":
+        """The empirical model on the rows of the states acted from (computed once per change
+        of the counts): every per-update computation costs in proportion to those states and
+        the transitions seen, not to ``S``."""
+        if self._acted_cache is None:
+            S, A = self.n_states, self.n_actions
+            pair = self.keys // S  # sorted, as the keys
+            states = torch.unique_consecutive(pair // A)
+            pair_row = torch.searchsorted(states, pair // A) * A + pair % A
+            tries = torch.zeros(states.numel() * A, dtype=torch.float64, device=pair.device)
+            tries.index_add_(0, pair_row, self.count)
+            reward = torch.zeros_like(tries).index_add_(0, pair_row,
+                                                        self.reward_sum / tries[pair_row])
+            # probability of each successor times the chance of going on, before gamma
+            weight = self.count / tries[pair_row] * (1.0 - self.terminal_count / self.count)
+            successor = self.keys % S
+            position = torch.searchsorted(states, successor).clamp_max(max(states.numel() - 1, 0))
+            found = states.numel() > 0 and states[position] == successor
+            successor_row = torch.where(found, position, -1) if states.numel() else position
+            self._acted_cache = _ActedModel(states, pair_row, successor, successor_row, weight,
+                                            reward, tries, (tries > 0).view(-1, A))
+        return self._acted_cache
 
     def action_values(
         self, pi: torch.Tensor, values: torch.Tensor, *, gamma: float, sweeps: int
@@ -140,22 +163,41 @@ class TransitionModel(nn.Module):
             pairs tried (``[S, A]``), and the state values ``V`` (``[S]``) that ``Q`` was backed
             up from.
         """
+        states, q_c, known_c, v = self.acted_action_values(pi, values, gamma=gamma,
+                                                           sweeps=sweeps)
         S, A = self.n_states, self.n_actions
-        reward, pair, successor, weight, known = self._expected()
-        weight = gamma * weight
+        q = v.unsqueeze(-1).expand(S, A).clone().index_copy_(0, states, q_c)
+        known = torch.zeros(S, A, dtype=torch.bool, device=v.device).index_copy_(0, states,
+                                                                                 known_c)
+        return q, known, v
+
+    def acted_states(self) -> torch.Tensor:
+        """``[R]`` the states acted from (a pair of theirs tried), sorted."""
+        return self._acted().states
+
+    def acted_tries(self) -> torch.Tensor:
+        """``[R, A]`` the tries of each pair of the states acted from (:meth:`acted_states`)."""
+        return self._acted().tries.view(-1, self.n_actions)
+
+    def acted_action_values(
+        self, pi: torch.Tensor, values: torch.Tensor, *, gamma: float, sweeps: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`action_values` on the rows of the states acted from only (the other rows
+        hold no tried pair: each reads its state's value): the states (``[R]``, sorted), their
+        ``Q`` and tried pairs (``[R, A]``), and every state's value ``V`` (``[S]``)."""
+        A = self.n_actions
+        acted = self._acted()
+        states, pair_c, successor_c = acted.states, acted.pair_row, acted.successor_row
+        weight, reward_c, known_c = gamma * acted.weight, acted.reward, acted.known
         # the backups run on the states acted from only (the others hold no tried pair), in
         # the order full backups would: the same numbers at a cost in proportion to them
-        acted = known.any(-1)
-        states = acted.nonzero().flatten()
-        pair_c, successor_c = self._compact(states, pair, successor)
-        reward_c = reward.view(S, A)[states].reshape(-1)
         # the policy over the tried actions of each state (untried ones take V(s))
-        pi_known = pi.double()[states] * known[states]
+        pi_known = pi.double()[states] * known_c
         mass = pi_known.sum(-1, keepdim=True)
         pi_known = torch.where(mass > 0, pi_known / mass.clamp_min(1e-300), 0.0)
         # a state never acted from is worth the least of the states acted from: the values
         # are those of the known model, and an unexplored state promises nothing there
-        successor_values = values.double()[successor]  # the first backup reads the values given
+        successor_values = values.double()[acted.successor]  # the first backup: the values given
         v_c, v_rest = values.double()[states], None
         q_c = reward_c.view(-1, A)
         for _ in range(sweeps):
@@ -169,33 +211,23 @@ class TransitionModel(nn.Module):
         if sweeps > 0:  # the values of the backups, the other states at the least of them
             rest = float(v_rest) if v_rest is not None else 0.0
             v = torch.full_like(v, rest).index_copy_(0, states, v_c)
-        q = torch.zeros(S, A, dtype=torch.float64, device=v.device).index_copy_(0, states, q_c)
-        return torch.where(known, q, v.unsqueeze(-1)), known, v
-
-    def _compact(self, states: torch.Tensor, pair: torch.Tensor, successor: torch.Tensor):
-        """For ``states`` (``[R]``, sorted, every state acted from among them): each
-        transition's pair among their rows (``row * A + action``) and its successor's row
-        (-1 for a successor not among them)."""
-        A = self.n_actions
-        position = torch.full((self.n_states,), -1, dtype=torch.int64, device=states.device)
-        position[states] = torch.arange(states.numel(), device=states.device)
-        return position[pair // A] * A + pair % A, position[successor]
+        return states, torch.where(known_c, q_c, v[states].unsqueeze(-1)), known_c, v
 
     def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float,
-                        rows: torch.Tensor | None = None) -> torch.Tensor:
+                        acted_rows: bool = False) -> torch.Tensor:
         """``[S, A]`` standard error of each tried pair's value estimate: the spread of its
         one-step targets ``r + gamma * V(s')`` over its observed successors, over the square root
         of its number of tries (0 under deterministic dynamics, whatever the number of tries).
-        With ``rows`` (states, sorted, every state acted from among them), those rows only
-        (``[len(rows), A]``): the same numbers, at a cost in proportion to them."""
+        With ``acted_rows``, ``q`` and the result hold the rows of the states acted from only
+        (``[R, A]``, as :meth:`acted_action_values` gives them): the same numbers, at a cost in
+        proportion to them."""
         S, A = self.n_states, self.n_actions
-        pair, successor, tries = self._pairs()
-        if rows is not None:
-            q, tries = q[rows], tries.view(S, A)[rows].reshape(-1)
-            pair_of, _ = self._compact(rows, pair, successor)
-            S = rows.numel()
+        if acted_rows:
+            acted = self._acted()
+            pair_of, successor, tries = acted.pair_row, acted.successor, acted.tries
+            S = acted.states.numel()
         else:
-            pair_of = pair
+            pair_of, successor, tries = self._pairs()
         # one entry per distinct transition (s, a, s'): its mean one-step target, and its
         # squared deviation from Q(s, a) weighted by how often it was seen, summed per pair
         target = self.reward_sum / self.count
@@ -225,7 +257,7 @@ class TransitionModel(nn.Module):
 
     def optimistic_values(
         self, values: torch.Tensor, *, gamma: float, sweeps: int, bonus: float = 0.0,
-        pending: torch.Tensor | None = None,
+        pending: torch.Tensor | None = None, acted_rows: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Optimal action values of the empirical model in which every untried pair, and every
         state never acted from, is worth more than anything known (R-max): above the largest
@@ -237,32 +269,32 @@ class TransitionModel(nn.Module):
         untried: tried, but not yet enough to act on.
 
         Returns:
-            ``Q`` (``[S, A]``) and ``V = max_a Q`` (``[S]``) after ``sweeps`` backups from
-            ``values``.
+            ``Q`` (``[S, A]``; with ``acted_rows``, the rows of the states acted from only,
+            ``[R, A]``, the others all worth the untried pairs' value) and ``V = max_a Q``
+            (``[S]``) after ``sweeps`` backups from ``values``.
         """
         S, A = self.n_states, self.n_actions
-        reward, pair, successor, weight, known = self._expected()
-        weight = gamma * weight
-        r_max = (self.reward_sum / self.count).max() if self.count.numel() else reward.new_zeros(())
+        acted = self._acted()
+        states, pair_c, successor_c = acted.states, acted.pair_row, acted.successor_row
+        weight, reward_c = gamma * acted.weight, acted.reward
+        r_max = (self.reward_sum / self.count).max() if self.count.numel() else reward_c.new_zeros(())
         bound = torch.maximum(r_max, r_max / (1.0 - gamma)) if gamma < 1 else r_max
         # strictly above every value of the known model, also before any reward has been seen
         # (sparse rewards): the optimistic greedy policy heads for the nearest untried pair
         v_max = bound + bound.abs() + 1.0
-        acted = known.any(-1)
         cap = None
         if bonus > 0 and self.count.numel():
             means = self.reward_sum / self.count
             spread = (means.max() - means.min()).clamp_min(0.0)
-            reward = reward + bonus * spread / self.pair_tries().clamp_min(1.0).sqrt()
+            reward_c = reward_c + bonus * spread / acted.tries.clamp_min(1.0).sqrt()
             cap = v_max  # as MBIE-EB caps Q at the largest value possible
-        v = torch.where(acted, values.double(), v_max)
-        q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward.device)
         # on the states acted from only, as action_values (the others are worth v_max)
-        states = acted.nonzero().flatten()
-        pair_c, successor_c = self._compact(states, pair, successor)
-        reward_c = reward.view(S, A)[states].reshape(-1)
-        usable = (known if pending is None else known & ~pending)[states]
-        successor_values = v[successor]
+        usable = acted.known if pending is None else acted.known & ~pending[states]
+        successor_values = torch.where(successor_c >= 0, values.double()[acted.successor], v_max)
+        q_c = torch.full((states.numel(), A), float(v_max), dtype=torch.float64,
+                         device=reward_c.device)
+        v = torch.full_like(values, float(v_max), dtype=torch.float64).index_copy_(
+            0, states, values.double()[states])
         for _ in range(sweeps):
             q_c = reward_c.clone().index_add_(0, pair_c, weight * successor_values).view(-1, A)
             if cap is not None:
@@ -272,6 +304,24 @@ class TransitionModel(nn.Module):
             successor_values = torch.where(successor_c >= 0, v_c[successor_c.clamp_min(0)],
                                            v_max)
         if sweeps > 0:
-            q.index_copy_(0, states, q_c)
             v = torch.full_like(v, float(v_max)).index_copy_(0, states, v_c)
-        return q, v
+        if acted_rows:
+            return q_c, v
+        q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward_c.device)
+        return q.index_copy_(0, states, q_c), v
+
+
+class _ActedModel(NamedTuple):
+    """The empirical model on the rows of the states acted from (:meth:`TransitionModel._acted`):
+    per distinct transition its pair's row (``row * A + action``), its successor and the
+    successor's row (-1 for a state never acted from) and its weight; per pair of those rows
+    its expected reward and tries (``[R * A]``) and whether it was tried (``[R, A]``)."""
+
+    states: torch.Tensor
+    pair_row: torch.Tensor
+    successor: torch.Tensor
+    successor_row: torch.Tensor
+    weight: torch.Tensor
+    reward: torch.Tensor
+    tries: torch.Tensor
+    known: torch.Tensor
