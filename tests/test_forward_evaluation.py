@@ -1,4 +1,4 @@
-"""The forward evaluation of large models (erpo_torchrl.tabular.evaluation): the state
+"""The forward evaluation of large models (erpo_torchrl.tabular.policy_evaluation): the state
 distribution carried from the start, against hand values and against the backups."""
 
 import gymnasium as gym
@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, value_iteration
-from erpo_torchrl.tabular import evaluation
+from erpo_torchrl.tabular import policy_evaluation as evaluation
 
 
 def corridor(n: int, *, gamma: float, max_steps: int | None = None) -> TabularModel:

@@ -9,7 +9,7 @@ import erpo_torchrl  # noqa: F401  (registers the levels)
 from erpo_torchrl.envs import level_ids, tabular_model
 from erpo_torchrl.memory_budget import ModelTooLarge, check_model_size, model_memory_budget
 from erpo_torchrl.tabular import TabularModel, evaluate_policy, value_iteration
-from erpo_torchrl.tabular import evaluation as evaluation_module
+from erpo_torchrl.tabular import policy_evaluation as evaluation_module
 from erpo_torchrl.tabular import model as model_module
 
 

@@ -1,5 +1,5 @@
 """Exact tabular models of finite MDPs: construction and value iteration (exact policy evaluation
-is :mod:`erpo_torchrl.tabular.evaluation`).
+is :mod:`erpo_torchrl.tabular.policy_evaluation`).
 
 Every environment of this project is a finite MDP whose model can be written down exactly. The
 model is what every reported number is measured against: the optimal value ``V*`` of a level and
