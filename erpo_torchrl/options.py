@@ -249,6 +249,16 @@ class ERPOConfig:
         low=0.0)
     exploration: float = _option(
         0.3, "credit='model': c of the sampling floor c / sqrt(1 + visits of the state)", low=0.0)
+    exploration_states: str = _option(
+        "all", "credit='model': where the sampling floor applies: on every state ('all': a state "
+        "never visited is sampled uniformly, at most 1 / A an action) or on the states acted "
+        "from ('visited': a state never visited follows the table, as the base policy would)",
+        choices=("all", "visited"))
+    planner_ties: str = _option(
+        "first", "credit='model' with behaviour='mixture': the optimistic planner's action "
+        "where untried pairs tie ('first': the first of them, as every state never acted "
+        "from ties; 'table': the table's best action if it is among them, as "
+        "behaviour='planner' always breaks them)", choices=("first", "table"))
     prior: float = _option(0.9, "credit='model': weight of the base policy in the table the "
                            "improvement starts from", low=0.0, high=1.0, high_open=True)
 
@@ -328,7 +338,8 @@ FAMILY_DEFAULTS: dict[str, dict] = {
 # Named settings of the objective (``erpo train --preset``, ``preset=`` in a sweep variant),
 # applied over a family's defaults. "model" is the default; "episode" is the paper's rule with
 # this project's answers to its open points (the default before credit="model"); "paper" is its
-# literal reading; "planner" the model credit's protocol for sample efficiency.
+# literal reading; "planner" the model credit's protocol for sample efficiency; "large" the
+# default's exploration for maps whose states are mostly never visited.
 PRESETS: dict[str, dict] = {
     "model": {},
     "episode": dict(credit="episode"),
@@ -338,6 +349,10 @@ PRESETS: dict[str, dict] = {
     # model, acting on the optimistic planner (docs/algorithm.md, "Acting on the planner")
     "planner": dict(behaviour="planner", replan="changes", num_envs=1, frames_per_batch=1,
                     eval_interval=50, w=0.0, exploration=0.0),
+    # the default where most states are never visited: exploration only where the copies have
+    # been, the base policy's action elsewhere (docs/algorithm.md, "Large maps"); the training
+    # table's exact return every 100 batches (the greedy policy's at every change, as always)
+    "large": dict(exploration_states="visited", planner_ties="table", eval_interval=100),
 }
 
 
@@ -393,6 +408,8 @@ class LossOptions:
     behaviour: str = "mixture"
     bonus: float = 0.0
     exploration: float = 0.3
+    exploration_states: str = "all"
+    planner_ties: str = "first"
     prior: float = 0.9
     # </generated LossOptions fields>
 

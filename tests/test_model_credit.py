@@ -460,3 +460,45 @@ def test_the_sampled_rows_of_states_never_acted_from_are_kept_and_rebuilt_after_
     other = plain_loss(make_policy(w=0.3))
     credit.load_state_dict(other.credit.state_dict())
     assert credit._sampled is None
+
+
+def make_policy_of(pi_star):
+    """A categorical policy with the base policy ``pi_star`` and a uniform ``pi_new``."""
+    return TabularPolicy(*pi_star.shape, observation_encoding="categorical",
+                         action_encoding="categorical", pi_star=pi_star,
+                         pi_new=torch.full(pi_star.shape, 1.0 / pi_star.shape[1]))
+
+
+@pytest.mark.parametrize("large", [False, True])
+def test_a_state_never_visited_is_sampled_uniformly_or_as_the_table_says(large):
+    # state 0 is acted from; state 1, never visited, has the base policy's action 2
+    pi_star = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    options = dict(exploration_states="visited", planner_ties="table") if large else {}
+    policy = make_policy_of(pi_star)
+    loss = ERPOLoss(policy, confidence=0.0, optimism=0.5, exploration=0.3, prior=0.9,
+                    min_prob=1e-3, gamma=0.5, **options)
+    loss(transitions_batch([(0, 0, 0.0, 0, False), (0, 1, 1.0, 0, True)]))
+    row = [0.1 / 3, 0.1 / 3, 0.9 + 0.1 / 3]  # the improved table: 0.9 base + 0.1 uniform
+    assert loss.improved[1].tolist() == pytest.approx(row)
+    if large:
+        # the planner's tie (every pair untried) goes to the table's best, and no floor here
+        expected = [0.5 * row[0], 0.5 * row[1], 0.5 * row[2] + 0.5]
+    else:
+        # half the mass to the planner's first untried action, every entry raised to the floor
+        # 0.3 / sqrt(1 + 0) and held below the table's best action (the cap), renormalised
+        mixed = [0.5 * row[0] + 0.5, 0.5 * row[1], 0.5 * row[2]]
+        floored = [max(p, 0.3) for p in mixed]
+        capped = [min(floored[0], floored[2] * (1 - 1e-6)), floored[1], floored[2]]
+        expected = [p / sum(capped) for p in capped]
+    assert policy.pi_new[1].tolist() == pytest.approx(expected, rel=1e-6)  # float32 tables
+    assert int(policy.pi_new[1].argmax()) == 2  # exploration never changes the best action
+
+
+def test_the_large_preset_keeps_the_floor_where_the_copies_have_been():
+    policy = make_policy_of(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    loss = ERPOLoss(policy, confidence=0.0, optimism=0.0, exploration=0.3, prior=0.9,
+                    min_prob=1e-3, gamma=0.5, exploration_states="visited")
+    loss(transitions_batch([(0, 0, 0.0, 0, False)] * 3))  # state 0: three visits
+    floor = 0.3 / math.sqrt(1 + 3)
+    assert policy.pi_new[0].min().item() >= floor / (1 + 3 * floor) - 1e-12
+    assert policy.pi_new[1].min().item() == pytest.approx(0.1 / 3)  # never visited: the table

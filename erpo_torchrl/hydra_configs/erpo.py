@@ -129,6 +129,8 @@ class ERPOLossConfig(ConfigBase):
     behaviour: Optional[str] = None
     bonus: Optional[float] = None
     exploration: Optional[float] = None
+    exploration_states: Optional[str] = None
+    planner_ties: Optional[str] = None
     prior: Optional[float] = None
     # </generated loss node fields>
     gamma: Optional[float] = None

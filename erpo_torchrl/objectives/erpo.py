@@ -135,6 +135,15 @@ class ERPOLoss(LossModule):
             pairs only (R-max); in [0, inf). Default: 0.0.
         exploration (float): credit='model': c of the sampling floor c / sqrt(1 + visits of
             the state); in [0, inf). Default: 0.3.
+        exploration_states (str): credit='model': where the sampling floor applies: on every
+            state ('all': a state never visited is sampled uniformly, at most 1 / A an
+            action) or on the states acted from ('visited': a state never visited follows
+            the table, as the base policy would); one of ('all', 'visited'). Default: 'all'.
+        planner_ties (str): credit='model' with behaviour='mixture': the optimistic
+            planner's action where untried pairs tie ('first': the first of them, as every
+            state never acted from ties; 'table': the table's best action if it is among
+            them, as behaviour='planner' always breaks them); one of ('first', 'table').
+            Default: 'first'.
         prior (float): credit='model': weight of the base policy in the table the
             improvement starts from; in [0, 1). Default: 0.9.
 
@@ -224,6 +233,8 @@ class ERPOLoss(LossModule):
         behaviour: str = "mixture",
         bonus: float = 0.0,
         exploration: float = 0.3,
+        exploration_states: str = "all",
+        planner_ties: str = "first",
         prior: float = 0.9,
         # </generated ERPOLoss keywords>
     ) -> None:

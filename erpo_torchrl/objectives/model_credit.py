@@ -48,7 +48,8 @@ class ModelCredit(Credit):
     Keyword Args:
         options: the loss's options (the model credit's are read: ``eta``, ``sweeps``,
             ``confidence``, ``optimism``, ``replan``, ``behaviour``, ``bonus``,
-            ``exploration``, ``prior``, and ``selection``, ``alpha``, ``min_prob``).
+            ``exploration``, ``exploration_states``, ``planner_ties``, ``prior``, and
+            ``selection``, ``alpha``, ``min_prob``).
         gamma: the discount of the values.
     """
 
@@ -197,12 +198,15 @@ class ModelCredit(Credit):
                                                    bonus=o.bonus, pending=self._pending(table),
                                                    acted_rows=rows is not None)
             self.optimistic_state_values.copy_(v_opt)
-            explore = (planner_actions(q_opt, of(table)) if planner else q_opt.argmax(-1))
+            ties_to_table = planner or o.planner_ties == "table"
+            explore = planner_actions(q_opt, of(table)) if ties_to_table else q_opt.argmax(-1)
         floor = o.min_prob
         if o.exploration > 0:
             visits = model.state_visits() if rows is None else model.acted_tries().sum(-1)
             floor = (o.exploration / (1.0 + visits.unsqueeze(-1)).sqrt()).clamp(
                 o.min_prob, 1.0 / table.shape[-1])
+            if o.exploration_states == "visited":  # a state never visited follows the table
+                floor = torch.where(visits.unsqueeze(-1) > 0, floor, o.min_prob)
         sampled = behaviour_policy(of(table), explore=explore, floor=floor, cap=not planner,
                                    optimism=1.0 if planner else o.optimism)
         if rows is None:
