@@ -79,6 +79,10 @@ def test_bench_scale_measures_each_size_in_its_own_process(tmp_path, capsys):
         if row["erpo_converged"]:
             assert row["erpo_frames_to_converge"] <= row["erpo_frames"]
     assert (tmp_path / "scale.png").read_bytes()[:4] == b"\x89PNG"
+    assert [row["preset"] for row in rows] == ["default", "default"]
+    assert scale.main(["--sides", "7", "--frames", "3000", "--json", "--preset", "large"]) == 0
+    (large,) = json.loads(capsys.readouterr().out)
+    assert large["preset"] == "large" and large["optimal_return"] == rows[0]["optimal_return"]
     with pytest.raises(SystemExit):
         scale.main(["--sides", "3"])
     assert "a side must be an integer of at least 7, got 3" in capsys.readouterr().err

@@ -10,10 +10,10 @@ same path length). Discount 0.999, episode cap ``4 n``.
 Per size: the changed level's model (seconds, MiB of its tensors), value iteration on it
 (seconds, backups), the exact return of the base policy (a deterministic policy: evaluated on
 the states it reaches) and of the uniform policy (every state), the batched env's steps per
-second (30 copies, random actions, the steps ERPO's collector fuses), and ERPO's default run to
-``V*`` (``stop_at_optimum``; its training policy evaluated at the start and the end only, its
-greedy policy at every change): frames, seconds, seconds per 1,000 frames without the exact
-evaluations, and the process's peak resident memory.
+second (30 copies, random actions, the steps ERPO's collector fuses), and ERPO's default (or
+``--preset``'s) run to ``V*`` (``stop_at_optimum``; its training policy evaluated at the start
+and the end only, its greedy policy at every change): frames, seconds, seconds per 1,000 frames
+without the exact evaluations, and the process's peak resident memory.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from erpo_torchrl.options import PRESETS
 
 __all__ = ["lake_pair", "main", "measure"]
 
@@ -45,8 +47,9 @@ def lake_pair(n: int) -> tuple[list[str], list[str]]:
     return base, changed
 
 
-def measure(n: int, *, frames: int, seed: int = 0) -> dict:
-    """The measurements of the side-``n`` lake, in this process (see the module)."""
+def measure(n: int, *, frames: int, seed: int = 0, preset: str | None = None) -> dict:
+    """The measurements of the side-``n`` lake, in this process (see the module); ERPO with
+    the options of ``preset`` (:data:`~erpo_torchrl.options.PRESETS`) where one is given."""
     import torch
 
     import erpo_torchrl  # noqa: F401  (registers the families)
@@ -54,11 +57,12 @@ def measure(n: int, *, frames: int, seed: int = 0) -> dict:
     from erpo_torchrl.envs import base_policy, register_layout, tabular_model
     from erpo_torchrl.envs.tabular_env import TabularEnv
     from erpo_torchrl.options import default_config
+    from erpo_torchrl.options import preset as preset_options
     from erpo_torchrl.run import build_run
     from erpo_torchrl.tabular import evaluate_policy, value_iteration
 
     torch.set_num_threads(1)
-    row: dict = {"side": n, "states": n * n}
+    row: dict = {"side": n, "states": n * n, "preset": preset or "default"}
     with tempfile.TemporaryDirectory() as folder:
         paths = []
         for name, desc in zip(("old", "new"), lake_pair(n)):
@@ -85,8 +89,9 @@ def measure(n: int, *, frames: int, seed: int = 0) -> dict:
         row["rss_after_evaluation_mib"] = _peak_rss_mib()
         row["env_steps_per_s"] = _env_steps_per_s(TabularEnv(model, num_envs=30,
                                                              categorical_encoding=True))
-        config = default_config("FrozenLake").replace(total_frames=frames, stop_at_optimum=True,
-                                                      eval_interval=10**6)
+        config = default_config("FrozenLake").replace(**{
+            **(preset_options(preset) if preset else {}), "total_frames": frames,
+            "stop_at_optimum": True, "eval_interval": 10**6})
         run = build_run(EnvMaker.for_level(env_id, num_envs=config.num_envs), seed=seed,
                         config=config)
         spent = _time_evaluations(run.evaluation)
@@ -187,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the lakes' sides (default 10 32 100 316 1000: 10^2 to 10^6 states)")
     parser.add_argument("--frames", type=int, default=300_000,
                         help="ERPO's frame budget on each lake (default 300,000)")
+    parser.add_argument("--preset", choices=sorted(PRESETS),
+                        help="run ERPO with this preset's options (default: the defaults)")
     parser.add_argument("--figure", type=Path, help="write the log-log figure to this PNG")
     parser.add_argument("--json", action="store_true", help="print the rows as one JSON line")
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)  # a child: one side
@@ -199,13 +206,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames < 300:
         parser.error(f"--frames must be at least one batch (300), got {args.frames}.")
     if args.one is not None:
-        print(json.dumps(measure(args.one, frames=args.frames)))
+        print(json.dumps(measure(args.one, frames=args.frames, preset=args.preset)))
         return 0
     rows = []
     for side in args.sides:
         start = time.perf_counter()
+        preset = ["--preset", args.preset] if args.preset else []
         done = subprocess.run([sys.executable, "-m", "erpo_torchrl.benchmark.scale", "--one",
-                               str(side), "--frames", str(args.frames)],
+                               str(side), "--frames", str(args.frames), *preset],
                               capture_output=True, text=True)
         if done.returncode != 0:
             print(f"erpo bench scale: the side-{side} lake failed: "
