@@ -74,10 +74,16 @@ class Option:
         if self.type is bool:
             return "True or False"
         if self.type is int:
-            return "a positive integer" + ("" if self.high is None else f" up to {self.high:,}")
+            kind = "a positive integer" if self._least_int() == 1 else (
+                f"an integer >= {self._least_int()}")
+            return kind + ("" if self.high is None else f" up to {self.high:,}")
         low = "(-inf" if self.low is None else ("(" if self.low_open else "[") + f"{self.low:g}"
         high = "inf)" if self.high is None else f"{self.high:g}" + (")" if self.high_open else "]")
         return f"in {low}, {high}"
+
+    def _least_int(self) -> int:
+        """The least value of an ``int`` option: 1, or its ``low``."""
+        return 1 if self.low is None else int(self.low)
 
     def check(self, value: Any) -> None:
         """Raises ``TypeError``/``ValueError`` naming the option, the value and what is allowed."""
@@ -88,8 +94,9 @@ class Option:
             if not isinstance(value, bool):
                 raise TypeError(f"{self.name} must be True or False, got {value!r}.")
         elif self.type is int:
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{self.name} must be a positive integer, got {value!r}.")
+            if isinstance(value, bool) or not isinstance(value, int) or value < self._least_int():
+                kind = self.allowed().split(" up to")[0]
+                raise ValueError(f"{self.name} must be {kind}, got {value!r}.")
             if self.high is not None and value > self.high:
                 raise ValueError(f"{self.name} must be at most {self.high:,} (the limit this "
                                  f"version states), got {value:,}.")
@@ -259,6 +266,12 @@ class ERPOConfig:
         "where untried pairs tie ('first': the first of them, as every state never acted "
         "from ties; 'table': the table's best action if it is among them, as "
         "behaviour='planner' always breaks them)", choices=("first", "table"))
+    explorers: int = _option(
+        0, "credit='model' with behaviour='mixture': env copies (the first of each batch of "
+        "copies) that act on the optimistic planner alone, its ties broken towards the table's "
+        "best action, for as long as the run lasts, while the others sample the mixture (a "
+        "detour is then followed to its end, as R-max follows it); 0: none", low=0,
+        high=MAX_NUM_ENVS)
     prior: float = _option(0.9, "credit='model': weight of the base policy in the table the "
                            "improvement starts from", low=0.0, high=1.0, high_open=True)
 
@@ -272,6 +285,9 @@ class ERPOConfig:
                              f"num_envs={self.num_envs}: the {self.num_envs} copies step "
                              f"together, so a batch is a multiple of {self.num_envs} frames; "
                              f"give {near}.")
+        if self.explorers >= self.num_envs:
+            raise ValueError(f"explorers={self.explorers} must be below num_envs={self.num_envs}: "
+                             "at least one copy samples the table.")
 
     def loss_kwargs(self) -> dict:
         """The keyword arguments of :class:`~erpo_torchrl.objectives.ERPOLoss`: the options of
@@ -410,6 +426,7 @@ class LossOptions:
     exploration: float = 0.3
     exploration_states: str = "all"
     planner_ties: str = "first"
+    explorers: int = 0
     prior: float = 0.9
     # </generated LossOptions fields>
 

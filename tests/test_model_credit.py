@@ -502,3 +502,51 @@ def test_the_large_preset_keeps_the_floor_where_the_copies_have_been():
     floor = 0.3 / math.sqrt(1 + 3)
     assert policy.pi_new[0].min().item() >= floor / (1 + 3 * floor) - 1e-12
     assert policy.pi_new[1].min().item() == pytest.approx(0.1 / 3)  # never visited: the table
+
+
+def test_the_exploring_copies_sample_their_own_table_and_the_others_the_training_policy():
+    policy = make_policy_of(torch.tensor([[1.0, 0.0, 0.0]] * 4))
+    policy.pi_new.copy_(policy.pi_star)
+    policy.set_explorers(2, torch.tensor([[0.0, 0.0, 1.0]] * 4))
+    states = torch.tensor([0, 1, 2, 3, 0])
+    assert policy.act(states).tolist() == [2, 2, 0, 0, 0]
+    assert policy.act(states[:2]).tolist() == [0, 0]  # no more copies than explorers: none
+    assert "pi_explore" not in policy.state_dict()  # rebuilt by the loss, never saved
+    with pytest.raises(ValueError, match=r"explorers must be an integer >= 0, got -1"):
+        policy.set_explorers(-1, policy.pi_star)
+    with pytest.raises(ValueError, match=r"must have shape \[4, 3\], got \[2, 3\]"):
+        policy.set_explorers(1, torch.ones(2, 3))
+
+
+def test_the_exploring_copies_follow_the_optimistic_planner():
+    # state 0: actions 0 and 1 tried, 2 untried (the planner's choice); state 1 never visited:
+    # every pair untried, so the planner's tie goes to the table's best action (the base's, 2)
+    policy = make_policy_of(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    loss = ERPOLoss(policy, confidence=0.0, optimism=0.5, prior=0.9, min_prob=1e-3, gamma=0.5,
+                    explorers=1)
+    loss(transitions_batch([(0, 0, 0.0, 0, False), (0, 1, 1.0, 0, True)]))
+    floored = [1e-3 / 1.002, 1e-3 / 1.002, 1.0 / 1.002]  # one-hot, every entry >= min_prob
+    assert policy.explorers == 1
+    assert policy.pi_explore[0].tolist() == pytest.approx(floored, rel=1e-6)
+    assert policy.pi_explore[1].tolist() == pytest.approx(floored, rel=1e-6)
+    # the others sample the mixture, whose most probable action stays the improved table's
+    assert policy.pi_new[0].argmax().item() == loss.improved[0].argmax().item() == 0
+    assert policy.pi_new[0, 2].item() < 0.5
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(explorers=2, behaviour="planner"), "explorers applies to credit='model' with "
+     "behaviour='mixture'"),
+    (dict(explorers=2, credit="episode"), "explorers applies to credit='model'"),
+])
+def test_explorers_are_refused_where_no_copy_samples_the_mixture(options, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        ERPOLoss(make_policy(), **options)
+
+
+def test_a_run_keeps_a_copy_that_samples_the_table():
+    from erpo_torchrl.options import default_config
+
+    with pytest.raises(ValueError, match="explorers=30 must be below num_envs=30"):
+        default_config("FrozenLake").replace(explorers=30)
+    assert default_config("FrozenLake").replace(explorers=29).explorers == 29

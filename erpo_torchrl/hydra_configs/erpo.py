@@ -131,6 +131,7 @@ class ERPOLossConfig(ConfigBase):
     exploration: Optional[float] = None
     exploration_states: Optional[str] = None
     planner_ties: Optional[str] = None
+    explorers: Optional[int] = None
     prior: Optional[float] = None
     # </generated loss node fields>
     gamma: Optional[float] = None

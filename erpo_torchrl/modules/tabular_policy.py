@@ -105,6 +105,10 @@ class TabularPolicy(TensorDictModuleBase):
         self.register_buffer("pi_star", self._checked_table("pi_star", pi_star, uniform))
         self.register_buffer("pi_new", self._checked_table("pi_new", pi_new, uniform))
         self.register_buffer("w", torch.tensor(self._checked_weight(w)))
+        # the table of the first `explorers` copies of a batch (set_explorers): not saved, the
+        # loss that sets it rebuilds it at its next update
+        self.explorers = 0
+        self.register_buffer("pi_explore", None, persistent=False)
 
     @classmethod
     def from_env(cls, env, **kwargs) -> TabularPolicy:
@@ -181,6 +185,23 @@ class TabularPolicy(TensorDictModuleBase):
         """``[S, A]`` probabilities ``w * pi_star + (1 - w) * pi_new`` that the policy acts with."""
         return self.w * self.pi_star + (1 - self.w) * self.pi_new
 
+    def set_explorers(self, explorers: int, table: torch.Tensor,
+                      rows: torch.Tensor | None = None) -> None:
+        """Has the first ``explorers`` copies of every batch of copies (the last dim of the
+        states acted on, when it holds more) sample ``table`` (``[S, A]``) instead of the
+        training policy; ``rows``: only those states' rows of ``table`` changed since the last
+        call (``None``: any)."""
+        if isinstance(explorers, bool) or not isinstance(explorers, int) or explorers < 0:
+            raise ValueError(f"explorers must be an integer >= 0, got {explorers!r}.")
+        if tuple(table.shape) != (self.n_states, self.n_actions):
+            raise ValueError(f"the explorers' table must have shape [{self.n_states}, "
+                             f"{self.n_actions}], got {list(table.shape)}.")
+        self.explorers = explorers
+        if self.pi_explore is None or rows is None:
+            self.pi_explore = table.detach().to(self.pi_new).clone()
+        else:
+            self.pi_explore[rows] = table[rows].to(self.pi_new)
+
     def _training_rows(self, states: torch.Tensor) -> torch.Tensor:
         """The rows of :meth:`training_policy` of a batch of state indices (``[..., A]``), the
         same numbers at a cost in proportion to the batch: sampling reads the tables as they are
@@ -208,7 +229,11 @@ class TabularPolicy(TensorDictModuleBase):
             return self._training_rows(states).argmax(-1)
         # Inverse-CDF sampling: one uniform draw per state, cheaper than multinomial here.
         # The first entry of the row's cdf >= u is the number of entries below u.
-        cdf = self._training_rows(states).cumsum(-1)
+        rows = self._training_rows(states)
+        k, explore = self.explorers, self.pi_explore
+        if k and explore is not None and states.ndim >= 1 and states.shape[-1] > k:
+            rows[..., :k, :] = explore[states[..., :k]]
+        cdf = rows.cumsum(-1)
         # sizes unpacked: torch's factories parse a torch.Size slower than plain ints
         u = torch.rand(*states.shape, 1, device=cdf.device) * cdf[..., -1:]
         return torch.searchsorted(cdf, u).squeeze(-1).clamp_max(self.n_actions - 1)

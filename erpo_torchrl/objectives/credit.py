@@ -45,6 +45,8 @@ class CreditStep:
         n_pairs: pairs whose entry the update changed.
         rows: the states whose rows of ``table`` may differ from the table the credit gave
             before (``None``: any row): the loss copies and measures those rows alone.
+        explore: the ``[S, A]`` table the exploring copies sample (``explorers``), or ``None``;
+            its rows that changed are ``rows`` too.
     """
 
     table: torch.Tensor
@@ -53,6 +55,7 @@ class CreditStep:
     n_episodes: int
     n_pairs: int
     rows: torch.Tensor | None = None
+    explore: torch.Tensor | None = None
 
 
 class Credit(nn.Module, abc.ABC):

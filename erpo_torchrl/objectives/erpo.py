@@ -144,6 +144,11 @@ class ERPOLoss(LossModule):
             state never acted from ties; 'table': the table's best action if it is among
             them, as behaviour='planner' always breaks them); one of ('first', 'table').
             Default: 'first'.
+        explorers (int): credit='model' with behaviour='mixture': env copies (the first of
+            each batch of copies) that act on the optimistic planner alone, its ties broken
+            towards the table's best action, for as long as the run lasts, while the others
+            sample the mixture (a detour is then followed to its end, as R-max follows it);
+            0: none; an integer >= 0 up to 100,000. Default: 0.
         prior (float): credit='model': weight of the base policy in the table the
             improvement starts from; in [0, 1). Default: 0.9.
 
@@ -235,6 +240,7 @@ class ERPOLoss(LossModule):
         exploration: float = 0.3,
         exploration_states: str = "all",
         planner_ties: str = "first",
+        explorers: int = 0,
         prior: float = 0.9,
         # </generated ERPOLoss keywords>
     ) -> None:
@@ -249,6 +255,11 @@ class ERPOLoss(LossModule):
                 "safe_report applies to credit='model' with behaviour='planner' (the reported "
                 "policy is then not the one sampled), got credit="
                 f"{checked.credit!r}, behaviour={checked.behaviour!r}.")
+        if checked.explorers > 0 and (checked.credit, checked.behaviour) != ("model", "mixture"):
+            raise ValueError(
+                "explorers applies to credit='model' with behaviour='mixture' (the other copies "
+                f"sample the mixture), got credit={checked.credit!r}, "
+                f"behaviour={checked.behaviour!r}.")
         check_number("gamma", gamma, low=0.0, high=1.0, low_open=True)
         check_number("min_prob", checked.min_prob, low=0.0,
                      high=1.0 / actor_network.n_actions, high_open=True)
@@ -346,6 +357,8 @@ class ERPOLoss(LossModule):
             change = ((new_rows - policy.pi_new[step.rows]).abs().sum(-1).max().item()
                       if step.rows.numel() else 0.0)
             policy.pi_new[step.rows] = new_rows
+        if step.explore is not None:
+            policy.set_explorers(self.options.explorers, step.explore, rows=step.rows)
         self._entropy = _row_entropies(policy.pi_new, self._entropy, step.rows)
         policy.set_weight(max(w - self.options.nu, 0.0))
         self.updates += 1

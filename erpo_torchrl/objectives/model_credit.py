@@ -48,8 +48,8 @@ class ModelCredit(Credit):
     Keyword Args:
         options: the loss's options (the model credit's are read: ``eta``, ``sweeps``,
             ``confidence``, ``optimism``, ``replan``, ``behaviour``, ``bonus``,
-            ``exploration``, ``exploration_states``, ``planner_ties``, ``prior``, and
-            ``selection``, ``alpha``, ``min_prob``).
+            ``exploration``, ``exploration_states``, ``planner_ties``, ``explorers``,
+            ``prior``, and ``selection``, ``alpha``, ``min_prob``).
         gamma: the discount of the values.
     """
 
@@ -70,6 +70,7 @@ class ModelCredit(Credit):
         # the last table the collector was given (rebuilt whole at the first update of a
         # process: not in checkpoints)
         self._sampled: torch.Tensor | None = None
+        self._explore: torch.Tensor | None = None  # the exploring copies' table, kept likewise
         if options.safe_report > 0:  # the reported policy: the base's actions, until beaten
             self.register_buffer("reported_actions", policy.pi_star.argmax(-1).clone())
             self.register_buffer("reported_state_values",
@@ -78,6 +79,7 @@ class ModelCredit(Credit):
     def _load_from_state_dict(self, *args, **kwargs):
         super()._load_from_state_dict(*args, **kwargs)
         self._sampled = None  # rows of another run's tables: rebuilt whole at the next update
+        self._explore = None
 
     def improved(self, policy: TabularPolicy) -> torch.Tensor:
         return self.improved_table
@@ -119,7 +121,8 @@ class ModelCredit(Credit):
         self.planned_tries.view(-1, model.n_actions)[rows] = model.acted_tries()
         n_done = int(per_step(batch.get(("next", keys.done)), batch.batch_size, torch.any).sum())
         return CreditStep(sampled, fitness=q[known], mean_return=v[rows].mean().item(),
-                          n_episodes=n_done, n_pairs=n_pairs, rows=sampled_rows)
+                          n_episodes=n_done, n_pairs=n_pairs, rows=sampled_rows,
+                          explore=self._explore if o.explorers > 0 else None)
 
     def _update_report(self, table: torch.Tensor) -> None:
         """``safe_report``: each state's reported action becomes the improved table's best
@@ -192,7 +195,7 @@ class ModelCredit(Credit):
 
         def of(tensor):  # the rows computed this time
             return tensor if rows is None else tensor[rows]
-        if o.optimism > 0 or planner:
+        if o.optimism > 0 or planner or o.explorers > 0:
             q_opt, v_opt = model.optimistic_values(self.optimistic_state_values,
                                                    gamma=self.gamma, sweeps=o.sweeps,
                                                    bonus=o.bonus, pending=self._pending(table),
@@ -200,6 +203,8 @@ class ModelCredit(Credit):
             self.optimistic_state_values.copy_(v_opt)
             ties_to_table = planner or o.planner_ties == "table"
             explore = planner_actions(q_opt, of(table)) if ties_to_table else q_opt.argmax(-1)
+            if o.explorers > 0:  # the exploring copies: the planner alone, ties to the table
+                self._exploring_rows(planner_actions(q_opt, of(table)), of(table), rows)
         floor = o.min_prob
         if o.exploration > 0:
             visits = model.state_visits() if rows is None else model.acted_tries().sum(-1)
@@ -214,6 +219,17 @@ class ModelCredit(Credit):
         else:  # in place: the loss copies the changed rows into the policy
             self._sampled[rows] = sampled
         return self._sampled, rows
+
+    def _exploring_rows(self, actions: torch.Tensor, table_rows: torch.Tensor,
+                        rows: torch.Tensor | None) -> None:
+        """The exploring copies' table (``explorers``): the planner's ``actions``, every entry
+        at least ``min_prob``; kept as the sampled table is (only ``rows`` computed again)."""
+        explore = behaviour_policy(table_rows, explore=actions, floor=self.options.min_prob,
+                                   cap=False, optimism=1.0)
+        if rows is None:
+            self._explore = explore
+        else:
+            self._explore[rows] = explore
 
     def _update_due(self, n_new: int) -> bool:
         """Whether the batch warrants an update (``replan``): always, or under ``"changes"``
