@@ -357,6 +357,12 @@ def build_run(
                progress_bar=progress_bar)
     collection = CollectionSettings(num_workers=num_workers, collector_cls=collector_cls,
                                     collector_kwargs=collector_kwargs, ray_address=ray_address)
+    if config.explorers and (num_workers > 1 or collector_cls is not None and
+                             collector_cls.__name__ == "RayCollector"):
+        # the workers' copies of the policy hold no exploring table: they would sample the
+        # mixture on every copy, silently
+        raise ValueError(f"explorers={config.explorers} needs the collector in this process "
+                         f"(num_workers=1, not Ray), got num_workers={num_workers}.")
     lock = DirectoryLock(checkpoint_path) if checkpoint_path is not None else None
     try:
         saved_frames = checked_checkpoint_dir(checkpoint_path, resume)

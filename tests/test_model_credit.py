@@ -550,3 +550,15 @@ def test_a_run_keeps_a_copy_that_samples_the_table():
     with pytest.raises(ValueError, match="explorers=30 must be below num_envs=30"):
         default_config("FrozenLake").replace(explorers=30)
     assert default_config("FrozenLake").replace(explorers=29).explorers == 29
+
+
+def test_explorers_need_the_collector_in_this_process():
+    import erpo_torchrl  # noqa: F401  (registers the levels)
+    from erpo_torchrl.builders import EnvMaker
+    from erpo_torchrl.options import default_config
+    from erpo_torchrl.run import build_run
+
+    config = default_config("FrozenLake").replace(explorers=3)
+    with pytest.raises(ValueError, match="explorers=3 needs the collector in this process"):
+        build_run(EnvMaker.for_level("erpo/FrozenLake-L1-v0", num_envs=30), seed=0,
+                  config=config, num_workers=2)
