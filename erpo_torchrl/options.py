@@ -355,7 +355,8 @@ FAMILY_DEFAULTS: dict[str, dict] = {
 # applied over a family's defaults. "model" is the default; "episode" is the paper's rule with
 # this project's answers to its open points (the default before credit="model"); "paper" is its
 # literal reading; "planner" the model credit's protocol for sample efficiency; "large" the
-# default's exploration for maps whose states are mostly never visited.
+# default's exploration for maps whose states are mostly never visited, "detours" that with
+# exploring copies.
 PRESETS: dict[str, dict] = {
     "model": {},
     "episode": dict(credit="episode"),
@@ -369,6 +370,10 @@ PRESETS: dict[str, dict] = {
     # been, the base policy's action elsewhere (docs/algorithm.md, "Large maps"); the training
     # table's exact return every 100 batches (the greedy policy's at every change, as always)
     "large": dict(exploration_states="visited", planner_ties="table", eval_interval=100),
+    # "large" with ten copies that follow the optimistic planner (docs/algorithm.md, "Exploring
+    # copies"): detours that disagree with the base policy step after step are completed
+    "detours": dict(exploration_states="visited", planner_ties="table", eval_interval=100,
+                    explorers=10),
 }
 
 
