@@ -74,14 +74,14 @@ class Option:
         if self.type is bool:
             return "True or False"
         if self.type is int:
-            kind = "a positive integer" if self._least_int() == 1 else (
-                f"an integer >= {self._least_int()}")
+            kind = "a positive integer" if self.least_int() == 1 else (
+                f"an integer >= {self.least_int()}")
             return kind + ("" if self.high is None else f" up to {self.high:,}")
         low = "(-inf" if self.low is None else ("(" if self.low_open else "[") + f"{self.low:g}"
         high = "inf)" if self.high is None else f"{self.high:g}" + (")" if self.high_open else "]")
         return f"in {low}, {high}"
 
-    def _least_int(self) -> int:
+    def least_int(self) -> int:
         """The least value of an ``int`` option: 1, or its ``low``."""
         return 1 if self.low is None else int(self.low)
 
@@ -94,7 +94,7 @@ class Option:
             if not isinstance(value, bool):
                 raise TypeError(f"{self.name} must be True or False, got {value!r}.")
         elif self.type is int:
-            if isinstance(value, bool) or not isinstance(value, int) or value < self._least_int():
+            if isinstance(value, bool) or not isinstance(value, int) or value < self.least_int():
                 kind = self.allowed().split(" up to")[0]
                 raise ValueError(f"{self.name} must be {kind}, got {value!r}.")
             if self.high is not None and value > self.high:

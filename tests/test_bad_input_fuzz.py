@@ -31,7 +31,8 @@ def _bad_values(option) -> list:
     if option.type is bool:
         return []  # a flag on the command line; Python's True/False are its only values
     if option.type is int:
-        bad = [0, -1, 2.5, "x", float("nan")]
+        least = option.least_int()
+        bad = [least - 1, -1, 2.5, "x", float("nan")]
         return bad + ([option.high + 1] if option.high is not None else [])
     bad = [float("nan"), float("inf"), "x", True]
     if option.low is not None:

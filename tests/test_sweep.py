@@ -14,7 +14,10 @@ def test_a_preset_expands_to_its_options():
     assert parse_variant("preset=paper,alpha=2") == {**PRESETS["paper"], "alpha": 2.0}
     assert parse_variant("preset=episode") == {"credit": "episode"}
     assert parse_variant("") == {}
-    with pytest.raises(ValueError, match="preset must be one of model, episode, paper, planner, got 'x'"):
+    assert parse_variant("preset=large") == {"exploration_states": "visited",
+                                             "planner_ties": "table", "eval_interval": 100}
+    with pytest.raises(ValueError, match="preset must be one of model, episode, paper, planner, "
+                       "large, detours, got 'x'"):
         parse_variant("preset=x")
 
 
