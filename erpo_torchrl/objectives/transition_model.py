@@ -140,9 +140,11 @@ class TransitionModel(nn.Module):
             # probability of each successor times the chance of going on, before gamma
             weight = self.count / tries[pair_row] * (1.0 - self.terminal_count / self.count)
             successor = self.keys % S
-            position = torch.searchsorted(states, successor).clamp_max(max(states.numel() - 1, 0))
-            found = states.numel() > 0 and states[position] == successor
-            successor_row = torch.where(found, position, -1) if states.numel() else position
+            if states.numel():
+                position = torch.searchsorted(states, successor).clamp_max(states.numel() - 1)
+                successor_row = torch.where(states[position] == successor, position, -1)
+            else:  # nothing seen yet
+                successor_row = torch.full_like(successor, -1)
             self._acted_cache = _ActedModel(states, pair_row, successor, successor_row, weight,
                                             reward, tries, (tries > 0).view(-1, A))
         return self._acted_cache
