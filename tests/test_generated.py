@@ -227,3 +227,19 @@ def test_erpo_sweep_over_generated_instances(capsys):
         "erpo/Garnet-S10-A4-b3-c2-both-g1-s0-v0", "erpo/Garnet-S10-A4-b3-c2-both-g1-s1-v0"]
     assert all(r["base_return"] < r["optimal_return"] for r in out["runs"])
     assert out["summary"][0]["runs"] == 4 and len(out["levels"]) == 4
+
+
+def test_exploring_copies_complete_a_serpentine_the_mixture_never_does(capsys):
+    # a 30-step serpentine against the base policy (docs/results.md, "Generated changes"): the
+    # default's mixture follows the planner about half the steps and never completes it; ten
+    # copies that follow the planner alone do, and the reported policy is then optimal
+    serpentine = "erpo/RandomLake-n10-serpentine-d30-h0.1-p0-s2000-v0"
+    runs = {}
+    for name, extra in (("default", []), ("detours", ["--preset", "detours"])):
+        assert main(["train", serpentine, "--total-frames", "60000", "--stop-at-optimum",
+                     "--json", "--logger", "none", *extra]) == 0
+        runs[name] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert not runs["default"]["converged"] and runs["default"]["greedy_return"] == 0.0
+    assert runs["detours"]["converged"]
+    assert runs["detours"]["greedy_return"] == pytest.approx(runs["detours"]["optimal_return"])
+    assert runs["detours"]["min_greedy_return"] >= runs["detours"]["base_return"]
