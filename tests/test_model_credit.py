@@ -562,3 +562,22 @@ def test_explorers_need_the_collector_in_this_process():
     with pytest.raises(ValueError, match="explorers=3 needs the collector in this process"):
         build_run(EnvMaker.for_level("erpo/FrozenLake-L1-v0", num_envs=30), seed=0,
                   config=config, num_workers=2)
+
+
+def test_exploring_copies_spread_over_the_untried_pairs_of_a_state_acted_from():
+    # state 0: action 0 tried, 1 and 2 untried (tied at the planner's top value): the first
+    # update (every state at once) takes the table's best, or the first tied pair where the
+    # table's best is not among them; each later one spreads the explorers' mass evenly over
+    # the tied pairs, so that the copies head for different ones
+    policy = make_policy_of(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    loss = ERPOLoss(policy, confidence=0.0, optimism=0.5, prior=0.9, min_prob=1e-3, gamma=0.5,
+                    explorers=1)
+    batch = transitions_batch([(0, 0, 0.0, 1, False)])
+    loss(batch)
+    assert policy.pi_explore[0].tolist() == pytest.approx([1e-3 / 1.002, 1 / 1.002,
+                                                           1e-3 / 1.002], rel=1e-6)
+    loss(batch)
+    spread = [1e-3 / 1.001, 0.5 / 1.001, 0.5 / 1.001]
+    assert policy.pi_explore[0].tolist() == pytest.approx(spread, rel=1e-6)
+    # state 1, never acted from: the table's best (the base policy's action 2)
+    assert policy.pi_explore[1].argmax().item() == 2

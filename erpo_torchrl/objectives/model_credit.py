@@ -203,8 +203,8 @@ class ModelCredit(Credit):
             self.optimistic_state_values.copy_(v_opt)
             ties_to_table = planner or o.planner_ties == "table"
             explore = planner_actions(q_opt, of(table)) if ties_to_table else q_opt.argmax(-1)
-            if o.explorers > 0:  # the exploring copies: the planner alone, ties to the table
-                self._exploring_rows(planner_actions(q_opt, of(table)), of(table), rows)
+            if o.explorers > 0:  # the exploring copies: the planner alone
+                self._exploring_rows(q_opt, of(table), rows)
         floor = o.min_prob
         if o.exploration > 0:
             visits = model.state_visits() if rows is None else model.acted_tries().sum(-1)
@@ -220,12 +220,22 @@ class ModelCredit(Credit):
             self._sampled[rows] = sampled
         return self._sampled, rows
 
-    def _exploring_rows(self, actions: torch.Tensor, table_rows: torch.Tensor,
+    def _exploring_rows(self, q_opt: torch.Tensor, table_rows: torch.Tensor,
                         rows: torch.Tensor | None) -> None:
-        """The exploring copies' table (``explorers``): the planner's ``actions``, every entry
-        at least ``min_prob``; kept as the sampled table is (only ``rows`` computed again)."""
-        explore = behaviour_policy(table_rows, explore=actions, floor=self.options.min_prob,
-                                   cap=False, optimism=1.0)
+        """The exploring copies' table (``explorers``): the optimistic planner's best actions,
+        every entry at least ``min_prob``; kept as the sampled table is (only ``rows``, the
+        states acted from, computed again). Where several untried pairs tie, a state acted from
+        spreads its mass evenly over them, so that the copies, drawing apart, head for
+        different ones (clones otherwise, on a single-start level); a state never acted from
+        (every pair tied) takes the table's best action, as the base policy would."""
+        if rows is None:  # the first update: every state, ties to the table's best
+            explore = torch.nn.functional.one_hot(planner_actions(q_opt, table_rows),
+                                                  q_opt.shape[-1]).double()
+        else:
+            best = q_opt.amax(-1, keepdim=True)
+            explore = (q_opt >= best - 1e-12 * best.abs().clamp_min(1.0)).double()
+        explore = behaviour_policy(explore / explore.sum(-1, keepdim=True),
+                                   floor=self.options.min_prob, cap=False).to(table_rows.dtype)
         if rows is None:
             self._explore = explore
         else:
