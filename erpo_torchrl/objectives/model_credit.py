@@ -28,6 +28,7 @@ from erpo_torchrl.objectives.selection import (
     planner_actions,
     ratio_update,
     safe_actions,
+    tied_best,
 )
 from erpo_torchrl.objectives.transition_model import TransitionModel
 from erpo_torchrl.options import LossOptions
@@ -201,8 +202,10 @@ class ModelCredit(Credit):
                                                    bonus=o.bonus, pending=self._pending(table),
                                                    acted_rows=rows is not None)
             self.optimistic_state_values.copy_(v_opt)
-            ties_to_table = planner or o.planner_ties == "table"
-            explore = planner_actions(q_opt, of(table)) if ties_to_table else q_opt.argmax(-1)
+            if o.optimism > 0 or planner:
+                ties_to_table = planner or o.planner_ties == "table"
+                explore = (planner_actions(q_opt, of(table)) if ties_to_table
+                           else q_opt.argmax(-1))
             if o.explorers > 0:  # the exploring copies: the planner alone
                 self._exploring_rows(q_opt, of(table), rows)
         floor = o.min_prob
@@ -232,8 +235,7 @@ class ModelCredit(Credit):
             explore = torch.nn.functional.one_hot(planner_actions(q_opt, table_rows),
                                                   q_opt.shape[-1]).double()
         else:
-            best = q_opt.amax(-1, keepdim=True)
-            explore = (q_opt >= best - 1e-12 * best.abs().clamp_min(1.0)).double()
+            explore = tied_best(q_opt).double()
         explore = behaviour_policy(explore / explore.sum(-1, keepdim=True),
                                    floor=self.options.min_prob, cap=False).to(table_rows.dtype)
         if rows is None:
@@ -248,7 +250,7 @@ class ModelCredit(Credit):
         the last update still moved the table (it has not settled on the model)."""
         if self.options.replan == "every" or n_new > 0 or not bool(self.settled):
             return True
-        rows, model = self.transitions.acted_states(), self.transitions
+        model = self.transitions
         tries = model.acted_tries()  # the rows never acted from are 0 in both
-        planned = self.planned_tries.view(-1, model.n_actions)[rows]
+        planned = self.planned_tries.view(-1, model.n_actions)[model.acted_states()]
         return bool((tries >= 2 * planned).logical_and_(planned > 0).any())

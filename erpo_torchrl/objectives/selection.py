@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 __all__ = ["behaviour_policy", "confident_values", "exponential_update", "planner_actions",
-           "ratio_update", "safe_actions"]
+           "ratio_update", "safe_actions", "tied_best"]
 
 
 @torch.no_grad()
@@ -171,10 +171,16 @@ def planner_actions(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         >>> planner_actions(q, torch.tensor([[0.1, 0.8, 0.1], [0.8, 0.1, 0.1]])).tolist()
         [1, 2]
     """
-    best = q.amax(-1, keepdim=True)
     top = target.argmax(-1, keepdim=True)
-    tied = q.gather(-1, top) >= best - 1e-12 * best.abs().clamp_min(1.0)
+    tied = tied_best(q).gather(-1, top)
     return torch.where(tied, top, q.argmax(-1, keepdim=True)).squeeze(-1)
+
+
+def tied_best(q: torch.Tensor) -> torch.Tensor:
+    """``[S, A]`` whether each action's value ties with its state's best (to rounding: every
+    untried pair is worth the same)."""
+    best = q.amax(-1, keepdim=True)
+    return q >= best - 1e-12 * best.abs().clamp_min(1.0)
 
 
 def safe_actions(

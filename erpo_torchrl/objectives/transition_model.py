@@ -209,10 +209,11 @@ class TransitionModel(nn.Module):
                 v_rest = v_c.min()
                 successor_values = torch.where(successor_c >= 0, v_c[successor_c.clamp_min(0)],
                                                v_rest)
-        v = values.double().clone()
         if sweeps > 0:  # the values of the backups, the other states at the least of them
             rest = float(v_rest) if v_rest is not None else 0.0
-            v = torch.full_like(v, rest).index_copy_(0, states, v_c)
+            v = torch.full_like(values, rest, dtype=torch.float64).index_copy_(0, states, v_c)
+        else:
+            v = values.double().clone()
         return states, torch.where(known_c, q_c, v[states].unsqueeze(-1)), known_c, v
 
     def standard_errors(self, q: torch.Tensor, values: torch.Tensor, *, gamma: float,
@@ -295,8 +296,7 @@ class TransitionModel(nn.Module):
         successor_values = torch.where(successor_c >= 0, values.double()[acted.successor], v_max)
         q_c = torch.full((states.numel(), A), float(v_max), dtype=torch.float64,
                          device=reward_c.device)
-        v = torch.full_like(values, float(v_max), dtype=torch.float64).index_copy_(
-            0, states, values.double()[states])
+        v_c = values.double()[states]  # with no sweep, the values given
         for _ in range(sweeps):
             q_c = reward_c.clone().index_add_(0, pair_c, weight * successor_values).view(-1, A)
             if cap is not None:
@@ -305,8 +305,7 @@ class TransitionModel(nn.Module):
             v_c = q_c.amax(-1)
             successor_values = torch.where(successor_c >= 0, v_c[successor_c.clamp_min(0)],
                                            v_max)
-        if sweeps > 0:
-            v = torch.full_like(v, float(v_max)).index_copy_(0, states, v_c)
+        v = torch.full_like(values, float(v_max), dtype=torch.float64).index_copy_(0, states, v_c)
         if acted_rows:
             return q_c, v
         q = torch.full((S, A), float(v_max), dtype=torch.float64, device=reward_c.device)

@@ -132,7 +132,6 @@ def _evaluate_sparse(model: TabularModel, pi: torch.Tensor, r_pi: torch.Tensor, 
     return float(start @ V)
 
 
-
 def _evaluate_forward(model: TabularModel, pi: torch.Tensor, r_pi: torch.Tensor, limit: int,
                       tol: float) -> float | None:
     """:func:`evaluate_policy` by carrying the state distribution forward (see the module), or
@@ -152,6 +151,8 @@ def _evaluate_forward(model: TabularModel, pi: torch.Tensor, r_pi: torch.Tensor,
         if not states.numel():
             break
         total += discount * float(mass @ r_pi[states])
+        if t + 1 >= limit:
+            break
         going_on = (pi[states].unsqueeze(-1) * weights[states] * mass.view(-1, 1, 1)).reshape(-1)
         possible = going_on > 0
         states, where = torch.unique(model.next_states[states].reshape(-1)[possible],
@@ -160,8 +161,6 @@ def _evaluate_forward(model: TabularModel, pi: torch.Tensor, r_pi: torch.Tensor,
             0, where, going_on[possible])
         discount *= gamma
         negligible = mass < _NEGLIGIBLE_MASS
-        if t + 1 >= limit:
-            break
         if bool(negligible.any()):
             dropped_worth += float(mass[negligible].sum()) * discount * reward_bound * horizon_left(
                 t + 1)
